@@ -1,0 +1,36 @@
+# srbf — the README's commands.  Each target sets the machine up first (venv, pip
+# packages, Debian's libllvm19 for drjit's CPU backend) and then runs.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.srbf-installed
+PYTEST_ARGS ?=
+
+.PHONY: setup llvm demo test test-slow bench clean
+
+setup: llvm $(STAMP)
+
+llvm:
+	@$(PYTHON) tools/ensure_llvm.py
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[dev]'
+	@touch $@
+
+demo: setup
+	$(PY) -m pipeline.demo
+
+test: setup
+	$(PY) -m pytest -q -m "not slow and not gpu" $(PYTEST_ARGS)
+
+test-slow: setup
+	$(PY) -m pytest -q -m "slow" $(PYTEST_ARGS)
+
+bench: setup
+	$(VENV)/bin/srbf bench fit
+	$(VENV)/bin/srbf bench relight
+
+clean:
+	rm -rf $(VENV) demo build *.egg-info .pytest_cache

@@ -1,0 +1,107 @@
+"""``python -m pipeline`` command line (DESIGN §4)."""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+
+from srbf._cliutil import run_cli
+
+from .lights import parse_size, parse_vec3
+
+
+def _intensity(s: str):
+    try:
+        v = [float(x) for x in s.split(",")]
+    except ValueError:
+        v = []
+    if len(v) not in (1, 3):
+        from srbf._errors import SrbfError
+
+        raise SrbfError(f"--intensity must be I or R,G,B, got {s!r}")
+    return v[0] if len(v) == 1 else v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m pipeline", description="Render or import srbf light-stack datasets.")
+    p.add_argument("-v", "--verbose", action="store_true")
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    r = sub.add_parser("render", help="render reference images of a scene under many directional lights")
+    r.add_argument("scene")
+    r.add_argument("-o", "--output", required=True, help="dataset directory (re-running resumes)")
+    g = r.add_mutually_exclusive_group()
+    g.add_argument("--grid", help="n_theta x n_phi, e.g. 30x40 (default: the scene's srbf_grid, else 30x40)")
+    g.add_argument("--lights", help="hammersley:N or a file of unit directions")
+    r.add_argument("--size", help="WIDTHxHEIGHT (overrides the scene's film)")
+    r.add_argument("--spp", type=int, help="samples per pixel (overrides the scene's sampler)")
+    r.add_argument("--hemisphere", default="upper", choices=["upper", "full"])
+    w = r.add_mutually_exclusive_group()
+    w.add_argument("--workers", type=int, default=1, help="local worker processes")
+    w.add_argument("--scheduler", help="address of a Dask distributed scheduler, e.g. tcp://127.0.0.1:8786")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--pole", help="X,Y,Z up axis of the light sphere (default: the scene's srbf_pole, else the world axis nearest the camera's up)")
+    r.add_argument("--variant", help="Mitsuba variant (default llvm_ad_rgb; SRBF_VARIANT overrides)")
+    r.add_argument("--half", action="store_true", help="store images as half floats")
+    r.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+
+    t = sub.add_parser("groundtruth", help="render ground truth under point and spot lights")
+    t.add_argument("scene")
+    t.add_argument("dataset")
+    t.add_argument("--point", action="append", default=[], help="X,Y,Z (repeatable)")
+    t.add_argument("--spot", action="append", default=[], help="PX,PY,PZ:TX,TY,TZ:CUTOFF_DEG[:BEAM_DEG] (repeatable)")
+    t.add_argument("--intensity", default="1", help="radiant intensity I (W/sr) or R,G,B; irradiance at distance d is I/d^2")
+    t.add_argument("--variant")
+    t.add_argument("--json", action="store_true")
+
+    i = sub.add_parser("import", help="import a real capture")
+    i.add_argument("kind", choices=["diligent", "uwpsm", "lp"])
+    i.add_argument("src")
+    i.add_argument("-o", "--output", required=True)
+    i.add_argument("--gamma", default="auto", choices=["auto", "srgb", "linear"], help="lp only: how 8/16-bit images are encoded")
+    i.add_argument("--json", action="store_true")
+    return p
+
+
+def _main(args) -> int:
+    if args.cmd == "render":
+        from .render import render_dataset
+
+        pole = parse_vec3(args.pole, "--pole") if args.pole else None
+        if args.spp is not None and not (1 <= args.spp <= 1 << 20):
+            from srbf._errors import SrbfError
+
+            raise SrbfError(f"--spp must be in 1..1048576, got {args.spp}")
+        res = render_dataset(
+            args.scene, args.output, grid=args.grid, lights=args.lights,
+            size=parse_size(args.size) if args.size else None, spp=args.spp, hemisphere=args.hemisphere,
+            workers=args.workers, scheduler=args.scheduler, seed=args.seed, variant=args.variant, pole=pole, half=args.half,
+        )
+        print(f"dataset: {res['path']} ({res['n_lights']} lights; rendered {res['rendered']}, kept {res['kept']}; "
+              f"{res['seconds_per_light']:.3f} s per light)", file=sys.stderr)
+    elif args.cmd == "groundtruth":
+        from .groundtruth import parse_spot, render_groundtruth
+
+        pts = [parse_vec3(p, "--point") for p in args.point]
+        spots = [parse_spot(s) for s in args.spot]
+        new = render_groundtruth(args.scene, args.dataset, pts, spots, intensity=_intensity(args.intensity), variant=args.variant)
+        res = {"dataset": args.dataset, "rendered": new}
+        print(f"groundtruth: {len(new)} new image(s) in {args.dataset}/groundtruth", file=sys.stderr)
+    else:
+        from . import importers
+
+        if args.kind == "diligent":
+            res = importers.import_diligent(args.src, args.output)
+        elif args.kind == "uwpsm":
+            res = importers.import_uwpsm(args.src, args.output)
+        else:
+            res = importers.import_lp(args.src, args.output, gamma=args.gamma)
+        print(f"dataset: {res['path']} ({res['n_lights']} lights)", file=sys.stderr)
+    if getattr(args, "json", False):
+        print(json.dumps(res, default=str))
+    return 0
+
+
+def main(argv=None) -> int:
+    return run_cli(build_parser(), _main, argv)

@@ -1,0 +1,307 @@
+"""The ``srbf-lightstack`` dataset directory (DESIGN §3): reader and writer.
+
+::
+
+    DATASET/
+      manifest.json        format, version, size, pole, lights, irradiance, camera, provenance
+      images/0000.exr ...  one RGB EXR per light, in manifest order
+      aov.exr              P.X P.Y P.Z (world position), N.X N.Y N.Z (shading normal), A (coverage)
+      mask.exr             A only: imported captures without geometry
+      groundtruth/         optional renders under point/spot lights + groundtruth.json
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._errors import DatasetError
+from .exr import atomic_path, read_channels, read_rgb, write_channels, write_rgb
+from .sphere import Frame, check_unit
+
+__all__ = ["FORMAT", "VERSION", "Dataset", "read_dataset", "DatasetWriter", "write_json_atomic", "image_name"]
+
+FORMAT = "srbf-lightstack"
+VERSION = 1
+
+
+def image_name(i: int) -> str:
+    """Manifest-relative file name of light ``i``'s image."""
+    return f"images/{i:04d}.exr"
+
+
+def write_json_atomic(path, obj) -> None:
+    """Write ``obj`` as indented JSON through a temp file + rename."""
+    with atomic_path(path, ".json") as tmp:
+        with open(tmp, "w") as f:
+            json.dump(obj, f, indent=1)
+            f.write("\n")
+
+
+def _load_manifest(path: str) -> dict:
+    mpath = os.path.join(path, "manifest.json")
+    if not os.path.isdir(path):
+        raise DatasetError(f"{path}: dataset directory does not exist")
+    if not os.path.isfile(mpath):
+        raise DatasetError(f"{path}: not a dataset (no manifest.json)")
+    try:
+        with open(mpath) as f:
+            m = json.load(f)
+    except (OSError, ValueError) as e:
+        raise DatasetError(f"{mpath}: unreadable manifest ({e})") from None
+    if not isinstance(m, dict) or m.get("format") != FORMAT:
+        raise DatasetError(f"{mpath}: format is {m.get('format') if isinstance(m, dict) else None!r}, expected {FORMAT!r}")
+    v = m.get("version")
+    if not isinstance(v, (int, float)) or int(v) != VERSION:
+        raise DatasetError(f"{mpath}: dataset version {v!r} is not supported (this reader knows version {VERSION})")
+    for key in ("width", "height", "lights", "pole"):
+        if key not in m:
+            raise DatasetError(f"{mpath}: manifest lacks {key!r}")
+    return m
+
+
+@dataclass
+class Dataset:
+    """A light-stack dataset on disk; images are read on demand.
+
+    Attributes
+    ----------
+    path : str
+    manifest : dict
+    width, height : int
+    directions : ndarray, shape (M, 3), float64
+        Unit light directions (towards the light), world space.
+    frame : Frame
+        The lighting frame (pole, azimuth axis).
+    irradiance : ndarray, shape (3,), float32
+        Irradiance of the directional light each reference image was made with.
+    """
+
+    path: str
+    manifest: dict
+    width: int = field(init=False)
+    height: int = field(init=False)
+    directions: np.ndarray = field(init=False)
+    frame: Frame = field(init=False)
+    irradiance: np.ndarray = field(init=False)
+
+    def __post_init__(self):
+        m = self.manifest
+        self.width, self.height = int(m["width"]), int(m["height"])
+        if self.width < 1 or self.height < 1:
+            raise DatasetError(f"{self.path}: bad image size {self.width}x{self.height}")
+        if not m["lights"]:
+            raise DatasetError(f"{self.path}: manifest lists no lights")
+        try:
+            dirs = np.array([l["direction"] for l in m["lights"]], dtype=np.float64)
+        except (KeyError, TypeError, ValueError):
+            raise DatasetError(f"{self.path}: every light needs a 3-vector 'direction'") from None
+        try:
+            self.directions = check_unit(dirs, "light direction")
+        except Exception as e:
+            raise DatasetError(f"{self.path}: {e}") from None
+        self.frame = Frame(m["pole"], m.get("azimuth_axis"))
+        irr = np.broadcast_to(np.asarray(m.get("irradiance", math.pi), dtype=np.float32), (3,)).copy()
+        self.irradiance = irr
+
+    # -- reference images -------------------------------------------------------------
+    @property
+    def n_lights(self) -> int:
+        return len(self.manifest["lights"])
+
+    def image_path(self, i: int) -> str:
+        return os.path.join(self.path, self.manifest["lights"][i].get("image", image_name(i)))
+
+    def load_image(self, i: int) -> np.ndarray:
+        """Reference image ``i`` as ``(H, W, 3)`` float32 (validated: shape and finiteness)."""
+        img = read_rgb(self.image_path(i))
+        if img.shape != (self.height, self.width, 3):
+            raise DatasetError(f"{self.image_path(i)}: shape {img.shape[:2]} differs from the manifest's {self.height}x{self.width}")
+        if not np.all(np.isfinite(img)):
+            raise DatasetError(f"{self.image_path(i)}: contains NaN or Inf")
+        return img
+
+    def load_images(self, indices=None, progress=None) -> np.ndarray:
+        """Stack of reference images ``(M, H, W, 3)`` float32, in manifest order.
+
+        Parameters
+        ----------
+        indices : sequence of int, optional
+            Subset of lights (default all).
+        progress : callable, optional
+            Called with 1 after each image (e.g. ``tqdm.update``).
+        """
+        idx = range(self.n_lights) if indices is None else list(indices)
+        out = np.empty((len(idx), self.height, self.width, 3), dtype=np.float32)
+        for j, i in enumerate(idx):
+            out[j] = self.load_image(i)
+            if progress:
+                progress(1)
+        return out
+
+    # -- geometry ----------------------------------------------------------------------
+    @property
+    def has_geometry(self) -> bool:
+        return os.path.isfile(os.path.join(self.path, "aov.exr"))
+
+    def _aov(self) -> dict:
+        p = os.path.join(self.path, "aov.exr")
+        if not os.path.isfile(p):
+            raise DatasetError(f"{self.path}: dataset has no aov.exr (per-pixel positions); it was imported without geometry")
+        ch = read_channels(p)
+        need = ["P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z", "A"]
+        miss = [c for c in need if c not in ch]
+        if miss:
+            raise DatasetError(f"{p}: missing channels {', '.join(miss)}")
+        for c in need:
+            if ch[c].shape != (self.height, self.width):
+                raise DatasetError(f"{p}: channel {c} has shape {ch[c].shape}, expected {(self.height, self.width)}")
+        return ch
+
+    def positions(self) -> np.ndarray:
+        """World positions ``(H, W, 3)`` float32 (0 where coverage is 0)."""
+        ch = self._aov()
+        return np.stack([ch["P.X"], ch["P.Y"], ch["P.Z"]], axis=-1)
+
+    def normals(self) -> np.ndarray:
+        """Shading normals ``(H, W, 3)`` float32 (0 where coverage is 0)."""
+        ch = self._aov()
+        return np.stack([ch["N.X"], ch["N.Y"], ch["N.Z"]], axis=-1)
+
+    def coverage(self) -> np.ndarray:
+        """Fraction of each pixel covered by geometry, ``(H, W)`` float32 in [0, 1]."""
+        if self.has_geometry:
+            return self._aov()["A"]
+        p = os.path.join(self.path, "mask.exr")
+        if os.path.isfile(p):
+            ch = read_channels(p)
+            return next(iter(ch.values()))
+        return np.ones((self.height, self.width), np.float32)
+
+    def mask(self) -> np.ndarray:
+        """``(H, W)`` bool: pixels with any geometry / inside the capture's mask."""
+        return self.coverage() > 0
+
+    # -- ground truth ------------------------------------------------------------------
+    def groundtruth(self) -> list:
+        """Entries of ``groundtruth/groundtruth.json`` (empty list when absent)."""
+        p = os.path.join(self.path, "groundtruth", "groundtruth.json")
+        if not os.path.isfile(p):
+            return []
+        try:
+            with open(p) as f:
+                g = json.load(f)
+        except (OSError, ValueError) as e:
+            raise DatasetError(f"{p}: unreadable ({e})") from None
+        return list(g.get("lights", []))
+
+    def load_groundtruth(self, entry: dict) -> np.ndarray:
+        img = read_rgb(os.path.join(self.path, "groundtruth", entry["image"]))
+        if img.shape != (self.height, self.width, 3):
+            raise DatasetError(f"groundtruth {entry['image']}: shape differs from the dataset")
+        return img
+
+
+def read_dataset(path) -> Dataset:
+    """Open a dataset directory (validates the manifest; images are read lazily).
+
+    Raises
+    ------
+    DatasetError
+        Missing directory or manifest, wrong format, unknown major version.
+    """
+    path = os.fspath(path)
+    return Dataset(path, _load_manifest(path))
+
+
+class DatasetWriter:
+    """Writes a dataset directory: the manifest first, then images atomically.
+
+    If ``path`` already holds a manifest whose ``identity`` (the parameters that
+    determine the images) differs, :class:`DatasetError` is raised and nothing is
+    touched; with the same identity, finished images are kept (resume).
+    """
+
+    IDENTITY_KEYS = ("width", "height", "lights", "pole", "azimuth_axis", "irradiance", "identity")
+
+    def __init__(self, path, manifest: dict):
+        self.path = os.fspath(path)
+        m = dict(manifest)
+        m.setdefault("format", FORMAT)
+        m.setdefault("version", VERSION)
+        for i, l in enumerate(m["lights"]):
+            l.setdefault("image", image_name(i))
+        self.manifest = m
+        mpath = os.path.join(self.path, "manifest.json")
+        if os.path.exists(self.path) and not os.path.isdir(self.path):
+            raise DatasetError(f"{self.path}: exists and is not a directory")
+        if os.path.isfile(mpath):
+            try:
+                with open(mpath) as f:
+                    old = json.load(f)
+            except (OSError, ValueError):
+                raise DatasetError(f"{self.path}: holds an unreadable manifest.json; refusing to overwrite it") from None
+            if not self.same_dataset(old, m):
+                raise DatasetError(f"{self.path}: already holds a different dataset (other scene, size, lights or settings); choose another -o")
+            # keep the provenance of the first run but record that we resumed
+        elif os.path.isdir(self.path) and os.listdir(self.path):
+            raise DatasetError(f"{self.path}: directory is not empty and holds no dataset; choose another -o")
+        os.makedirs(os.path.join(self.path, "images"), exist_ok=True)
+        self._remove_stale_temporaries()
+        write_json_atomic(mpath, m)
+
+    def _remove_stale_temporaries(self) -> None:
+        """Delete ``.tmp-*`` files a killed run left behind (never a finished file)."""
+        for d in (self.path, os.path.join(self.path, "images"), os.path.join(self.path, "groundtruth")):
+            if os.path.isdir(d):
+                for name in os.listdir(d):
+                    if name.startswith(".tmp-"):
+                        try:
+                            os.unlink(os.path.join(d, name))
+                        except OSError:
+                            pass
+
+    @classmethod
+    def same_dataset(cls, a: dict, b: dict) -> bool:
+        def norm(x):
+            return json.loads(json.dumps(x))
+
+        return all(norm(a.get(k)) == norm(b.get(k)) for k in cls.IDENTITY_KEYS)
+
+    def image_path(self, i: int) -> str:
+        return os.path.join(self.path, self.manifest["lights"][i]["image"])
+
+    def image_done(self, i: int) -> bool:
+        """True when image ``i`` exists, decodes, and has the right shape and finite values."""
+        p = self.image_path(i)
+        if not os.path.isfile(p):
+            return False
+        try:
+            img = read_rgb(p)
+        except Exception:
+            return False
+        return img.shape == (self.manifest["height"], self.manifest["width"], 3) and bool(np.all(np.isfinite(img)))
+
+    def write_image(self, i: int, image, half: bool = False) -> None:
+        write_rgb(self.image_path(i), image, half=half)
+
+    def write_aov(self, positions, normals, coverage) -> None:
+        P, N, A = (np.asarray(x, np.float32) for x in (positions, normals, coverage))
+        write_channels(
+            os.path.join(self.path, "aov.exr"),
+            {"P.X": P[..., 0], "P.Y": P[..., 1], "P.Z": P[..., 2], "N.X": N[..., 0], "N.Y": N[..., 1], "N.Z": N[..., 2], "A": A},
+        )
+
+    def write_mask(self, mask) -> None:
+        write_channels(os.path.join(self.path, "mask.exr"), {"A": np.asarray(mask, np.float32)})
+
+    def aov_done(self) -> bool:
+        p = os.path.join(self.path, "aov.exr")
+        try:
+            ch = read_channels(p)
+        except Exception:
+            return False
+        return "A" in ch and ch["A"].shape == (self.manifest["height"], self.manifest["width"])

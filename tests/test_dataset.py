@@ -1,0 +1,74 @@
+import json
+import os
+
+import numpy as np
+import pytest
+
+from srbf import DatasetError, DatasetWriter, read_dataset
+from srbf.exr import atomic_path, read_rgb, write_rgb
+
+
+def _manifest(n=3, w=8, h=4):
+    return {"width": w, "height": h, "pole": [0, 0, 1], "irradiance": np.pi,
+            "lights": [{"direction": [0, 0, 1]} for _ in range(n)], "sampling": "list"}
+
+
+def test_roundtrip(tmp_path):
+    w = DatasetWriter(tmp_path / "d", _manifest())
+    imgs = np.random.default_rng(1).random((3, 4, 8, 3)).astype(np.float32)
+    for i in range(3):
+        w.write_image(i, imgs[i])
+    w.write_aov(np.ones((4, 8, 3)), np.zeros((4, 8, 3)), np.full((4, 8), 0.5))
+    ds = read_dataset(tmp_path / "d")
+    assert ds.n_lights == 3 and (ds.width, ds.height) == (8, 4)
+    np.testing.assert_array_equal(ds.load_images(), imgs)
+    assert ds.load_images().dtype == np.float32
+    assert ds.mask().all() and ds.positions().shape == (4, 8, 3)
+    m = json.load(open(tmp_path / "d" / "manifest.json"))
+    assert m["format"] == "srbf-lightstack" and m["version"] == 1
+
+
+def test_unknown_version_rejected(tmp_path):
+    DatasetWriter(tmp_path / "d", _manifest())
+    p = tmp_path / "d" / "manifest.json"
+    m = json.load(open(p))
+    m["version"] = 2
+    p.write_text(json.dumps(m))
+    with pytest.raises(DatasetError, match="version 2"):
+        read_dataset(tmp_path / "d")
+
+
+def test_different_dataset_refused(tmp_path):
+    DatasetWriter(tmp_path / "d", _manifest())
+    with pytest.raises(DatasetError, match="different dataset"):
+        DatasetWriter(tmp_path / "d", _manifest(w=16))
+    DatasetWriter(tmp_path / "d", _manifest())  # same identity: resume is fine
+
+
+def test_nonunit_direction_rejected(tmp_path):
+    m = _manifest()
+    m["lights"][1]["direction"] = [0, 0, 2]
+    DatasetWriter(tmp_path / "d", m)
+    with pytest.raises(DatasetError, match="not a unit vector"):
+        read_dataset(tmp_path / "d")
+
+
+def test_nan_image_rejected(tmp_path):
+    w = DatasetWriter(tmp_path / "d", _manifest(n=1))
+    img = np.zeros((4, 8, 3), np.float32)
+    img[0, 0, 0] = np.nan
+    w.write_image(0, img)
+    assert not w.image_done(0)
+    with pytest.raises(DatasetError, match="NaN"):
+        read_dataset(tmp_path / "d").load_image(0)
+
+
+def test_atomic_write_leaves_nothing_on_failure(tmp_path):
+    p = tmp_path / "x.exr"
+    write_rgb(p, np.ones((2, 2, 3)))
+    with pytest.raises(RuntimeError):
+        with atomic_path(p) as tmp:
+            open(tmp, "wb").write(b"partial")
+            raise RuntimeError("boom")
+    np.testing.assert_array_equal(read_rgb(p), np.ones((2, 2, 3)))
+    assert os.listdir(tmp_path) == ["x.exr"]
