@@ -47,3 +47,21 @@ def run_cli(parser, fn, argv=None) -> int:
         except OSError:
             pass
         return 1
+
+
+def parse_wh(s: str, name: str = "--size"):
+    """``'WxH'`` → ``(W, H)`` positive integers."""
+    import re
+
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", str(s))
+    if not m or int(m.group(1)) < 1 or int(m.group(2)) < 1:
+        raise SrbfError(f"{name} must be WIDTHxHEIGHT, got {s!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+def parse_grid(s: str, name: str = "--grid"):
+    """``'TxP'`` → ``(n_theta, n_phi)``."""
+    try:
+        return parse_wh(s, name)
+    except SrbfError:
+        raise SrbfError(f"{name} must be N_THETAxN_PHI, got {s!r}") from None

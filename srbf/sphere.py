@@ -152,12 +152,13 @@ def radical_inverse(i, base: int = 2) -> np.ndarray:
     return out
 
 
-def hammersley(n: int, hemisphere: str = "upper", frame: Frame | None = None):
-    """Hammersley points on the hemisphere about the pole or on the full sphere.
+def hammersley(n: int, hemisphere: str = "upper", frame: Frame | None = None, theta_max: float | None = None):
+    """Hammersley points on the hemisphere about the pole, the full sphere, or a cap.
 
-    Point ``k`` has ``φ = 2π (k + ½)/n`` and ``cos θ = 1 − t_k`` (upper) or
-    ``1 − 2 t_k`` (full), with ``t_k`` the base-2 radical inverse of ``k`` — equal
-    area per point, as in Wong et al. (paper ref. [42]).
+    Point ``k`` has ``φ = 2π (k + ½)/n`` and ``cos θ = 1 − t_k (1 − cos θmax)`` with
+    ``t_k`` the base-2 radical inverse of ``k`` shifted by half a cell, and θmax = π/2
+    (``upper``), π (``full``) or ``theta_max`` — equal area per point, as in Wong et al.
+    (paper ref. [42]).
 
     Returns
     -------
@@ -167,11 +168,13 @@ def hammersley(n: int, hemisphere: str = "upper", frame: Frame | None = None):
     n = int(n)
     if n < 1:
         raise SrbfError(f"hammersley needs at least 1 point, got {n}")
-    _theta_max(hemisphere)
+    tmax = _theta_max(hemisphere) if theta_max is None else float(theta_max)
+    if not (0 < tmax <= np.pi):
+        raise SrbfError(f"theta_max must be in (0, pi], got {theta_max}")
     k = np.arange(n)
     t = radical_inverse(k, 2)
     t = (t + 0.5 / n) % 1.0  # shift half a cell so no point sits exactly on the pole
-    cos_t = 1.0 - t if hemisphere == "upper" else 1.0 - 2.0 * t
+    cos_t = 1.0 - t * (1.0 - np.cos(tmax))
     theta = np.arccos(np.clip(cos_t, -1, 1))
     phi = 2 * np.pi * (k + 0.5) / n
     return (frame or Frame()).to_world(theta, phi), theta, phi

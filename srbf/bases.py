@@ -1,0 +1,214 @@
+"""Bases for per-pixel spherical functions: SRBF, real spherical harmonics, PCA.
+
+Every basis has the same interface::
+
+    basis.k                      number of functions (relighting maps)
+    basis.evaluate(dirs)         (M, 3) unit directions -> (M, k) float32 values
+    basis.to_dict() / basis_from_dict(d)   what the .srbf header stores
+
+Directions are world-space unit vectors towards the light; each basis works in its
+lighting frame (pole, azimuth axis).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._errors import SrbfError
+from .sphere import Frame, check_unit, hammersley, mean_nearest_spread
+
+__all__ = ["SRBFBasis", "SHBasis", "PCABasis", "basis_from_dict", "sh_index", "interpolate_directions"]
+
+
+def _frame_dict(f: Frame) -> dict:
+    return {"pole": f.pole.tolist(), "azimuth_axis": f.azimuth_axis.tolist()}
+
+
+@dataclass
+class SRBFBasis:
+    """The paper's spherical radial basis (eq. 6).
+
+    ``G_i(L) = exp(-acos(L·C_i)² / (2Δ²))`` with shared spread Δ.
+
+    Attributes
+    ----------
+    centres : ndarray, shape (k, 3), float64
+    spread : float
+        Δ in radians.
+    """
+
+    centres: np.ndarray
+    spread: float
+    frame: Frame = field(default_factory=Frame)
+    kind: str = "srbf"
+
+    def __post_init__(self):
+        self.centres = check_unit(np.asarray(self.centres, np.float64).reshape(-1, 3), "SRBF centre")
+        if not (np.isfinite(self.spread) and self.spread > 0):
+            raise SrbfError(f"SRBF spread must be > 0, got {self.spread}")
+        self.spread = float(self.spread)
+
+    @classmethod
+    def hammersley(cls, k: int, frame: Frame | None = None, hemisphere: str = "upper", theta_max: float | None = None):
+        """k Hammersley centres (paper Fig. 11) and Δ = mean distance to the nearest other centre."""
+        if int(k) < 2:
+            raise SrbfError(f"an SRBF network needs k >= 2 centres, got {k}")
+        frame = frame or Frame()
+        c, _, _ = hammersley(int(k), hemisphere, frame, theta_max=theta_max)
+        return cls(c, mean_nearest_spread(c), frame)
+
+    @property
+    def k(self) -> int:
+        return len(self.centres)
+
+    def evaluate(self, dirs) -> np.ndarray:
+        """Basis values ``(M, k)`` float32 at unit directions ``(M, 3)``."""
+        d = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
+        ang = np.arccos(np.clip(d @ self.centres.T, -1.0, 1.0))
+        return np.exp(-(ang * ang) / (2 * self.spread**2)).astype(np.float32)
+
+    def to_dict(self) -> dict:
+        return {"kind": "srbf", "k": self.k, "centres": self.centres.tolist(), "spread": self.spread, **_frame_dict(self.frame)}
+
+
+# -- spherical harmonics ------------------------------------------------------------
+def sh_index(l: int, m: int) -> int:
+    """Position of (l, m) in the basis order l = 0..L, m = -l..l."""
+    return l * l + l + m
+
+
+@dataclass
+class SHBasis:
+    """Real, orthonormal spherical harmonics up to order ``lmax``: k = (lmax + 1)².
+
+    ``Y_l^m = √2 K_l^m cos(mφ) P_l^m(cos θ)`` (m > 0), ``K_l^0 P_l^0`` (m = 0),
+    ``√2 K_l^|m| sin(|m|φ) P_l^|m|(cos θ)`` (m < 0), with θ, φ in the basis frame and
+    ``K_l^m = sqrt((2l+1)/(4π) (l−m)!/(l+m)!)``; no Condon–Shortley phase.
+    """
+
+    lmax: int
+    frame: Frame = field(default_factory=Frame)
+    kind: str = "sh"
+
+    def __post_init__(self):
+        if int(self.lmax) < 0 or int(self.lmax) > 40:
+            raise SrbfError(f"SH order must be in 0..40, got {self.lmax}")
+        self.lmax = int(self.lmax)
+
+    @classmethod
+    def with_k(cls, k: int, frame: Frame | None = None):
+        l = int(round(math.sqrt(k))) - 1
+        if (l + 1) ** 2 != int(k):
+            raise SrbfError(f"SH needs k to be a square (1, 4, 9, 16, 25, 36, 49, ...), got {k}")
+        return cls(l, frame or Frame())
+
+    @property
+    def k(self) -> int:
+        return (self.lmax + 1) ** 2
+
+    def evaluate(self, dirs) -> np.ndarray:
+        """Basis values ``(M, k)`` float32 at unit directions ``(M, 3)``."""
+        loc = self.frame.to_local(np.asarray(dirs, np.float64).reshape(-1, 3))
+        x, y, z = loc[:, 0], loc[:, 1], np.clip(loc[:, 2], -1, 1)
+        phi = np.arctan2(y, x)
+        L = self.lmax
+        out = np.empty((len(z), self.k), dtype=np.float64)
+        s = np.sqrt(np.maximum(0.0, 1 - z * z))
+        # associated Legendre P_l^m(z) without the Condon-Shortley phase, by recurrence
+        pmm = np.ones_like(z)
+        for m in range(L + 1):
+            if m > 0:
+                pmm = pmm * (2 * m - 1) * s
+            plm_prev, plm = None, pmm
+            for l in range(m, L + 1):
+                if l == m + 1:
+                    plm_prev, plm = plm, z * (2 * m + 1) * pmm
+                elif l > m + 1:
+                    plm_prev, plm = plm, ((2 * l - 1) * z * plm - (l + m - 1) * plm_prev) / (l - m)
+                K = math.sqrt((2 * l + 1) / (4 * math.pi) * math.exp(math.lgamma(l - m + 1) - math.lgamma(l + m + 1)))
+                if m == 0:
+                    out[:, sh_index(l, 0)] = K * plm
+                else:
+                    out[:, sh_index(l, m)] = math.sqrt(2) * K * np.cos(m * phi) * plm
+                    out[:, sh_index(l, -m)] = math.sqrt(2) * K * np.sin(m * phi) * plm
+        return out.astype(np.float32)
+
+    def to_dict(self) -> dict:
+        return {"kind": "sh", "k": self.k, "lmax": self.lmax, **_frame_dict(self.frame)}
+
+
+# -- PCA ------------------------------------------------------------------------------
+def interpolate_directions(sample_dirs, query_dirs, n: int = 4):
+    """Scattered interpolation weights on the sphere (the paper's eq. 3 / 4).
+
+    For each query direction the ``n`` nearest sample directions, weighted by inverse
+    geodesic distance squared (a query on a sample takes that sample alone).
+
+    Returns
+    -------
+    idx : ndarray, shape (Q, n), int64
+    w : ndarray, shape (Q, n), float64, rows summing to 1
+    """
+    S = np.asarray(sample_dirs, np.float64).reshape(-1, 3)
+    Q = np.asarray(query_dirs, np.float64).reshape(-1, 3)
+    n = max(1, min(int(n), len(S)))
+    cos = Q @ S.T
+    idx = np.argpartition(-cos, n - 1, axis=1)[:, :n]
+    c = np.take_along_axis(cos, idx, axis=1)
+    d = np.arccos(np.clip(c, -1, 1))
+    exact = d < 1e-7
+    w = 1.0 / np.maximum(d, 1e-7) ** 2
+    w = np.where(exact.any(axis=1, keepdims=True), exact.astype(np.float64), w)
+    w /= w.sum(axis=1, keepdims=True)
+    return idx, w
+
+
+@dataclass
+class PCABasis:
+    """Eigen-functions of a light stack (the eigen-image representation).
+
+    ``values[j, i]`` is eigen-function ``i`` at sample direction ``j`` (left singular
+    vector × singular value); the relighting maps are the eigen-images.  Values at
+    novel directions interpolate the eigen-functions over the samples
+    (:func:`interpolate_directions`), so PCA maps relight any direction.
+    """
+
+    sample_dirs: np.ndarray
+    values: np.ndarray
+    frame: Frame = field(default_factory=Frame)
+    kind: str = "pca"
+
+    def __post_init__(self):
+        self.sample_dirs = np.asarray(self.sample_dirs, np.float64).reshape(-1, 3)
+        self.values = np.asarray(self.values, np.float32)
+        if self.values.shape[0] != len(self.sample_dirs):
+            raise SrbfError("PCA values must have one row per sample direction")
+
+    @property
+    def k(self) -> int:
+        return self.values.shape[1]
+
+    def evaluate(self, dirs) -> np.ndarray:
+        idx, w = interpolate_directions(self.sample_dirs, dirs)
+        return np.einsum("qn,qnk->qk", w, self.values[idx].astype(np.float64)).astype(np.float32)
+
+    def to_dict(self) -> dict:
+        return {"kind": "pca", "k": self.k, "sample_dirs": self.sample_dirs.tolist(), "values": self.values.tolist(), **_frame_dict(self.frame)}
+
+
+def basis_from_dict(d: dict):
+    """Rebuild a basis from :meth:`to_dict` output (the .srbf header)."""
+    try:
+        frame = Frame(d["pole"], d.get("azimuth_axis"))
+        kind = d["kind"]
+        if kind == "srbf":
+            return SRBFBasis(np.array(d["centres"]), float(d["spread"]), frame)
+        if kind == "sh":
+            return SHBasis(int(d["lmax"]), frame)
+        if kind == "pca":
+            return PCABasis(np.array(d["sample_dirs"]), np.array(d["values"]), frame)
+    except (KeyError, TypeError, ValueError) as e:
+        raise SrbfError(f"bad basis description ({e})") from None
+    raise SrbfError(f"unknown basis kind {d.get('kind')!r}")

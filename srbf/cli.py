@@ -1,0 +1,189 @@
+"""``srbf`` command line (DESIGN §4): a thin layer over the library."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+from ._cliutil import run_cli
+from ._errors import SrbfError
+
+
+def _bar(total, desc):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="img", file=sys.stderr, dynamic_ncols=True, disable=None)
+
+
+def _k(s):
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--k must be an integer, got {s!r}") from None
+    if not 1 <= v <= 1024:
+        raise argparse.ArgumentTypeError(f"--k must be in 1..1024, got {v}")
+    return v
+
+
+def _pos_float(s):
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {s!r}") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {s!r}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="srbf", description="SRBF compression and relighting of light-stack datasets.")
+    p.add_argument("-v", "--verbose", action="store_true")
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    e = sub.add_parser("encode", help="fit a dataset and write a .srbf file")
+    e.add_argument("dataset")
+    e.add_argument("-o", "--output", required=True)
+    e.add_argument("--basis", default="srbf", choices=["srbf", "sh", "pca"])
+    e.add_argument("--k", type=_k, default=25)
+    e.add_argument("--fit", default="constrained", choices=["constrained", "unconstrained", "ridge"])
+    g = e.add_mutually_exclusive_group()
+    g.add_argument("--bpp", type=_pos_float, default=None, help="target overall bit rate (default 0.05)")
+    g.add_argument("--raw", action="store_true", help="store float32 maps: the first level only")
+    e.add_argument("--half", action="store_true", help="with --raw: float16 maps")
+    e.add_argument("--allocation", default="equal", choices=["equal", "variance"], help="rate per map (paper: equal)")
+    e.add_argument("--json", action="store_true")
+
+    d = sub.add_parser("decode", help="reconstruct the reference images as EXR (a dataset directory)")
+    d.add_argument("file")
+    d.add_argument("-o", "--output", required=True)
+
+    v = sub.add_parser("eval", help="quality and size of a .srbf file against a dataset")
+    v.add_argument("file")
+    v.add_argument("dataset")
+    v.add_argument("--json", action="store_true")
+
+    i = sub.add_parser("info", help="print the header and chunk table")
+    i.add_argument("file")
+    i.add_argument("--json", action="store_true")
+
+    b = sub.add_parser("bench", help="benchmarks behind the README's tables")
+    bs = b.add_subparsers(dest="bench", required=True)
+    bf = bs.add_parser("fit", help="constrained-fit throughput and memory; Figure 18 with a dataset")
+    bf.add_argument("dataset", nargs="?")
+    bf.add_argument("--size", default="512x512")
+    bf.add_argument("--grid", default="30x40")
+    bf.add_argument("--k", type=_k, default=25)
+    bf.add_argument("--figure18", action="store_true", help="also PSNR vs k for SRBF/SH/PCA (needs a dataset)")
+    bf.add_argument("--plot", help="PNG path for the Figure 18 plot")
+    bf.add_argument("--json", action="store_true")
+    return p
+
+
+def _cmd_encode(a):
+    from .codec import encode
+    from .dataset import read_dataset
+
+    ds = read_dataset(a.dataset)
+    if a.half and not a.raw:
+        raise SrbfError("--half only applies with --raw")
+    bar = _bar(ds.n_lights, "fit")
+    try:
+        r = encode(ds, a.output, basis=a.basis, k=a.k, fit_method=a.fit, bpp=a.bpp if a.bpp is not None else 0.05,
+                   raw=a.raw, raw_dtype="float16" if a.half else "float32", allocation=a.allocation, progress=bar.update)
+    finally:
+        bar.close()
+    r.pop("fit_result", None)
+    print(f"{a.output}: {r['file_bytes']} bytes, {r['bpp']:.4f} bpp, {r['basis']} k={r['k']} ({r['fit']})", file=sys.stderr)
+    if a.json:
+        print(json.dumps(r, default=float))
+    return 0
+
+
+def _cmd_decode(a):
+    from .codec import decode
+    from .dataset import DatasetWriter
+    from .evaluation import reconstruct
+
+    dec = decode(a.file)
+    dirs = dec.directions
+    H, W = dec.maps.shape[1:3]
+    fr = dec.header["lights"]
+    man = {
+        "width": W, "height": H, "pole": fr["pole"], "azimuth_axis": fr.get("azimuth_axis"),
+        "irradiance": dec.header.get("irradiance"), "sampling": "list",
+        "lights": [{"direction": [float(x) for x in d]} for d in dirs],
+        "identity": {"decoded_from": os.path.abspath(a.file), "file_bytes": dec.file_bytes},
+        "provenance": {"tool": "srbf decode", "file": os.path.abspath(a.file)},
+    }
+    w = DatasetWriter(a.output, man)
+    bar = _bar(len(dirs), "decode")
+    for b0, imgs in reconstruct(dec, dirs):
+        for j, img in enumerate(imgs):
+            w.write_image(b0 + j, img)
+            bar.update(1)
+    bar.close()
+    print(f"{a.output}: {len(dirs)} reconstructed images", file=sys.stderr)
+    return 0
+
+
+def _cmd_eval(a):
+    from .dataset import read_dataset
+    from .evaluation import eval_file
+
+    ds = read_dataset(a.dataset)
+    bar = _bar(ds.n_lights, "eval")
+    try:
+        r = eval_file(a.file, ds, progress=bar.update)
+    finally:
+        bar.close()
+    if a.json:
+        print(json.dumps(r))
+    else:
+        print(f"PSNR {r['psnr_db']:.2f} dB (clamped), {r['psnr_hdr_db']:.2f} dB (HDR, peak {r['hdr_peak']:.3g}); "
+              f"{r['bpp']:.4f} bpp ({r['file_bytes']} bytes); {r['basis']} k={r['k']} {r['codec']}")
+        for g in r.get("groundtruth", []):
+            print(f"  groundtruth {g['light']}: PSNR {g['psnr_db']:.2f} dB, control {g.get('control_psnr_db', float('nan')):.2f} dB")
+    return 0
+
+
+def _cmd_info(a):
+    from .codec import header_directions
+    from .container import CODEC_NAMES, read_header
+
+    info = read_header(a.file)
+    h = dict(info.header)
+    if a.json:
+        out = {"file": info.path, "version": f"{info.major}.{info.minor}", "file_bytes": info.file_bytes, "header_bytes": info.header_bytes,
+               "header": h, "chunks": [{"map": c.map, "channel": c.channel, "codec": CODEC_NAMES[c.codec], "offset": c.offset, "length": c.length,
+                                        "crc32": f"{c.crc32:08x}"} for c in info.chunks]}
+        print(json.dumps(out))
+        return 0
+    b = h.get("basis", {})
+    print(f"{info.path}: .srbf {info.major}.{info.minor}, {info.file_bytes} bytes (header {info.header_bytes})")
+    print(f"  basis {b.get('kind')} k={h.get('k')} spread={b.get('spread', '-')}  size {h.get('width')}x{h.get('height')}")
+    print(f"  colour {h.get('colour', {}).get('space')}  codec {h.get('codec', {})}")
+    print(f"  lights {h.get('lights', {}).get('n')} (pole {h.get('frame', {}).get('pole')})  irradiance {h.get('irradiance')}")
+    print(f"  fit {h.get('fit')}")
+    print("  map ch codec        offset     length  crc32")
+    for c in info.chunks:
+        print(f"  {c.map:3d} {c.channel:2d} {CODEC_NAMES[c.codec]:<10s} {c.offset:9d} {c.length:9d}  {c.crc32:08x}")
+    return 0
+
+
+def _cmd_bench(a):
+    from . import bench
+
+    return bench.main(a)
+
+
+def _main(a) -> int:
+    return {"encode": _cmd_encode, "decode": _cmd_decode, "eval": _cmd_eval, "info": _cmd_info, "bench": _cmd_bench}[a.cmd](a)
+
+
+def main(argv=None) -> int:
+    return run_cli(build_parser(), _main, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,422 @@
+"""First level: per-pixel fits of the spherical functions (paper §5).
+
+For every pixel-channel the M sampled radiances β are approximated by k basis
+functions, ``β ≈ G w`` with ``G`` the (M, k) basis matrix.  All pixels share ``G``,
+so one eigendecomposition ``GᵀG = U S Uᵀ`` (eq. 20) serves every pixel and the fit
+reduces to the projections ``z = Uᵀ Gᵀ β`` (k per pixel-channel) and
+
+* unconstrained (eq. 10):  ``w = U S⁻¹ z``
+* ridge:                   ``w = U (S + λI)⁻¹ z`` with one fixed λ
+* constrained (eqs. 17–21): the smallest λ ≥ 0 with ``‖w(λ)‖² = Σ z_i²/(s_i+λ)² ≤ N_o``,
+  ``N_o = Energy/ρ`` per pixel-channel (eq. 16).  Pixels whose unconstrained solution
+  meets the bound keep it (λ = 0).
+
+``Energy = ∫ P(L)² dL`` and ``ρ = ∫ G_i² dL`` use the same quadrature over the
+sampled directions (:mod:`srbf.quadrature`: exact cell solid angles for a θ×φ grid,
+spherical-Voronoi areas otherwise); ρ is the mean over the centres (they differ only
+where a centre's lobe leaves the sampled region).
+
+λ is found per pixel-channel by a safeguarded Newton iteration on
+``ψ(λ) = ‖w(λ)‖⁻¹`` (nearly linear in λ) inside a bracket ``[lo, hi]`` with
+``‖w(lo)‖² > N_o ≥ ‖w(hi)‖²``, falling back to bisection whenever a step leaves the
+bracket, until ``hi − lo ≤ tol · hi``; the feasible end ``hi`` is returned, so
+``‖w‖² ≤ N_o`` and ``(1 − tol) λ`` violates the bound.  ``solver="bisection"`` is the
+paper's plain binary search, for comparison.
+
+Work is done in tiles of pixel-channels, so memory stays bounded; from a
+:class:`~srbf.Dataset` the images are streamed in batches and the (M, H, W, 3) stack
+is never held whole (except for PCA, which needs the light-by-light Gram matrix).
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._errors import SrbfError
+from .bases import PCABasis, SHBasis, SRBFBasis
+from .quadrature import dataset_weights, voronoi_weights
+from .sphere import Frame, check_unit
+
+log = logging.getLogger("srbf")
+
+__all__ = ["FitResult", "fit", "evaluate", "make_basis", "solve_constrained", "centre_cap"]
+
+METHODS = ("constrained", "unconstrained", "ridge")
+BASES = ("srbf", "sh", "pca")
+
+
+@dataclass
+class FitResult:
+    """Output of :func:`fit`.
+
+    Attributes
+    ----------
+    maps : ndarray, shape (k, H, W, 3), float32
+        The relighting maps (weights w_i(x, y) per channel).
+    basis : SRBFBasis | SHBasis | PCABasis
+    lam : ndarray, shape (H, W, 3), float32
+        λ per pixel-channel (0 where unconstrained sufficed / other methods: the fixed λ).
+    n_o : ndarray, shape (H, W, 3), float32
+        The bound N_o per pixel-channel (constrained fit only; else NaN).
+    info : dict
+        Method, ρ, timings, iteration counts.
+    """
+
+    maps: np.ndarray
+    basis: object
+    lam: np.ndarray
+    n_o: np.ndarray
+    info: dict = field(default_factory=dict)
+
+    @property
+    def k(self) -> int:
+        return self.maps.shape[0]
+
+
+def centre_cap(directions, frame: Frame):
+    """Where SRBF centres go for these lights: ('upper'|'full', theta_max or None)."""
+    th, _ = frame.to_angles(directions)
+    tmax = float(th.max())
+    if tmax > np.pi / 2 + 1e-6:
+        return "full", None
+    if tmax > 0.8 * np.pi / 2:
+        return "upper", None
+    # a cone of lights (e.g. a capture dome seen from the camera): centres over the cone
+    return "upper", min(np.pi / 2, tmax * 1.08)
+
+
+def make_basis(kind: str, k: int, directions, frame: Frame):
+    """The SRBF or SH basis of ``k`` functions for lights ``directions`` in ``frame``."""
+    if kind == "srbf":
+        hemi, tmax = centre_cap(directions, frame)
+        return SRBFBasis.hammersley(k, frame, hemi, tmax)
+    if kind == "sh":
+        return SHBasis.with_k(k, frame)
+    raise SrbfError(f"basis must be one of {', '.join(BASES)}, not {kind!r}")
+
+
+def _check_images(images) -> np.ndarray:
+    a = np.asarray(images)
+    if a.ndim != 4 or a.shape[-1] != 3:
+        raise SrbfError(f"images must have shape (M, H, W, 3), got {a.shape}")
+    if a.dtype != np.float32:
+        a = a.astype(np.float32)
+    return a
+
+
+def solve_constrained(z, s, n_o, tol: float = 1e-3, solver: str = "newton", max_iter: int = 200):
+    """Smallest λ ≥ 0 with ``Σ z²/(s+λ)² ≤ n_o`` for each column of ``z``.
+
+    Parameters
+    ----------
+    z : ndarray, shape (k, T), float64
+        Projections onto the eigenvectors of GᵀG.
+    s : ndarray, shape (k,)
+        Eigenvalues of GᵀG (≥ 0).
+    n_o : ndarray, shape (T,)
+        Bounds.
+    tol : float
+        Relative width of the final bracket.
+    solver : {'newton', 'bisection'}
+
+    Returns
+    -------
+    lam : ndarray, shape (T,), float64
+    iterations : int
+    """
+    z = np.asarray(z, np.float64)
+    s = np.asarray(s, np.float64)[:, None]
+    n_o = np.maximum(np.asarray(n_o, np.float64), 0.0)
+    z2 = z * z
+    T = z.shape[1]
+    lam = np.zeros(T)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g0 = np.sum(z2 / np.where(s > 0, s, np.inf) ** 2, axis=0)
+    active = np.flatnonzero(g0 > n_o)
+    if active.size == 0:
+        return lam, 0
+    zz = z2[:, active]
+    no = n_o[active]
+    znorm = np.sqrt(zz.sum(axis=0))
+    lo = np.zeros(active.size)
+    hi = znorm / np.sqrt(np.maximum(no, 1e-300))  # g(hi) <= |z|^2/hi^2 = N_o
+    zero_bound = no <= 0
+    hi = np.where(zero_bound, np.inf, hi)
+    # start just right of 0 (g(0) may be infinite when G^T G is singular)
+    x = np.where(zero_bound, np.inf, np.minimum(1e-12 * max(float(s.max()), 1e-300), 0.5 * hi))
+    it = 0
+    todo = np.flatnonzero(~zero_bound)
+
+    def g_of(lmb, cols):
+        return np.sum(zz[:, cols] / (s + lmb[None, :]) ** 2, axis=0)
+
+    while todo.size and it < max_iter:
+        it += 1
+        xs = x[todo]
+        if solver == "newton":
+            d = s + xs[None, :]
+            zt = zz[:, todo]
+            g = np.sum(zt / d**2, axis=0)
+            feas = g <= no[todo]
+            hi[todo] = np.where(feas, np.minimum(hi[todo], xs), hi[todo])
+            lo[todo] = np.where(feas, lo[todo], np.maximum(lo[todo], xs))
+            # Newton on psi = 1/|w| (concave, increasing): from the left it stays left of the root
+            dg = -2.0 * np.sum(zt / d**3, axis=0)
+            step = xs + (no[todo] ** -0.5 - g**-0.5) / (0.5 * g**-1.5 * -dg)
+            inside = (step > lo[todo]) & (step < hi[todo]) & np.isfinite(step)
+            nxt = np.where(inside, step, 0.5 * (lo[todo] + hi[todo]))
+            # certify: is a point just right of the new iterate feasible?  then the bracket is tight
+            trial = nxt * (1 + 0.5 * tol)
+            ok = (g_of(trial, todo) <= no[todo]) & (trial < hi[todo])
+            hi[todo] = np.where(ok, trial, hi[todo])
+            lo[todo] = np.where(ok, np.maximum(lo[todo], np.where(inside, nxt, lo[todo])), lo[todo])
+            x[todo] = nxt
+        else:
+            g = g_of(xs, todo)
+            feas = g <= no[todo]
+            hi[todo] = np.where(feas, xs, hi[todo])
+            lo[todo] = np.where(feas, lo[todo], xs)
+            x[todo] = 0.5 * (lo[todo] + hi[todo])
+        done = (hi[todo] - lo[todo]) <= tol * hi[todo]
+        todo = todo[~done]
+        if solver == "bisection":
+            x[todo] = 0.5 * (lo[todo] + hi[todo])
+    lam[active] = np.where(zero_bound, np.inf, hi)
+    return lam, it
+
+
+class _Problem:
+    """Shared precomputation: G, its eigendecomposition, ρ, quadrature weights."""
+
+    def __init__(self, basis, directions, weights):
+        self.G = basis.evaluate(directions).astype(np.float64)  # (M, k)
+        s, U = np.linalg.eigh(self.G.T @ self.G)
+        s = np.maximum(s, 0.0)
+        self.s, self.U = s, U
+        self.A = (self.G @ U).astype(np.float32)  # G' = G U (eq. 21), (M, k)
+        self.w_q = np.asarray(weights, np.float64)
+        self.rho = float(np.mean(self.w_q @ (self.G**2)))
+        cut = s.max() * 1e-10 if s.max() > 0 else 0.0
+        self.s_inv = np.where(s > cut, 1.0 / np.where(s > cut, s, 1.0), 0.0)
+
+
+def _solve_tile(prob: _Problem, z, energy, method, tol, solver, ridge):
+    """Weights (k, T) float32, λ (T,), N_o (T,) for one tile of projections."""
+    T = z.shape[1]
+    if method == "unconstrained":
+        coef = prob.s_inv[:, None] * z
+        lam = np.zeros(T)
+        n_o = np.full(T, np.nan)
+    elif method == "ridge":
+        coef = z / (prob.s[:, None] + ridge)
+        lam = np.full(T, ridge)
+        n_o = np.full(T, np.nan)
+    else:
+        n_o = energy / prob.rho
+        lam, _ = solve_constrained(z, prob.s, n_o, tol=tol, solver=solver)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            den = prob.s[:, None] + lam[None, :]
+            coef = np.where(lam[None, :] > 0, z / den, prob.s_inv[:, None] * z)
+            coef = np.where(np.isfinite(den), coef, 0.0)
+    w = (prob.U @ coef).astype(np.float32)
+    return w, lam, n_o
+
+
+def fit(
+    data,
+    directions=None,
+    *,
+    basis="srbf",
+    k: int = 25,
+    method: str = "constrained",
+    weights=None,
+    frame: Frame | None = None,
+    ridge: float | None = None,
+    tol: float = 1e-3,
+    solver: str = "newton",
+    tile: int = 1 << 16,
+    batch: int = 64,
+    progress=None,
+) -> FitResult:
+    """Fit k basis functions to every pixel-channel of a light stack.
+
+    Parameters
+    ----------
+    data : ndarray (M, H, W, 3) float32, or srbf.Dataset
+        The reference images (a dataset is streamed from disk in batches of ``batch``).
+    directions : ndarray, shape (M, 3), optional
+        Unit light directions (taken from the dataset when ``data`` is one).
+    basis : {'srbf', 'sh', 'pca'} or a basis object
+    k : int
+        Number of basis functions (SH: a square).
+    method : {'constrained', 'unconstrained', 'ridge'}
+    weights : ndarray, shape (M,), optional
+        Quadrature weights (solid angles); default from the dataset's sampling, else
+        spherical-Voronoi areas.
+    frame : Frame, optional
+        Lighting frame (default: the dataset's, else pole +z).
+    ridge : float, optional
+        λ for ``method='ridge'`` (default ``1e-3 · max eig(GᵀG)``).
+    tol : float
+        Relative tolerance on λ of the constrained fit.
+    solver : {'newton', 'bisection'}
+    tile : int
+        Pixel-channels per tile.
+
+    Returns
+    -------
+    FitResult
+        ``maps`` of shape (k, H, W, 3) float32.
+    """
+    t0 = time.perf_counter()
+    if method not in METHODS:
+        raise SrbfError(f"method must be one of {', '.join(METHODS)}, not {method!r}")
+    if solver not in ("newton", "bisection"):
+        raise SrbfError(f"solver must be 'newton' or 'bisection', not {solver!r}")
+    if not (0 < tol < 0.5):
+        raise SrbfError(f"tol must be in (0, 0.5), got {tol}")
+    is_ds = hasattr(data, "load_image") and hasattr(data, "manifest")
+    if is_ds:
+        directions = data.directions
+        frame = frame or data.frame
+        M, H, W = data.n_lights, data.height, data.width
+        if weights is None:
+            weights = dataset_weights(data)
+        images = None
+    else:
+        images = _check_images(data)
+        M, H, W = images.shape[:3]
+        if directions is None:
+            raise SrbfError("directions are required with an image array")
+    directions = check_unit(directions, "light direction")
+    if directions.shape != (M, 3):
+        raise SrbfError(f"directions must have shape ({M}, 3), got {directions.shape}")
+    frame = frame or Frame()
+    if weights is None:
+        weights = voronoi_weights(directions, frame.pole)
+    weights = np.asarray(weights, np.float64)
+    if weights.shape != (M,) or not np.all(np.isfinite(weights)) or np.any(weights < 0):
+        raise SrbfError(f"weights must be {M} finite non-negative numbers")
+    P = H * W * 3
+
+    if isinstance(basis, str) and basis == "pca":
+        return _fit_pca(data if is_ds else images, directions, k, frame, progress, t0)
+    if isinstance(basis, str):
+        basis = make_basis(basis, k, directions, frame)
+    k = basis.k
+    if k > M and method == "unconstrained":
+        log.warning("k = %d basis functions from only %d lights: the unconstrained fit is underdetermined", k, M)
+    prob = _Problem(basis, directions, weights)
+    if method == "ridge" and ridge is None:
+        ridge = 1e-3 * float(prob.s.max())
+    if method == "ridge" and not (ridge >= 0 and np.isfinite(ridge)):
+        raise SrbfError(f"ridge lambda must be finite and >= 0, got {ridge}")
+
+    # projections z = (GU)^T beta and energies, per pixel-channel
+    t1 = time.perf_counter()
+    z = np.empty((k, P), np.float64)
+    energy = np.empty(P, np.float64)
+    wq32 = weights.astype(np.float32)
+    if is_ds:
+        zacc = np.zeros((k, P), np.float64)
+        eacc = np.zeros(P, np.float64)
+        buf = np.empty((min(batch, M), P), np.float32)
+        for b0 in range(0, M, batch):
+            idx = range(b0, min(M, b0 + batch))
+            for j, i in enumerate(idx):
+                buf[j] = data.load_image(i).reshape(-1)
+                if progress:
+                    progress(1)
+            nb = len(idx)
+            Ab = prob.A[b0 : b0 + nb]
+            for c0 in range(0, P, tile * 4):
+                c1 = min(P, c0 + tile * 4)
+                X = buf[:nb, c0:c1]
+                zacc[:, c0:c1] += Ab.T @ X
+                eacc[c0:c1] += wq32[b0 : b0 + nb] @ (X * X)
+        z, energy = zacc, eacc
+    else:
+        X = images.reshape(M, P)
+        if not np.all(np.isfinite(X)):
+            raise SrbfError("images contain NaN or Inf")
+        pt = max(1, min(tile, 4096))  # narrow column tiles keep the squares in cache
+        sq = np.empty((M, pt), np.float32)
+        for c0 in range(0, P, pt):
+            c1 = min(P, c0 + pt)
+            Xt = X[:, c0:c1]
+            z[:, c0:c1] = prob.A.T @ Xt
+            b = sq[:, : c1 - c0]
+            np.multiply(Xt, Xt, out=b)
+            energy[c0:c1] = wq32 @ b
+    t2 = time.perf_counter()
+
+    maps = np.empty((k, P), np.float32)
+    lam = np.empty(P, np.float32)
+    n_o = np.empty(P, np.float32)
+    for c0 in range(0, P, tile):
+        c1 = min(P, c0 + tile)
+        w, l, n = _solve_tile(prob, z[:, c0:c1], energy[c0:c1], method, tol, solver, ridge)
+        maps[:, c0:c1] = w
+        lam[c0:c1] = l
+        n_o[c0:c1] = n
+    t3 = time.perf_counter()
+    info = {
+        "method": method,
+        "solver": solver if method == "constrained" else None,
+        "tol": tol,
+        "rho": prob.rho,
+        "ridge": ridge,
+        "eigenvalues": prob.s.tolist(),
+        "fraction_constrained": float(np.mean(lam > 0)) if method == "constrained" else 0.0,
+        "seconds_project": t2 - t1,
+        "seconds_solve": t3 - t2,
+        "seconds": t3 - t0,
+    }
+    return FitResult(maps.reshape(k, H, W, 3), basis, lam.reshape(H, W, 3), n_o.reshape(H, W, 3), info)
+
+
+def _fit_pca(data, directions, k, frame, progress, t0) -> FitResult:
+    images = data.load_images(progress=progress) if hasattr(data, "load_images") else data
+    M, H, W, _ = images.shape
+    if not (1 <= k <= M):
+        raise SrbfError(f"PCA needs 1 <= k <= number of lights ({M}), got {k}")
+    X = images.reshape(M, -1)
+    C = np.zeros((M, M), np.float64)
+    step = 1 << 15
+    for c0 in range(0, X.shape[1], step):
+        Xt = X[:, c0 : c0 + step].astype(np.float64)
+        C += Xt @ Xt.T
+    s, U = np.linalg.eigh(C)
+    order = np.argsort(s)[::-1][:k]
+    B = U[:, order] * np.sqrt(M)  # (M, k): eigen-functions at the samples, mean square 1
+    maps = np.empty((k, X.shape[1]), np.float32)
+    Bt = (B.T / M).astype(np.float32)
+    for c0 in range(0, X.shape[1], step):
+        maps[:, c0 : c0 + step] = Bt @ X[:, c0 : c0 + step]
+    basis = PCABasis(directions, B.astype(np.float32), frame)
+    z = np.zeros((H, W, 3), np.float32)
+    info = {"method": "pca", "seconds": time.perf_counter() - t0, "explained": float(s[order].sum() / max(s.sum(), 1e-300))}
+    return FitResult(maps.reshape(k, H, W, 3), basis, z, np.full((H, W, 3), np.nan, np.float32), info)
+
+
+def evaluate(maps, basis, directions, tile: int = 1 << 16) -> np.ndarray:
+    """Reconstruct images ``(M, H, W, 3)`` float32 from maps ``(k, H, W, 3)`` at ``directions (M, 3)``.
+
+    ``maps`` may also be a :class:`FitResult` (then ``basis`` may be None).
+    """
+    if isinstance(maps, FitResult):
+        basis = basis or maps.basis
+        maps = maps.maps
+    maps = np.asarray(maps, np.float32)
+    if maps.ndim != 4 or maps.shape[-1] != 3 or maps.shape[0] != basis.k:
+        raise SrbfError(f"maps must have shape ({basis.k}, H, W, 3), got {maps.shape}")
+    B = basis.evaluate(check_unit(directions, "light direction"))  # (M, k)
+    k, H, W, _ = maps.shape
+    flat = maps.reshape(k, -1)
+    out = np.empty((B.shape[0], flat.shape[1]), np.float32)
+    for c0 in range(0, flat.shape[1], tile):
+        out[:, c0 : c0 + tile] = B @ flat[:, c0 : c0 + tile]
+    return out.reshape(-1, H, W, 3)
