@@ -23,6 +23,18 @@ def _intensity(s: str):
     return v[0] if len(v) == 1 else v
 
 
+def _defines(items):
+    out = {}
+    for it in items:
+        if "=" not in it or not it.split("=", 1)[0].strip():
+            from srbf._errors import SrbfError
+
+            raise SrbfError(f"-D expects NAME=VALUE, got {it!r}")
+        k, v = it.split("=", 1)
+        out[k.strip()] = v.strip()
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m pipeline", description="Render or import srbf light-stack datasets.")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -44,6 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--pole", help="X,Y,Z up axis of the light sphere (default: the scene's srbf_pole, else the world axis nearest the camera's up)")
     r.add_argument("--variant", help="Mitsuba variant (default llvm_ad_rgb; SRBF_VARIANT overrides)")
     r.add_argument("--half", action="store_true", help="store images as half floats")
+    r.add_argument("-D", dest="defines", action="append", default=[], metavar="NAME=VALUE",
+                   help="set one of the scene's <default> parameters (e.g. -D max_depth=8); repeatable")
     r.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
 
     t = sub.add_parser("groundtruth", help="render ground truth under point and spot lights")
@@ -77,6 +91,7 @@ def _main(args) -> int:
             args.scene, args.output, grid=args.grid, lights=args.lights,
             size=parse_size(args.size) if args.size else None, spp=args.spp, hemisphere=args.hemisphere,
             workers=args.workers, scheduler=args.scheduler, seed=args.seed, variant=args.variant, pole=pole, half=args.half,
+            defines=_defines(args.defines),
         )
         print(f"dataset: {res['path']} ({res['n_lights']} lights; rendered {res['rendered']}, kept {res['kept']}; "
               f"{res['seconds_per_light']:.3f} s per light)", file=sys.stderr)

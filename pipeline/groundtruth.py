@@ -50,7 +50,8 @@ def render_groundtruth(scene_path, dataset_path, points=(), spots=(), intensity=
     """
     ds = read_dataset(dataset_path)
     ident = ds.manifest.get("identity", {})
-    spec = SceneSpec(scene_path, size=(ds.width, ds.height), spp=ident.get("spp"), seed=ident.get("seed", 0), variant=variant)
+    spec = SceneSpec(scene_path, size=(ds.width, ds.height), spp=ident.get("spp"), seed=ident.get("seed", 0), variant=variant,
+                     defines=ident.get("defines"))
     if ident.get("scene_sha256") and ident["scene_sha256"] != spec.sha256:
         raise SrbfError(f"{scene_path}: not the scene {dataset_path} was rendered from (its contents differ)")
     inten = np.broadcast_to(np.asarray(intensity, dtype=np.float64), (3,))

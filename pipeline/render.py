@@ -93,6 +93,7 @@ def render_dataset(
     pole=None,
     half: bool = False,
     progress: bool = True,
+    defines: dict | None = None,
 ) -> dict:
     """Render the reference images of a scene into a dataset directory (DESIGN §3).
 
@@ -113,6 +114,8 @@ def render_dataset(
         Local processes (1: render in this process).
     scheduler : str, optional
         Address of a running Dask distributed scheduler.
+    defines : dict, optional
+        Values for the scene's ``<default>`` parameters (``-D max_depth=8``).
 
     Returns
     -------
@@ -120,8 +123,9 @@ def render_dataset(
         ``{"path", "n_lights", "rendered", "kept", "seconds", "seconds_per_light"}``.
     """
     scene_path = os.fspath(scene_path)
-    spec = SceneSpec(scene_path, size=size, spp=spp, seed=seed, variant=variant)
+    spec = SceneSpec(scene_path, size=size, spp=spp, seed=seed, variant=variant, defines=defines)
     defaults = scene_defaults(scene_path)
+    defaults.update(spec.defines)
     if not grid and not lights:
         grid = defaults.get("srbf_grid", DEFAULT_GRID)
     if workers < 1:
@@ -149,7 +153,7 @@ def render_dataset(
         "lights": [],
         **sampling,
         "camera": main_scene.camera(),
-        "identity": {"scene_sha256": spec.sha256, "spp": spec.spp, "seed": spec.seed, "half": bool(half)},
+        "identity": {"scene_sha256": spec.sha256, "spp": spec.spp, "seed": spec.seed, "half": bool(half), "defines": spec.defines},
         "provenance": {
             "tool": "pipeline render",
             "scene": os.path.abspath(scene_path),

@@ -87,22 +87,32 @@ class SceneSpec:
     Picklable, so it can be sent to worker processes and Dask workers.
     """
 
-    def __init__(self, path, size=None, spp=None, seed=0, variant=None):
+    def __init__(self, path, size=None, spp=None, seed=0, variant=None, defines=None):
         self.path = os.path.abspath(os.fspath(path))
+        self.defines = {str(k): str(v) for k, v in (defines or {}).items()}
         self.size = tuple(int(x) for x in size) if size else None
         self.spp = int(spp) if spp else None
         self.seed = int(seed)
         self.variant = variant
-        root, self.search_dirs = _expanded(self.path)  # validates early
+        root, self.search_dirs = self._root()  # validates early
         self.sha256 = hashlib.sha256(ET.tostring(root)).hexdigest()
         self.n_emitters_removed = sum(1 for _ in root.iter("emitter"))
+
+    def _root(self):
+        root, dirs = _expanded(self.path)
+        have = {d.get("name"): d for d in root.findall("default")}
+        for k, v in self.defines.items():
+            if k not in have:
+                raise SrbfError(f"-D {k}={v}: {self.path} declares no <default name=\"{k}\">")
+            have[k].set("value", v)
+        return root, dirs
 
     def key(self):
         return (self.path, self.sha256, self.size, self.spp, self.seed, self.variant)
 
     def xml(self, emitter_xml: str | None) -> str:
         """Scene text with its emitters stripped, the size override, and ``emitter_xml`` added."""
-        root, _ = _expanded(self.path)
+        root, _ = self._root()
         for parent in list(root.iter()):
             for child in list(parent):
                 if child.tag == "emitter":

@@ -7,9 +7,11 @@
     <default name="spp" value="64"/>
     <default name="srbf_grid" value="30x40"/>
     <default name="srbf_pole" value="0,0,1"/>
+    <!-- 2 = direct lighting (shadows, highlights); raise it (python -m pipeline render -D max_depth=8) for global illumination -->
+    <default name="max_depth" value="2"/>
 
     <integrator type="path">
-        <integer name="max_depth" value="3"/>
+        <integer name="max_depth" value="$max_depth"/>
     </integrator>
 
     <sensor type="perspective">

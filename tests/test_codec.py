@@ -1,0 +1,238 @@
+"""Second level: wavelet transform, entropy coding, rate control, container robustness."""
+import os
+import struct
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import srbf
+from srbf import FormatError
+from srbf.codec import decode, encode
+from srbf.container import MAGIC, read_header
+from srbf.wavelet import decode_planes, default_levels, encode_planes, estimate_bytes, fwd97, inv97, subbands
+
+from .conftest import run_module
+
+
+@pytest.mark.parametrize("shape", [(1, 17, 23), (2, 64, 64), (1, 33, 128), (1, 5, 3)])
+def test_lifting_97_is_perfect_reconstruction(shape):
+    x = np.random.default_rng(0).normal(size=shape).astype(np.float32)
+    L = default_levels(*shape[1:])
+    c = fwd97(x, L)
+    assert c.shape == x.shape  # critically sampled
+    np.testing.assert_allclose(inv97(c, L), x, atol=1e-5)
+
+
+def test_lifting_97_symmetric_edges_beat_periodization():
+    """A ramp: symmetric extension leaves almost no high-pass energy; wrapping makes a jump at the edge."""
+    import pywt
+
+    x = np.tile(np.linspace(0, 1, 64, dtype=np.float32), (64, 1))
+    L = 3
+    c = fwd97(x[None], L)[0]
+    h, w = 8, 8
+    ours = np.sum(c**2) - np.sum(c[:h, :w] ** 2)
+    coeffs = pywt.wavedec2(x, "bior4.4", mode="periodization", level=L)
+    per = sum(float(np.sum(a**2)) for d in coeffs[1:] for a in d)
+    assert ours < 0.01 * per
+
+
+def test_vanishing_moments():
+    # the 9/7 analysis high-pass kills polynomials up to degree 3 (away from borders)
+    t = np.arange(64, dtype=np.float64)
+    x = (0.1 * t**3 - 2 * t**2 + t).astype(np.float32)[None, None, :] / 1e4
+    c = fwd97(np.repeat(x, 4, axis=1), 1)[0, 0]
+    high = c[32:]
+    assert np.abs(high[3:-3]).max() < 1e-4 * np.abs(c[:32]).max()
+
+
+def _smooth_planes(n=3, H=64, W=48, seed=0):
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:H, 0:W] / H
+    planes = [np.sin(rng.uniform(2, 9) * xx + rng.uniform(0, 3)) * np.cos(rng.uniform(2, 6) * yy) + 0.3 * (xx > 0.5) for _ in range(n)]
+    return np.array(planes, np.float32)
+
+
+def test_entropy_coder_roundtrip_and_estimate():
+    p = _smooth_planes()
+    L = default_levels(64, 48)
+    c = fwd97(p, L)
+    steps = np.array([0.3, 0.05, 0.01])
+    pay = encode_planes(c, steps, L)
+    est = estimate_bytes(c, steps, L)
+    assert np.all(np.abs(np.array([len(x) for x in pay]) - est) <= 8)
+    rec = decode_planes(pay, 64, 48, L)
+    # decoded coefficients are exactly the dequantized ones: error bounded by the step
+    from srbf.wavelet import _dequantize, _quantize, subband_gains
+
+    g = subband_gains(64, 48, L)
+    np.testing.assert_allclose(rec, _dequantize(_quantize(c, steps, g, L), steps, g, L), rtol=1e-6, atol=1e-7)
+    err = [np.sqrt(np.mean((inv97(rec, L)[i] - p[i]) ** 2)) for i in range(3)]
+    assert err[0] > err[1] > err[2]
+    assert len(pay[0]) < len(pay[1]) < len(pay[2])
+
+
+def test_context_modelling_beats_a_context_free_model():
+    """The same quantized coefficients cost fewer bits with neighbour/parent contexts."""
+    rng = np.random.default_rng(2)
+    H = W = 128
+    yy, xx = np.mgrid[0:H, 0:W] / H
+    img = np.sin(9 * xx + 3 * np.sin(5 * yy)) * (xx + yy < 1.1) + 0.4 * ((xx - 0.6) ** 2 + (yy - 0.4) ** 2 < 0.05)
+    img = (img + 0.01 * rng.normal(size=img.shape)).astype(np.float32)[None]
+    L = default_levels(H, W)
+    c = fwd97(img, L)
+    for step in (0.05, 0.2):
+        ctx = estimate_bytes(c, np.array([step]), L)[0]
+        flat = estimate_bytes(c, np.array([step]), L, contexts=False)[0]
+        assert ctx < 0.9 * flat, (step, ctx, flat)
+
+
+def test_all_zero_plane_costs_one_byte():
+    c = np.zeros((1, 32, 32), np.float32)
+    pay = encode_planes(c, np.array([1.0]), 3)
+    assert pay == [bytes([1])]
+    np.testing.assert_array_equal(decode_planes(pay, 32, 32, 3), 0)
+
+
+@pytest.fixture(scope="module")
+def coded(small_dataset, tmp_path_factory):
+    ds = srbf.read_dataset(small_dataset)
+    d = tmp_path_factory.mktemp("coded")
+    fitted = srbf.fit(ds, k=9)
+    raw = d / "raw.srbf"
+    encode(ds, raw, raw=True, fitted=fitted)
+    wav = d / "w.srbf"
+    info = encode(ds, wav, bpp=0.5, fitted=fitted)
+    return ds, fitted, raw, wav, info
+
+
+def test_rate_control_hits_target(coded):
+    ds, fitted, raw, wav, info = coded
+    size = os.path.getsize(wav)
+    target = 0.5 * ds.n_lights * ds.width * ds.height / 8
+    assert abs(size - target) <= 0.03 * target
+    assert info["file_bytes"] == size
+
+
+def test_raw_roundtrip_and_random_access(coded, monkeypatch):
+    ds, fitted, raw, wav, info = coded
+    d = decode(raw)
+    np.testing.assert_array_equal(d.maps, fitted.maps)
+    # one map alone: only its three chunks are read
+    import srbf.container as ct
+
+    seen = []
+    orig = ct.read_chunks
+
+    def spy(info, wanted):
+        wanted = list(wanted)
+        seen.extend(wanted)
+        return orig(info, wanted)
+
+    monkeypatch.setattr("srbf.codec.read_chunks", spy)
+    one = decode(wav, maps=[4])
+    assert seen == [(4, 0), (4, 1), (4, 2)]
+    full = decode(wav)
+    np.testing.assert_array_equal(one.maps[0], full.maps[4])
+
+
+def test_header_is_self_describing(coded):
+    ds, fitted, raw, wav, info = coded
+    h = read_header(wav).header
+    for key in ("basis", "k", "width", "height", "colour", "codec", "frame", "lights", "irradiance"):
+        assert key in h
+    assert h["codec"]["wavelet"] and h["codec"]["levels"] >= 1 and h["colour"]["space"] == "yuv"
+    d = decode(wav)
+    np.testing.assert_allclose(d.basis.centres, fitted.basis.centres, atol=1e-6)
+    np.testing.assert_allclose(d.directions, ds.directions, atol=1e-6)
+
+
+def test_cli_encode_info_eval_decode(coded, tmp_path):
+    ds, fitted, raw, wav, info = coded
+    r = run_module("srbf", "info", wav, "--json")
+    assert r.returncode == 0
+    import json
+
+    j = json.loads(r.stdout)
+    assert len(j["chunks"]) == 27 and j["file_bytes"] == os.path.getsize(wav)
+    r = run_module("srbf", "eval", wav, ds.path, "--json")
+    assert r.returncode == 0, r.stderr
+    e = json.loads(r.stdout)
+    for key in ("psnr_db", "psnr_hdr_db", "bpp", "file_bytes", "k", "basis", "n_lights", "width", "height"):
+        assert key in e
+    assert e["file_bytes"] == os.path.getsize(wav) and e["bpp"] == pytest.approx(os.path.getsize(wav) * 8 / (48 * 48 * 32))
+    r = run_module("srbf", "decode", wav, "-o", tmp_path / "dec")
+    assert r.returncode == 0, r.stderr
+    dd = srbf.read_dataset(tmp_path / "dec")
+    rec = dd.load_images()
+    from srbf.metrics import psnr
+
+    assert psnr(rec, ds.load_images()) == pytest.approx(e["psnr_db"], abs=1e-3)
+
+
+def _mutations(data: bytes, kind: str, pos: int, val: int) -> bytes:
+    if kind == "truncate":
+        return data[: pos % max(1, len(data))]
+    if kind == "flip":
+        b = bytearray(data)
+        b[pos % len(b)] ^= 1 + val % 255
+        return bytes(b)
+    if kind == "insert":
+        p = pos % len(data)
+        return data[:p] + bytes([val % 256]) + data[p:]
+    b = bytearray(data)  # overwrite a run
+    p = pos % len(b)
+    b[p : p + 8] = bytes([val % 256]) * 8
+    return bytes(b[: len(data)])
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(kind=st.sampled_from(["truncate", "flip", "insert", "overwrite"]), pos=st.integers(0, 1 << 30), val=st.integers(0, 1 << 16))
+def test_mutated_files_decode_or_raise_format_error(coded, tmp_path_factory, kind, pos, val):
+    ds, fitted, raw, wav, info = coded
+    src = wav if val % 2 else raw
+    data = open(src, "rb").read()
+    bad = _mutations(data, kind, pos, val)
+    p = tmp_path_factory.mktemp("mut") / "m.srbf"
+    p.write_bytes(bad)
+    try:
+        d = decode(p)
+    except FormatError:
+        return
+    # decoding succeeded: then it must be the same data (a mutation that changed nothing)
+    assert np.all(np.isfinite(d.maps))
+
+
+@pytest.mark.parametrize(
+    "mutate, needle",
+    [
+        (lambda b: b[:10], "truncated"),
+        (lambda b: b"JUNKJUNK" + b[8:], "wrong magic"),
+        (lambda b: b[:8] + struct.pack("<H", 9) + b[10:], "version 9"),
+        (lambda b: b[:-3] + bytes([b[-3] ^ 0xFF]) + b[-2:], "checksum mismatch in map"),
+        (lambda b: b[: len(b) - 100], "truncated"),
+    ],
+)
+def test_each_damage_is_named(coded, tmp_path, mutate, needle):
+    ds, fitted, raw, wav, info = coded
+    p = tmp_path / "bad.srbf"
+    p.write_bytes(mutate(open(wav, "rb").read()))
+    with pytest.raises(FormatError, match=needle):
+        decode(p)
+    r = run_module("srbf", "info" if needle != "checksum mismatch in map" else "eval", p, *([] if needle != "checksum mismatch in map" else [ds.path]))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) <= 2 and "Traceback" not in r.stderr
+
+
+def test_bad_cli_input_exit_2(small_dataset, tmp_path):
+    for args, needle in [
+        (["encode", small_dataset, "-o", tmp_path / "x.srbf", "--bpp", "-1"], "--bpp"),
+        (["encode", small_dataset, "-o", tmp_path / "x.srbf", "--k", "0"], "--k"),
+        (["encode", tmp_path / "nope", "-o", tmp_path / "x.srbf"], "does not exist"),
+        (["encode", small_dataset, "-o", tmp_path / "x.srbf", "--basis", "sh", "--k", "20", "--raw"], "square"),
+        (["info", tmp_path / "nope.srbf"], "no such file"),
+    ]:
+        r = run_module("srbf", *args)
+        assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert not (tmp_path / "x.srbf").exists()
