@@ -77,6 +77,18 @@ def build_parser() -> argparse.ArgumentParser:
     bf.add_argument("--figure18", action="store_true", help="also PSNR vs k for SRBF/SH/PCA (needs a dataset)")
     bf.add_argument("--plot", help="PNG path for the Figure 18 plot")
     bf.add_argument("--json", action="store_true")
+    br = bs.add_parser("rd", help="rate-distortion: Figure 21 (all codecs, default) or Figure 20 (constraint x allocation)")
+    br.add_argument("dataset")
+    br.add_argument("--figure", type=int, default=21, choices=[20, 21])
+    br.add_argument("--bpps", type=_pos_float, nargs="+", help="target bit rates")
+    br.add_argument("--k", type=_k, default=25)
+    br.add_argument("--methods", nargs="+", help="subset of methods (Figure 21)")
+    br.add_argument("--plot", help="PNG path for the plot")
+    br.add_argument("--json", action="store_true")
+    bd = bs.add_parser("decode", help="time decoding all maps and one map (default: synthetic 25 maps of 512x512 at 0.05 bpp)")
+    bd.add_argument("file", nargs="?")
+    bd.add_argument("--bpp", type=_pos_float, default=0.05)
+    bd.add_argument("--json", action="store_true")
     return p
 
 

@@ -67,66 +67,93 @@ _A4 = 0.443506852043971
 _K = 1.149604398860241
 
 _RECON = 0.375  # reconstruction offset inside a dead-zone bin
-_NCLASS = 20
+_NCLASS = 14
 _PRIOR_MASS = 8.0
 _CODEC_VERSION = 1
 
 
 # --------------------------------------------------------------------------------------
 # transform
-def _fwd1(x: np.ndarray) -> np.ndarray:
-    """One 9/7 analysis step along the last axis: returns [low | high]."""
-    n = x.shape[-1]
+def _sl(axis: int, start, stop):
+    return (Ellipsis, slice(start, stop)) if axis == -1 else (Ellipsis, slice(start, stop), slice(None))
+
+
+def _lift(s, d, c, predict: bool, tmp, axis: int):
+    """One lifting step in place along ``axis`` (-1 or -2).
+
+    predict: ``d[n] += c (s[n] + s[n+1])``; update: ``s[n] += c (d[n-1] + d[n])``, with
+    whole-sample symmetric extension at both ends (x[-1] = x[1], x[N] = x[N-2]).
+    """
+    ns, nd = s.shape[axis], d.shape[axis]
+    c = np.float32(c)
+    S = lambda a, b: _sl(axis, a, b)  # noqa: E731
+    if predict:
+        m = min(nd, ns - 1)
+        if m > 0:
+            t = tmp[S(0, m)]
+            np.add(s[S(0, m)], s[S(1, m + 1)], out=t)
+            t *= c
+            d[S(0, m)] += t
+        if nd > m:  # even length: the last odd sample's right neighbour mirrors onto s[-1]
+            d[S(m, None)] += (2 * c) * s[S(m, None)]
+    else:
+        m = min(ns - 1, nd - 1)
+        if m > 0:
+            t = tmp[S(0, m)]
+            np.add(d[S(0, m)], d[S(1, m + 1)], out=t)
+            t *= c
+            s[S(1, m + 1)] += t
+        s[S(0, 1)] += (2 * c) * d[S(0, 1)]
+        if ns > nd:  # odd length: the last even sample's right neighbour mirrors onto d[-1]
+            s[S(nd, nd + 1)] += (2 * c) * d[S(nd - 1, nd)]
+
+
+def _analysis(x: np.ndarray, axis: int) -> np.ndarray:
+    """9/7 analysis along ``axis`` (-1 or -2): [low, high] halves."""
+    n = x.shape[axis]
     if n < 2:
         return x.copy()
-    s = x[..., 0::2].copy()
-    d = x[..., 1::2].copy()
-    ns, nd = s.shape[-1], d.shape[-1]
-
-    def pred(c):
-        nxt = s[..., 1 : nd + 1] if ns > nd else np.concatenate([s[..., 1:], s[..., -1:]], axis=-1)
-        d[...] += c * (s[..., :nd] + nxt)
-
-    def upd(c):
-        prev = np.concatenate([d[..., :1], d[..., : ns - 1]], axis=-1) if ns > 1 else d[..., :1]
-        cur = d if ns == nd else np.concatenate([d, d[..., -1:]], axis=-1)
-        s[...] += c * (prev + cur)
-
-    pred(_A1)
-    upd(_A2)
-    pred(_A3)
-    upd(_A4)
-    s *= _K
-    d *= 1.0 / _K
-    return np.concatenate([s, d], axis=-1)
+    ev = (Ellipsis, slice(0, None, 2)) if axis == -1 else (Ellipsis, slice(0, None, 2), slice(None))
+    od = (Ellipsis, slice(1, None, 2)) if axis == -1 else (Ellipsis, slice(1, None, 2), slice(None))
+    s = np.ascontiguousarray(x[ev])
+    d = np.ascontiguousarray(x[od])
+    tmp = np.empty(s.shape, np.float32)
+    _lift(s, d, _A1, True, tmp, axis)
+    _lift(s, d, _A2, False, tmp, axis)
+    _lift(s, d, _A3, True, tmp, axis)
+    _lift(s, d, _A4, False, tmp, axis)
+    s *= np.float32(_K)
+    d *= np.float32(1.0 / _K)
+    return np.concatenate([s, d], axis=axis)
 
 
-def _inv1(y: np.ndarray) -> np.ndarray:
-    n = y.shape[-1]
+def _synthesis(y: np.ndarray, axis: int) -> np.ndarray:
+    n = y.shape[axis]
     if n < 2:
         return y.copy()
     ns = (n + 1) // 2
-    nd = n - ns
-    s = y[..., :ns] * (1.0 / _K)
-    d = y[..., ns:] * _K
-
-    def pred(c):
-        nxt = s[..., 1 : nd + 1] if ns > nd else np.concatenate([s[..., 1:], s[..., -1:]], axis=-1)
-        d[...] -= c * (s[..., :nd] + nxt)
-
-    def upd(c):
-        prev = np.concatenate([d[..., :1], d[..., : ns - 1]], axis=-1) if ns > 1 else d[..., :1]
-        cur = d if ns == nd else np.concatenate([d, d[..., -1:]], axis=-1)
-        s[...] -= c * (prev + cur)
-
-    upd(_A4)
-    pred(_A3)
-    upd(_A2)
-    pred(_A1)
-    out = np.empty(y.shape, dtype=y.dtype)
-    out[..., 0::2] = s
-    out[..., 1::2] = d
+    s = y[_sl(axis, 0, ns)] * np.float32(1.0 / _K)
+    d = y[_sl(axis, ns, None)] * np.float32(_K)
+    tmp = np.empty(s.shape, np.float32)
+    _lift(s, d, -_A4, False, tmp, axis)
+    _lift(s, d, -_A3, True, tmp, axis)
+    _lift(s, d, -_A2, False, tmp, axis)
+    _lift(s, d, -_A1, True, tmp, axis)
+    out = np.empty(y.shape, dtype=np.float32)
+    ev = (Ellipsis, slice(0, None, 2)) if axis == -1 else (Ellipsis, slice(0, None, 2), slice(None))
+    od = (Ellipsis, slice(1, None, 2)) if axis == -1 else (Ellipsis, slice(1, None, 2), slice(None))
+    out[ev] = s
+    out[od] = d
     return out
+
+
+def _fwd1(x: np.ndarray) -> np.ndarray:
+    """9/7 analysis along the last axis: [low | high]."""
+    return _analysis(np.asarray(x, np.float32), -1)
+
+
+def _inv1(y: np.ndarray) -> np.ndarray:
+    return _synthesis(np.asarray(y, np.float32), -1)
 
 
 def _sizes(n: int, levels: int):
@@ -136,32 +163,39 @@ def _sizes(n: int, levels: int):
     return out
 
 
+def _planes_apply(fn, x, group: int = 2):
+    """Apply ``fn`` to ``x (..., H, W)`` a few planes at a time, so each pass stays in cache."""
+    a = np.array(x, dtype=np.float32, copy=True)
+    flat = a.reshape(-1, *a.shape[-2:])
+    for i in range(0, flat.shape[0], group):
+        fn(flat[i : i + group])
+    return a
+
+
 def fwd97(x, levels: int) -> np.ndarray:
     """Forward 2-D CDF 9/7 transform of planes ``(..., H, W)`` (Mallat layout, same shape)."""
-    c = np.array(x, dtype=np.float32, copy=True)
-    H, W = c.shape[-2:]
-    hs, ws = _sizes(H, levels), _sizes(W, levels)
-    for j in range(levels):
-        h, w = hs[j], ws[j]
-        blk = c[..., :h, :w]
-        blk = _fwd1(blk)
-        blk = np.swapaxes(_fwd1(np.swapaxes(blk, -1, -2)), -1, -2)
-        c[..., :h, :w] = blk
-    return c
+
+    def one(c):
+        H, W = c.shape[-2:]
+        hs, ws = _sizes(H, levels), _sizes(W, levels)
+        for j in range(levels):
+            h, w = hs[j], ws[j]
+            c[..., :h, :w] = _analysis(_analysis(c[..., :h, :w], -1), -2)
+
+    return _planes_apply(one, x)
 
 
 def inv97(c, levels: int) -> np.ndarray:
     """Inverse of :func:`fwd97`."""
-    x = np.array(c, dtype=np.float32, copy=True)
-    H, W = x.shape[-2:]
-    hs, ws = _sizes(H, levels), _sizes(W, levels)
-    for j in reversed(range(levels)):
-        h, w = hs[j], ws[j]
-        blk = x[..., :h, :w]
-        blk = np.swapaxes(_inv1(np.swapaxes(blk, -1, -2)), -1, -2)
-        blk = _inv1(blk)
-        x[..., :h, :w] = blk
-    return x
+
+    def one(x):
+        H, W = x.shape[-2:]
+        hs, ws = _sizes(H, levels), _sizes(W, levels)
+        for j in reversed(range(levels)):
+            h, w = hs[j], ws[j]
+            x[..., :h, :w] = _synthesis(_synthesis(x[..., :h, :w], -2), -1)
+
+    return _planes_apply(one, c)
 
 
 def default_levels(h: int, w: int) -> int:
@@ -222,37 +256,36 @@ def subband_gains(h: int, w: int, levels: int):
 
 # --------------------------------------------------------------------------------------
 # models
-_NCAT = 32  # magnitude categories: 0 -> 0, c >= 1 -> |q| in [2^(c-1), 2^c - 1] (c-1 raw bits follow)
-
-
-@lru_cache(maxsize=None)
-def _class_edges():
-    # activity classes: 0 = exactly zero context, then log-spaced bins
-    return np.concatenate([[0.0, 1e-9], np.geomspace(0.06, 3000.0, _NCLASS - 2)])
+_NCAT = 25  # magnitude categories: 0 -> 0, c >= 1 -> |q| in [2^(c-1), 2^c - 1]
+_LOW = 16  # mantissa+sign bits sent as one uniform symbol of at most 2^16 values (the rest in a second)
+_CLS_LO, _CLS_HI = 0.06, 3000.0
 
 
 def _classes(act: np.ndarray) -> np.ndarray:
-    return np.clip(np.searchsorted(_class_edges(), act, side="right") - 1, 0, _NCLASS - 1).astype(np.int64)
+    """Context class of activities: 0 for exactly zero, 1 below 0.06, then log-spaced bins."""
+    a = np.asarray(act, np.float32)
+    step = (_NCLASS - 2) / math.log(_CLS_HI / _CLS_LO)
+    c = np.floor(np.log(np.maximum(a, 1e-30) * (1.0 / _CLS_LO)) * step).astype(np.int16) + 2
+    c = np.clip(c, 1, _NCLASS - 1)
+    c[a <= 0] = 0
+    return c
 
 
 @lru_cache(maxsize=None)
 def _class_centres():
-    e = _class_edges()
+    ratio = (_CLS_HI / _CLS_LO) ** (1.0 / (_NCLASS - 2))
     c = np.empty(_NCLASS)
-    c[0] = 0.0
-    for i in range(1, _NCLASS):
-        lo = e[i]
-        hi = e[i + 1] if i + 1 < len(e) else e[i] * 2
-        c[i] = math.sqrt(max(lo, 0.03) * hi)
+    c[0], c[1] = 0.0, 0.03
+    c[2:] = _CLS_LO * ratio ** (np.arange(_NCLASS - 2) + 0.5)
     return c
 
 
 def _categories(m: np.ndarray) -> np.ndarray:
-    """Magnitude category: 0 for 0, else bit length of |q|."""
+    """Magnitude category: 0 for 0, else the bit length of |q|."""
     m = np.asarray(m, np.int64)
-    out = np.zeros(m.shape, np.int64)
+    out = np.zeros(m.shape, np.int16)
     nz = m > 0
-    out[nz] = np.floor(np.log2(m[nz])).astype(np.int64) + 1
+    out[nz] = (np.floor(np.log2(m[nz].astype(np.float64))) + 1).astype(np.int16)
     return out
 
 
@@ -263,9 +296,8 @@ def _geo_cat_probs(key: int) -> np.ndarray:
     p = mean / (1.0 + mean)
     lo = np.concatenate([[0], 2 ** np.arange(_NCAT - 1)]).astype(np.float64)  # first |q| of each category
     hi = np.concatenate([[0], 2 ** np.arange(1, _NCAT) - 1]).astype(np.float64)
-    # P(lo <= |q| <= hi) = p^lo - p^(hi+1)
     with np.errstate(under="ignore"):
-        pr = np.exp(lo * np.log(p)) - np.exp((hi + 1) * np.log(p))
+        pr = np.exp(lo * np.log(p)) - np.exp((hi + 1) * np.log(p))  # P(lo <= |q| <= hi)
     pr = np.maximum(pr, 1e-9)
     return pr / pr.sum()
 
@@ -288,77 +320,120 @@ def _class_priors():
 
 # --------------------------------------------------------------------------------------
 # the coding walk, shared by encoder, decoder and rate estimation
-class _Sink:
-    """Receives (plane, symbols, probabilities) in coding order."""
-
-    def magnitudes(self, i, probs, sym):  # pragma: no cover - interface
-        raise NotImplementedError
-
-
 class _CostSink:
+    """Adds up ideal code lengths (bits) per plane."""
+
+    decoding = False
+
     def __init__(self, n):
         self.bits = np.zeros(n)
 
     def code(self, i, probs, sym):
-        if len(sym):
-            self.bits[i] += float(-np.log2(probs[sym]).sum())
+        self.bits[i] += float(-np.log2(probs[sym]).sum())
         return sym
 
-    def bits_raw(self, i, sym, nbits=1):
-        self.bits[i] += len(sym) * nbits
+    def uniform(self, i, size, sym):
+        self.bits[i] += len(sym) * math.log2(size)
         return sym
 
 
 class _EncodeSink:
+    decoding = False
+
     def __init__(self, n):
         import constriction
 
-        self.c = constriction
+        self.m = constriction.stream.model
         self.enc = [constriction.stream.queue.RangeEncoder() for _ in range(n)]
-        self._models = {}
-
-    def _model(self, probs):
-        key = probs.tobytes()
-        m = self._models.get(key)
-        if m is None:
-            m = self._models[key] = self.c.stream.model.Categorical(probs.astype(np.float64), perfect=False)
-        return m
 
     def code(self, i, probs, sym):
-        if len(sym):
-            self.enc[i].encode(np.ascontiguousarray(sym, dtype=np.int32), self._model(probs))
+        self.enc[i].encode(np.ascontiguousarray(sym, dtype=np.int32), self.m.Categorical(probs, perfect=False))
         return sym
 
-    def bits_raw(self, i, sym, nbits=1):
-        if len(sym):
-            self.enc[i].encode(np.ascontiguousarray(sym, dtype=np.int32), self.c.stream.model.Uniform(1 << nbits))
+    def uniform(self, i, size, sym):
+        self.enc[i].encode(np.ascontiguousarray(sym, dtype=np.int32), self.m.Uniform(int(size)))
         return sym
 
 
 class _DecodeSink:
+    decoding = True
+
     def __init__(self, words):
         import constriction
 
-        self.c = constriction
+        self.m = constriction.stream.model
         self.dec = [constriction.stream.queue.RangeDecoder(w) for w in words]
-        self._models = {}
-
-    def _model(self, probs):
-        key = probs.tobytes()
-        m = self._models.get(key)
-        if m is None:
-            m = self._models[key] = self.c.stream.model.Categorical(probs.astype(np.float64), perfect=False)
-        return m
 
     def code(self, i, probs, n):
-        if n == 0:
-            return np.zeros(0, np.int64)
-        return np.asarray(self.dec[i].decode(self._model(probs), int(n)), dtype=np.int64)
+        return np.asarray(self.dec[i].decode(self.m.Categorical(probs, perfect=False), int(n)), dtype=np.int64)
 
-    def bits_raw(self, i, n, nbits=1):
-        if n == 0:
-            return np.zeros(0, np.int64)
-        return np.asarray(self.dec[i].decode(self.c.stream.model.Uniform(1 << nbits), int(n)), dtype=np.int64)
+    def uniform(self, i, size, n):
+        return np.asarray(self.dec[i].decode(self.m.Uniform(int(size)), int(n)), dtype=np.int64)
+
+
+def _groups(keys: np.ndarray, nkeys: int):
+    """Stable grouping of int keys: (order, bounds) with group g at order[bounds[g]:bounds[g+1]]."""
+    if nkeys < 32767:
+        keys = keys.astype(np.int16)  # numpy radix-sorts 16-bit keys
+    order = np.argsort(keys, kind="stable")
+    bounds = np.searchsorted(keys[order], np.arange(nkeys + 1))
+    return order, bounds
+
+
+def _code_values(sink, plane, cls, probs, vals):
+    """Code signed integers: category with the (plane, class) model, then sign+mantissa bits.
+
+    plane, cls : (n,) int — stream and context class of each value (in coding order)
+    probs : (N, NCLASS, NCAT) category probabilities per stream and class
+    vals : (n,) int64 values (encoding) or None (decoding)
+    Returns (values (n,) int64, categories (n,) int16).
+    """
+    n = plane.size
+    dec = sink.decoding
+    keys = plane.astype(np.int32) * _NCLASS + cls
+    order, bounds = _groups(keys, probs.shape[0] * _NCLASS)
+    cat = np.empty(n, np.int16)
+    if not dec:
+        cat_in = _categories(np.abs(vals))
+    for g in np.flatnonzero(bounds[1:] > bounds[:-1]):
+        a, b = bounds[g], bounds[g + 1]
+        sel = order[a:b]
+        pr = probs[g // _NCLASS, g % _NCLASS]
+        cat[sel] = sink.code(g // _NCLASS, pr, b - a) if dec else sink.code(g // _NCLASS, pr, cat_in[sel])
+    # sign and the bits below the leading one: one uniform symbol per value (two above 2^16)
+    nz = np.flatnonzero(cat > 0)
+    out = np.zeros(n, np.int64)
+    if nz.size:
+        c = cat[nz].astype(np.int64)
+        k2 = plane[nz].astype(np.int32) * _NCAT + c
+        o2, b2 = _groups(k2, probs.shape[0] * _NCAT)
+        if not dec:
+            v = vals[nz]
+            low = ((np.abs(v) - (np.int64(1) << (c - 1))) << 1) | (v < 0)  # mantissa, then the sign in bit 0
+        else:
+            low = np.zeros(nz.size, np.int64)
+        for g in np.flatnonzero(b2[1:] > b2[:-1]):
+            a, b = b2[g], b2[g + 1]
+            sel = o2[a:b]
+            pl, cc = g // _NCAT, g % _NCAT
+            nb = int(cc)  # cc-1 mantissa bits + 1 sign bit
+            nlo = min(nb, _LOW)
+            if dec:
+                x = sink.uniform(pl, 1 << nlo, b - a)
+                if nb > nlo:
+                    x = x | (sink.uniform(pl, 1 << (nb - nlo), b - a) << nlo)
+                low[sel] = x
+            else:
+                x = low[sel]
+                sink.uniform(pl, 1 << nlo, x & ((1 << nlo) - 1))
+                if nb > nlo:
+                    sink.uniform(pl, 1 << (nb - nlo), x >> nlo)
+        if dec:
+            mag = (np.int64(1) << (c - 1)) + (low >> 1)
+            out[nz] = np.where(low & 1, -mag, mag)
+        else:
+            out[nz] = vals[nz]
+    return out, cat
 
 
 def _neighbour_mean(absq: np.ndarray, phase_mask: np.ndarray) -> np.ndarray:
@@ -370,155 +445,192 @@ def _neighbour_mean(absq: np.ndarray, phase_mask: np.ndarray) -> np.ndarray:
     return s / np.maximum(n, 1.0)[None]
 
 
-class _Stats:
-    """Backward-adaptive category histograms, one per plane, phase type and context class."""
+def _walk(q, sink, ll_means, levels, contexts: bool = True, out=None, steps=None, gains=None):
+    """Code (or, with a decoding sink, decode into) integer planes ``q (N, H, W)``.
 
-    def __init__(self, n):
-        self.hist = np.zeros((n, 2, _NCLASS, _NCAT))
-
-    def probs(self, i, ph):
-        h = self.hist[i, ph]
-        pr = (h + _PRIOR_MASS * _class_priors()) / (h.sum(axis=1, keepdims=True) + _PRIOR_MASS)
-        return np.maximum(pr, 1e-7)
-
-    def update(self, i, ph, cls, cat):
-        np.add.at(self.hist[i, ph], (cls, cat), 1.0)
-
-
-def _code_magnitudes(sink, i, cls, mags, probs, decode):
-    """Code magnitudes grouped by context class: categories with the class model, then raw bits."""
-    n = len(cls)
-    order = np.argsort(cls, kind="stable")
-    cs = cls[order]
-    bounds = np.searchsorted(cs, np.arange(_NCLASS + 1))
-    cat = np.empty(n, np.int64)
-    if not decode:
-        m_sorted = np.asarray(mags, np.int64)[order]
-        cat_in = _categories(m_sorted)
-    for c in range(_NCLASS):
-        a, b = bounds[c], bounds[c + 1]
-        if b <= a:
-            continue
-        pr = probs[c] / probs[c].sum()
-        cat[a:b] = sink.code(i, pr, b - a) if decode else sink.code(i, pr, cat_in[a:b])
-    # mantissas: category c >= 2 carries c-1 raw bits below its leading one
-    nbits = np.maximum(cat - 1, 0)
-    if decode:
-        val = np.where(cat > 0, np.int64(1) << np.maximum(cat - 1, 0), 0)
-        top = int(nbits.max()) if n else 0
-        for bit in range(top - 1, -1, -1):
-            sel = np.flatnonzero(nbits > bit)
-            val[sel] |= sink.bits_raw(i, sel.size) << bit
-    else:
-        val = m_sorted
-        top = int(nbits.max()) if n else 0
-        for bit in range(top - 1, -1, -1):
-            sel = np.flatnonzero(nbits > bit)
-            sink.bits_raw(i, (val[sel] >> bit) & 1)
-    out = np.empty(n, np.int64)
-    out[order] = val
-    return out, _categories(out)
-
-
-def _walk(q, sink, ll_means, levels, decode: bool, contexts: bool = True):
-    """Code (or decode into) integer planes ``q (N, H, W)`` in the fixed order."""
-    N, H, W = q.shape
+    Order: per plane a 'band is non-zero' flag before each band; the LL band (DPCM);
+    then detail bands coarse to fine (LH, HL, HH), each in two checkerboard phases.
+    Class statistics adapt after every phase from what has been coded.
+    Decoding writes dequantized coefficients into ``out`` (steps per plane, subband
+    gains) instead of integers into ``q``.
+    """
+    dec = sink.decoding
+    N, H, W = q.shape if q is not None else out.shape
     bands = subbands(H, W, levels)
-    stats = _Stats(N)
-    absq = np.abs(q).astype(np.float32) if not decode else np.zeros(q.shape, np.float32)
-    # LL band: DPCM (row differences, first column vertical differences)
+    hist = np.zeros((N, 2, _NCLASS, _NCAT))
+    absq = np.zeros((N, H, W), np.float32) if dec else np.abs(q).astype(np.float32)
+    pri = _class_priors()
+
+    def band_flags(rs, cs):
+        if dec:
+            return np.array([sink.uniform(i, 2, 1)[0] for i in range(N)], bool)
+        f = np.any(q[:, rs, cs].reshape(N, -1) != 0, axis=1)
+        for i in range(N):
+            sink.uniform(i, 2, np.array([int(f[i])]))
+        return f
+
+    # LL band: DPCM residuals (rows, then the first column), one model per plane
     _, _, rs, cs = bands[0]
-    ll = q[:, rs, cs]
-    hh, ww = ll.shape[1:]
-    if not decode:
-        res = ll.copy()
-        res[:, :, 1:] = ll[:, :, 1:] - ll[:, :, :-1]
-        res[:, 1:, 0] = ll[:, 1:, 0] - ll[:, :-1, 0]
-    else:
-        res = np.zeros((N, hh, ww), np.int64)
-    for i in range(N):
-        flat = res[i].reshape(-1)
-        mags = np.abs(flat)
-        cls = np.zeros(flat.size, np.int64)
-        probs = np.tile(_geo_cat_probs(_model_key(max(float(ll_means[i]), 1e-3))), (_NCLASS, 1))
-        m, _ = _code_magnitudes(sink, i, cls, None if decode else mags, probs, decode)
-        nz = np.flatnonzero(m)
-        if decode:
-            sg = sink.bits_raw(i, nz.size)
+    live = np.flatnonzero(band_flags(rs, cs))
+    if live.size:
+        hh, ww = rs.stop - rs.start, cs.stop - cs.start
+        probs = np.stack([np.tile(_geo_cat_probs(_model_key(max(float(ll_means[i]), 1e-3))), (_NCLASS, 1)) for i in live])
+        plane = np.repeat(np.arange(live.size), hh * ww)
+        cls = np.zeros(plane.size, np.int16)
+        if dec:
+            res, _ = _code_values(sink_sub(sink, live), plane, cls, probs, None)
+            res = res.reshape(live.size, hh, ww)
+            ll = res.copy()
+            ll[:, :, 0] = np.cumsum(res[:, :, 0], axis=1)
+            ll = np.cumsum(ll, axis=2)
+            out[live, rs, cs] = ll.astype(np.float32) * (steps[live] / gains[("LL", levels)]).astype(np.float32)[:, None, None]
         else:
-            sg = sink.bits_raw(i, (flat[nz] < 0).astype(np.int64))
-        if decode:
-            v = m.copy()
-            v[nz] = np.where(sg == 1, -m[nz], m[nz])
-            res[i] = v.reshape(hh, ww)
-    if decode:
-        ll = res.copy()
-        ll[:, :, 0] = np.cumsum(res[:, :, 0], axis=1)
-        ll = np.cumsum(ll, axis=2)
-        q[:, rs, cs] = ll
-    # detail bands, coarse to fine
+            ll = q[live, rs, cs]
+            res = ll.copy()
+            res[:, :, 1:] = ll[:, :, 1:] - ll[:, :, :-1]
+            res[:, 1:, 0] = ll[:, 1:, 0] - ll[:, :-1, 0]
+            _code_values(sink_sub(sink, live), plane, cls, probs, res.reshape(-1).astype(np.int64))
+
     done = {}
-    for name, j, rs, cs in bands[1:]:
+    blk_stats = np.zeros((N, 4, 2))  # block-flag counts per plane and context (parent?, sibling?)
+    for bi, (name, j, rs, cs) in enumerate(bands[1:]):
         bh, bw = rs.stop - rs.start, cs.stop - cs.start
         if bh == 0 or bw == 0:
             continue
-        yy, xx = np.mgrid[0:bh, 0:bw]
-        chk = ((yy + xx) % 2).astype(np.int8)
-        # parent: same orientation, next coarser level
-        par = np.zeros((N, bh, bw), np.float32)
-        if (name, j + 1) in done:
-            prs, pcs = done[(name, j + 1)]
-            pa = absq[:, prs, pcs]
-            iy = np.minimum(yy // 2, pa.shape[1] - 1)
-            ix = np.minimum(xx // 2, pa.shape[2] - 1)
-            par = pa[:, iy, ix]
-        sib = np.zeros((N, bh, bw), np.float32)
-        nsib = 0
-        for sname in ("LH", "HL"):
-            if sname == name:
-                break
-            if (sname, j) in done:
-                srs, scs = done[(sname, j)]
-                sa = absq[:, srs, scs]
-                hh2, ww2 = min(bh, sa.shape[1]), min(bw, sa.shape[2])
-                sib[:, :hh2, :ww2] += sa[:, :hh2, :ww2]
-                nsib += 1
+        live = np.flatnonzero(band_flags(rs, cs))
+        done_prev = dict(done)
+        done[(name, j)] = (rs, cs)
+        if not live.size:
+            continue
+        sub = sink_sub(sink, live)
+        nL = live.size
+        par_band = done_prev.get((name, j + 1))
+        sib_bands = [done_prev[(o, j)] for o in ("LH", "HL") if o != name and (o, j) in done_prev]
+        # 1. block significance flags (8x8), context: parent region and sibling block non-zero
+        nby, nbx = -(-bh // _B), -(-bw // _B)
+        ctx = np.zeros((nL, nby, nbx), np.int64)
+        if par_band is not None:
+            prs, pcs = par_band
+            pa = _block_any(absq[live, prs, pcs], _B // 2, nby, nbx)
+            ctx += pa
+        if sib_bands:
+            srs, scs = sib_bands[-1]
+            sa = _block_any(absq[live, srs, scs], _B, nby, nbx)
+            ctx += 2 * sa
+        plane_b = np.repeat(np.arange(nL), nby * nbx)
+        ctx_f = ctx.reshape(-1)
+        st = blk_stats[live]  # (nL, 4, 2)
+        fprobs = (st + 0.5) / (st.sum(axis=2, keepdims=True) + 1.0)
+        if dec:
+            flags = _code_flags(sub, plane_b, ctx_f, fprobs, None)
+        else:
+            flags = _block_any(absq[live, rs, cs], _B, nby, nbx).reshape(-1)
+            _code_flags(sub, plane_b, ctx_f, fprobs, flags)
+        np.add.at(blk_stats, (live[plane_b], ctx_f, flags.astype(np.int64)), 1.0)
+        sig = np.flatnonzero(flags)  # significant blocks, in (plane, by, bx) order
+        spl, rem = np.divmod(sig, nby * nbx)
+        sby, sbx = np.divmod(rem, nbx)
+        # 2. coefficients inside significant blocks, in two checkerboard phases
         for ph in (0, 1):
-            sel = chk == ph
-            ys, xs = np.nonzero(sel)
-            act = 2.0 * par[:, ys, xs] if (name, j + 1) in done else np.zeros((N, ys.size), np.float32)
-            wsum = 2.0 if (name, j + 1) in done else 0.0
-            if nsib:
-                act = act + sib[:, ys, xs] / nsib
+            oy, ox = _PHASE_OFFSETS[ph]
+            ys = (sby[:, None] * _B + oy[None, :]).reshape(-1)
+            xs = (sbx[:, None] * _B + ox[None, :]).reshape(-1)
+            pl = np.repeat(spl, oy.size)
+            inside = (ys < bh) & (xs < bw)
+            if not inside.all():
+                ys, xs, pl = ys[inside], xs[inside], pl[inside]
+            if pl.size == 0:
+                continue
+            gpl = live[pl]
+            act = np.zeros(pl.size, np.float32)
+            wsum = 0.0
+            if par_band is not None:
+                prs, pcs = par_band
+                ph_, pw_ = prs.stop - prs.start, pcs.stop - pcs.start
+                act += 2.0 * absq[gpl, prs.start + np.minimum(ys // 2, ph_ - 1), pcs.start + np.minimum(xs // 2, pw_ - 1)]
+                wsum += 2.0
+            if sib_bands:
+                for srs, scs in sib_bands:
+                    sh_, sw_ = srs.stop - srs.start, scs.stop - scs.start
+                    act += absq[gpl, srs.start + np.minimum(ys, sh_ - 1), scs.start + np.minimum(xs, sw_ - 1)] / len(sib_bands)
                 wsum += 1.0
             if ph == 1:
-                nb = _neighbour_mean(absq[:, rs, cs], chk == 0)[:, ys, xs]
-                act = act + 2.0 * nb
+                nsum = np.zeros(pl.size, np.float32)
+                ncnt = np.zeros(pl.size, np.float32)
+                for dy, dx in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+                    y2, x2 = ys + dy, xs + dx
+                    ok = (y2 >= 0) & (y2 < bh) & (x2 >= 0) & (x2 < bw)
+                    nsum += np.where(ok, absq[gpl, rs.start + np.clip(y2, 0, bh - 1), cs.start + np.clip(x2, 0, bw - 1)], 0.0)
+                    ncnt += ok
+                act += 2.0 * nsum / np.maximum(ncnt, 1.0)
                 wsum += 2.0
-            act = act / max(wsum, 1.0)
+            if wsum:
+                act *= 1.0 / wsum
             if not contexts:
-                act = np.zeros_like(act)
-            cls_all = _classes(act)
-            for i in range(N):
-                cls = cls_all[i]
-                probs = stats.probs(i, ph)
-                if decode:
-                    m, cat = _code_magnitudes(sink, i, cls, None, probs, True)
-                    nz = np.flatnonzero(m)
-                    sg = sink.bits_raw(i, nz.size)
-                    v = m.copy()
-                    v[nz] = np.where(sg == 1, -m[nz], m[nz])
-                    q[i, rs.start + ys, cs.start + xs] = v
-                    absq[i, rs.start + ys, cs.start + xs] = m
-                else:
-                    vals = q[i, rs.start + ys, cs.start + xs].astype(np.int64)
-                    m = np.abs(vals)
-                    _, cat = _code_magnitudes(sink, i, cls, m, probs, False)
-                    nz = np.flatnonzero(m)
-                    sink.bits_raw(i, (vals[nz] < 0).astype(np.int64))
-                stats.update(i, ph, cls, cat)
-        done[(name, j)] = (rs, cs)
+                act[:] = 0.0
+            cls = _classes(act)
+            h = hist[live, ph]
+            probs = (h + _PRIOR_MASS * pri[None]) / (h.sum(axis=2, keepdims=True) + _PRIOR_MASS)
+            probs = np.maximum(probs, 1e-7)
+            probs /= probs.sum(axis=2, keepdims=True)
+            gy, gx = rs.start + ys, cs.start + xs
+            if dec:
+                vals, cat = _code_values(sub, pl, cls, probs, None)
+                nz = np.flatnonzero(vals)
+                v = vals[nz].astype(np.float32)
+                absq[gpl[nz], gy[nz], gx[nz]] = np.abs(v)
+                out[gpl[nz], gy[nz], gx[nz]] = (v + np.sign(v) * np.float32(_RECON)) * (steps[gpl[nz]] / np.float32(gains[(name, j)]))
+            else:
+                vals = q[gpl, gy, gx].astype(np.int64)
+                _, cat = _code_values(sub, pl, cls, probs, vals)
+            idx = (pl.astype(np.int64) * _NCLASS + cls.astype(np.int64)) * _NCAT + cat
+            hist[live, ph] += np.bincount(idx, minlength=nL * _NCLASS * _NCAT).reshape(nL, _NCLASS, _NCAT)
     return q
+
+
+_B = 8  # block size of the significance flags
+_PHASE_OFFSETS = [tuple(a.ravel() for a in np.nonzero((np.add.outer(np.arange(_B), np.arange(_B)) % 2) == ph)) for ph in (0, 1)]
+
+
+def _block_any(a: np.ndarray, b: int, nby: int, nbx: int) -> np.ndarray:
+    """(n, nby, nbx) int: does each b×b block of ``a (n, h, w)`` hold a non-zero (cropped/padded)?"""
+    n, h, w = a.shape
+    out = np.zeros((n, nby * b, nbx * b), bool)
+    hh, ww = min(h, nby * b), min(w, nbx * b)
+    out[:, :hh, :ww] = a[:, :hh, :ww] != 0
+    return out.reshape(n, nby, b, nbx, b).any(axis=(2, 4)).astype(np.int64)
+
+
+def _code_flags(sink, plane, ctx, probs, flags):
+    """Binary flags grouped by (plane, context) with probabilities ``probs (N, 4, 2)``."""
+    keys = plane.astype(np.int32) * 4 + ctx
+    order, bounds = _groups(keys, probs.shape[0] * 4)
+    out = np.zeros(plane.size, np.int64) if flags is None else flags
+    for g in np.flatnonzero(bounds[1:] > bounds[:-1]):
+        a, b = bounds[g], bounds[g + 1]
+        sel = order[a:b]
+        pr = probs[g // 4, g % 4]
+        pr = np.maximum(pr, 1e-6) / np.maximum(pr, 1e-6).sum()
+        if sink.decoding:
+            out[sel] = sink.code(g // 4, pr, b - a)
+        else:
+            sink.code(g // 4, pr, flags[sel])
+    return out
+
+
+class sink_sub:
+    """A view of a sink restricted to the planes ``live`` (indices renumbered 0..len-1)."""
+
+    def __init__(self, sink, live):
+        self.s = sink
+        self.live = live
+        self.decoding = sink.decoding
+
+    def code(self, i, probs, x):
+        return self.s.code(int(self.live[i]), probs, x)
+
+    def uniform(self, i, size, x):
+        return self.s.uniform(int(self.live[i]), size, x)
 
 
 # --------------------------------------------------------------------------------------
@@ -528,25 +640,28 @@ def _quantize(coef, steps, gains, levels):
     N, H, W = coef.shape
     q = np.zeros((N, H, W), np.int64)
     for name, j, rs, cs in subbands(H, W, levels):
-        d = (steps / gains[(name, j)])[:, None, None]
-        band = coef[:, rs, cs]
+        inv = (gains[(name, j)] / np.asarray(steps, np.float64))[:, None, None].astype(np.float32)
+        band = coef[:, rs, cs] * inv
         if name == "LL":
-            q[:, rs, cs] = np.rint(band / d)
+            q[:, rs, cs] = np.rint(band)
         else:
-            q[:, rs, cs] = np.sign(band) * np.floor(np.abs(band) / d)
+            q[:, rs, cs] = np.trunc(band)  # sign(c) * floor(|c| / step): the dead zone
     return q
 
 
 def _dequantize(q, steps, gains, levels):
+    """Coefficients from integer planes; only the non-zero entries are touched."""
     N, H, W = q.shape
     c = np.zeros((N, H, W), np.float32)
+    step_map = np.zeros((H, W), np.float32)  # 1/g per position, times the plane's step below
+    recon = np.full((H, W), np.float32(_RECON))
     for name, j, rs, cs in subbands(H, W, levels):
-        d = (steps / gains[(name, j)])[:, None, None].astype(np.float32)
-        band = q[:, rs, cs].astype(np.float32)
+        step_map[rs, cs] = 1.0 / gains[(name, j)]
         if name == "LL":
-            c[:, rs, cs] = band * d
-        else:
-            c[:, rs, cs] = np.sign(band) * (np.abs(band) + _RECON) * d * (band != 0)
+            recon[rs, cs] = 0.0
+    n, y, x = np.nonzero(q)
+    v = q[n, y, x].astype(np.float32)
+    c[n, y, x] = (v + np.sign(v) * recon[y, x]) * step_map[y, x] * np.asarray(steps, np.float32)[n]
     return c
 
 
@@ -558,7 +673,7 @@ def _ll_means(q, levels):
     res[:, :, 1:] = ll[:, :, 1:] - ll[:, :, :-1]
     res[:, 1:, 0] = ll[:, 1:, 0] - ll[:, :-1, 0]
     m = np.abs(res).reshape(N, -1).mean(axis=1)
-    # what the f16 header field will hold
+    # what the f16 payload field will hold
     return np.maximum(np.float16(np.minimum(m, 60000)).astype(np.float64), 1e-3)
 
 
@@ -577,7 +692,7 @@ def estimate_bytes(coef, steps, levels, contexts: bool = True) -> np.ndarray:
     q = _quantize(coef, steps, gains, levels)
     zero = ~np.any(q.reshape(N, -1), axis=1)
     sink = _CostSink(N)
-    _walk(q, sink, _ll_means(q, levels), levels, decode=False, contexts=contexts)
+    _walk(q, sink, _ll_means(q, levels), levels, contexts=contexts)
     b = _PAY.size + np.ceil(sink.bits / 32.0) * 4
     return np.where(zero, 1.0, b)
 
@@ -591,7 +706,7 @@ def encode_planes(coef, steps, levels) -> list:
     zero = ~np.any(q.reshape(N, -1), axis=1)
     llm = _ll_means(q, levels)
     sink = _EncodeSink(N)
-    _walk(q, sink, llm, levels, decode=False)
+    _walk(q, sink, llm, levels)
     out = []
     for i in range(N):
         if zero[i]:
@@ -621,15 +736,15 @@ def decode_planes(payloads, H, W, levels) -> np.ndarray:
             raise FormatError("wavelet chunk header is invalid")
         steps[i], llm[i] = st, max(float(m), 1e-3)
         words.append(np.frombuffer(p, "<u4", offset=_PAY.size).copy())
-    q = np.zeros((N, H, W), np.int64)
+    out = np.zeros((N, H, W), np.float32)
     live = np.flatnonzero(~zero)
     if live.size:
         sink = _DecodeSink([words[i] for i in live])
-        ql = np.zeros((live.size, H, W), np.int64)
-        _walk(ql, sink, llm[live], levels, decode=True)
-        q[live] = ql
-    gains = subband_gains(H, W, levels)
-    return _dequantize(q, np.where(zero, 1.0, steps), gains, levels)
+        ol = np.zeros((live.size, H, W), np.float32) if live.size != N else out
+        _walk(None, sink, llm[live], levels, out=ol, steps=steps[live].astype(np.float32), gains=subband_gains(H, W, levels))
+        if ol is not out:
+            out[live] = ol
+    return out
 
 
 # --------------------------------------------------------------------------------------
@@ -763,12 +878,27 @@ def decode_maps(data: dict, idx, header, path) -> np.ndarray:
         raise
     except Exception as e:
         raise FormatError(f"{path}: wavelet codec parameters in the header are invalid ({e})") from None
-    payloads = [data[(i, c)] for i in idx for c in range(3)]
-    try:
+    def job(maps_part):
+        payloads = [data[(i, c)] for i in maps_part for c in range(3)]
         coef = decode_planes(payloads, H, W, L)
+        return _from_yuv(inv97(coef, L).reshape(len(maps_part), 3, H, W), matrix).astype(np.float32)
+
+    # maps are independent: decode them on every core (numpy and the range decoder release the GIL)
+    import os as _os
+    from concurrent.futures import ThreadPoolExecutor
+
+    nthreads = max(1, min(len(idx), _os.cpu_count() or 1, 8))
+    nparts = min(len(idx), 2 * nthreads)  # a few maps per job: the walk stays batched, threads stay balanced
+    parts = [list(idx[t::nparts]) for t in range(nparts)]
+    try:
+        with ThreadPoolExecutor(nthreads) as ex:
+            outs = list(ex.map(job, parts))
     except FormatError as e:
         raise FormatError(f"{path}: {e}") from None
     except Exception as e:  # garbage that passed the checksum cannot happen by accident; never crash
         raise FormatError(f"{path}: wavelet data does not decode ({type(e).__name__})") from None
-    planes = inv97(coef, L).reshape(len(idx), 3, H, W)
-    return _from_yuv(planes, matrix).astype(np.float32)
+    out = np.empty((len(idx), H, W, 3), np.float32)
+    for t, o in enumerate(outs):
+        out[t::nparts] = o
+    return out
+

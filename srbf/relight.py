@@ -1,0 +1,396 @@
+"""Relighting from the maps (paper §7), with drjit kernels on the CPU (LLVM) or GPU (CUDA).
+
+A relit image is computed straight from the relighting maps, per pixel, without
+reconstructing any reference image:
+
+* directional light (eq. 24): ``Im = Σ_i G_i(L) W_i``, the k basis values computed once;
+* point light (eqs. 25–29): per pixel ``L = (S − V)/‖S − V‖`` from its world position V,
+  ``Im = A · Σ_i G_i(L) W_i`` with ``A = I/(d² E)`` (``falloff='inverse_square'``, physical
+  units of DESIGN §2) or ``A = I/(d E)`` (``'inverse'``, the paper's ``A_o/d``);
+* spot light: a point light times Mitsuba's ``spot`` profile — 1 inside ``beam_width``,
+  falling linearly in angle to 0 at ``cutoff_angle``.
+
+The :class:`Relighter` holds the maps resident on the device between frames; light
+parameters enter the kernels as opaque values, so moving a light never recompiles.
+SRBF kernels evaluate ``exp(−acos(c)²/2Δ²)`` from the paper's 1-D table over
+``c = L·C_i`` (linear interpolation, 2048 entries) and skip the lobes whose centre is
+further than ``cull`` spreads from a pixel's light vector (their maps are not read:
+masked loads).  SH kernels use drjit's ``sh_eval``.  Pixels without geometry
+(coverage 0) come out black.
+
+:func:`relight_reference` is the plain numpy version the tests compare against.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from ._errors import SrbfError
+
+__all__ = ["Relighter", "relight_reference", "relight_directional", "relight_point", "relight_spot", "spot_profile",
+           "control_image", "eval_groundtruth", "light_vectors"]
+
+FALLOFFS = ("inverse_square", "inverse")
+
+
+def _vec3(v, name):
+    a = np.asarray(v, dtype=np.float64).reshape(-1)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise SrbfError(f"{name} must be three finite numbers, got {v!r}")
+    return a
+
+
+def _unit(v, name):
+    a = _vec3(v, name)
+    n = np.linalg.norm(a)
+    if n < 1e-12:
+        raise SrbfError(f"{name} must not be the zero vector")
+    if abs(n - 1) > 1e-3:
+        raise SrbfError(f"{name} must be a unit vector (length {n:.6g})")
+    return a / n
+
+
+def _intensity(I):
+    a = np.broadcast_to(np.asarray(I, dtype=np.float64), (3,)).astype(np.float64)
+    if not np.all(np.isfinite(a)) or np.any(a < 0):
+        raise SrbfError(f"intensity must be finite and >= 0, got {I!r}")
+    return a
+
+
+def spot_profile(cos_theta, cutoff_angle: float, beam_width: float):
+    """Mitsuba's spot falloff of the angle from the spot axis (degrees in, numpy)."""
+    cut, beam = math.radians(cutoff_angle), math.radians(beam_width)
+    ang = np.arccos(np.clip(cos_theta, -1, 1))
+    inner = np.where(ang <= beam, 1.0, (cut - ang) / max(cut - beam, 1e-9))
+    return np.where(ang < cut, inner, 0.0)
+
+
+def light_vectors(positions, source):
+    """Per-pixel unit light vectors and distances ``(H, W, 3), (H, W)`` towards a point ``source``."""
+    v = np.asarray(source, np.float64)[None, None, :] - np.asarray(positions, np.float64)
+    d = np.linalg.norm(v, axis=-1)
+    return v / np.maximum(d, 1e-12)[..., None], d
+
+
+def _spot_frame(position, target):
+    z = _vec3(target, "spot target") - _vec3(position, "spot position")
+    n = np.linalg.norm(z)
+    if n < 1e-12:
+        raise SrbfError("spot target must differ from its position")
+    return z / n
+
+
+# -- numpy reference -----------------------------------------------------------------
+def relight_reference(maps, basis, positions=None, coverage=None, *, direction=None, point=None, spot=None,
+                      intensity=1.0, falloff="inverse_square", irradiance=math.pi, cull=None, tile: int = 1 << 14) -> np.ndarray:
+    """Plain numpy relighting (the tests' reference).  Exactly one of ``direction`` (unit
+    vector), ``point`` (position) or ``spot`` (dict: position, target, cutoff_angle,
+    beam_width) is given.  ``cull`` (SRBF only): lobes whose centre is more than
+    ``cull`` spreads from a pixel's L count as 0, as in :class:`Relighter`.
+    Returns ``(H, W, 3)`` float32."""
+    maps = np.asarray(maps, np.float32)
+    k, H, W, _ = maps.shape
+    E = np.broadcast_to(np.asarray(irradiance, np.float64), (3,))
+    cov = np.ones((H, W), np.float32) if coverage is None else np.asarray(coverage, np.float32)
+    flat = maps.reshape(k, -1, 3).astype(np.float64)
+    if direction is not None:
+        B = basis.evaluate(_unit(direction, "direction")[None])[0].astype(np.float64)
+        out = np.einsum("k,kpc->pc", B, flat).reshape(H, W, 3)
+        return np.where(cov[..., None] > 0, out, 0.0).astype(np.float32)
+    if falloff not in FALLOFFS:
+        raise SrbfError(f"falloff must be one of {', '.join(FALLOFFS)}, not {falloff!r}")
+    I = _intensity(intensity)
+    src = _vec3(point if point is not None else spot["position"], "light position")
+    L, d = light_vectors(positions, src)
+    att = (1.0 / np.maximum(d, 1e-12) ** (2 if falloff == "inverse_square" else 1))[..., None] * (I / E)[None, None, :]
+    if spot is not None:
+        ax = _spot_frame(spot["position"], spot["target"])
+        att = att * spot_profile(np.sum(-L * ax, axis=-1), spot["cutoff_angle"], spot["beam_width"])[..., None]
+    Lf = L.reshape(-1, 3)
+    out = np.empty((H * W, 3))
+    for a in range(0, H * W, tile):
+        B = basis.evaluate(Lf[a : a + tile]).astype(np.float64)
+        if cull is not None and getattr(basis, "kind", "") == "srbf":
+            B[Lf[a : a + tile] @ basis.centres.T <= np.cos(min(np.pi, cull * basis.spread))] = 0.0
+        out[a : a + tile] = np.einsum("pk,kpc->pc", B, flat[:, a : a + tile])
+    out = out.reshape(H, W, 3) * att
+    return np.where(cov[..., None] > 0, out, 0.0).astype(np.float32)
+
+
+# -- drjit kernels ---------------------------------------------------------------------
+class Relighter:
+    """Relighting maps resident in drjit memory, with kernels for each light type.
+
+    Parameters
+    ----------
+    maps : ndarray (k, H, W, 3) float32, or srbf.Decoded
+    basis : SRBFBasis or SHBasis (or any basis for directional lights); from ``maps`` if Decoded
+    positions : ndarray (H, W, 3), optional
+        World positions (needed for point and spot lights).
+    coverage : ndarray (H, W), optional
+        Pixels with coverage 0 come out black.
+    backend : {'auto', 'llvm', 'cuda'}
+    dtype : {'float32', 'float16'}
+        Storage of the maps on the device (arithmetic is float32).
+    irradiance : float or (3,)
+        E of the reference images (DESIGN §2; default from a Decoded, else π).
+    mode : {'table+cull', 'table', 'exact'}
+        SRBF evaluation: the paper's 1-D table with lobe culling (default), the table
+        alone, or exact ``exp``/``acos``.
+    cull : float
+        Lobes further than ``cull`` spreads from L are skipped (G < exp(-cull²/2)).
+    """
+
+    def __init__(self, maps, basis=None, positions=None, coverage=None, backend="auto", dtype="float32", irradiance=None,
+                 mode="table+cull", table_size: int = 2048, cull: float = 3.7):
+        from ._env import load_drjit
+
+        if hasattr(maps, "maps") and hasattr(maps, "basis"):
+            basis = basis or maps.basis
+            if irradiance is None and hasattr(maps, "irradiance"):
+                irradiance = maps.irradiance
+            maps = maps.maps
+        maps = np.asarray(maps, np.float32)
+        if maps.ndim != 4 or maps.shape[-1] != 3:
+            raise SrbfError(f"maps must have shape (k, H, W, 3), got {maps.shape}")
+        if basis is None or basis.k != maps.shape[0]:
+            raise SrbfError("a basis with k matching the maps is required")
+        if dtype not in ("float32", "float16"):
+            raise SrbfError(f"dtype must be float32 or float16, not {dtype!r}")
+        if mode not in ("table+cull", "table", "exact"):
+            raise SrbfError(f"mode must be 'table+cull', 'table' or 'exact', not {mode!r}")
+        self.dr, self.backend = load_drjit(backend)
+        dr = self.dr
+        mod = dr.cuda if self.backend == "cuda" else dr.llvm
+        self.m = mod
+        self.k, self.H, self.W, _ = maps.shape
+        self.P = self.H * self.W
+        self.basis = basis
+        self.kind = getattr(basis, "kind", "?")
+        self.dtype = dtype
+        self.mode = mode
+        self.cull = float(cull)
+        E = np.broadcast_to(np.asarray(math.pi if irradiance is None else irradiance, np.float64), (3,))
+        self.E = E.astype(np.float64)
+        # maps: one flat array, index (i*3 + c)*P + p
+        flat = np.ascontiguousarray(maps.transpose(0, 3, 1, 2).reshape(-1))
+        self._maps = mod.Float16(flat.astype(np.float16)) if dtype == "float16" else mod.Float(flat)
+        cov = np.ones((self.H, self.W), np.float32) if coverage is None else np.asarray(coverage, np.float32)
+        if cov.shape != (self.H, self.W):
+            raise SrbfError(f"coverage must have shape {(self.H, self.W)}, got {cov.shape}")
+        self._mask = mod.Bool(cov.reshape(-1) > 0)
+        self._pos = None
+        if positions is not None:
+            P = np.asarray(positions, np.float32)
+            if P.shape != (self.H, self.W, 3):
+                raise SrbfError(f"positions must have shape {(self.H, self.W, 3)}, got {P.shape}")
+            if not np.all(np.isfinite(P)):
+                raise SrbfError("positions contain NaN or Inf")
+            self._pos = mod.Array3f(P[..., 0].reshape(-1), P[..., 1].reshape(-1), P[..., 2].reshape(-1))
+        self._idx = dr.arange(mod.UInt32, self.P)
+        if self.kind == "srbf":
+            self._centres = np.asarray(basis.centres, np.float64)
+            self._spread = float(basis.spread)
+            c = np.linspace(-1.0, 1.0, int(table_size))
+            tab = np.exp(-np.arccos(c) ** 2 / (2 * self._spread**2)).astype(np.float32)
+            self._table = mod.Float(tab)
+            self._tsize = int(table_size)
+            self._cos_cut = float(np.cos(min(np.pi, self.cull * self._spread)))
+        elif self.kind == "sh":
+            self._lmax = int(basis.lmax)
+            fr = basis.frame
+            self._frame = np.stack([fr.azimuth_axis, fr.b, fr.pole])  # rows: local x, y, z in world coordinates
+        self.last_seconds = 0.0
+
+    # -- helpers ---------------------------------------------------------------------
+    def _opaque3(self, v):
+        dr, m = self.dr, self.m
+        return m.Array3f(*(dr.opaque(m.Float, float(x)) for x in v))
+
+    def _load(self, i, c, active=None):
+        dr, m = self.dr, self.m
+        idx = self._idx + np.uint32((i * 3 + c) * self.P)
+        arr = self._maps
+        T = m.Float16 if self.dtype == "float16" else m.Float
+        v = dr.gather(T, arr, idx, active) if active is not None else dr.gather(T, arr, idx)
+        return m.Float(v) if self.dtype == "float16" else v
+
+    def _srbf_value(self, cosang):
+        """G(c) from the 1-D table (linear interpolation) or exactly."""
+        dr, m = self.dr, self.m
+        if self.mode == "exact":
+            a = dr.acos(dr.clip(cosang, -1.0, 1.0))
+            return dr.exp(-a * a * (1.0 / (2 * self._spread**2)))
+        t = (dr.clip(cosang, -1.0, 1.0) + 1.0) * (0.5 * (self._tsize - 1))
+        i0 = m.UInt32(dr.minimum(t, self._tsize - 2))
+        f = t - m.Float(i0)
+        g0 = dr.gather(m.Float, self._table, i0)
+        g1 = dr.gather(m.Float, self._table, i0 + 1)
+        return dr.fma(f, g1 - g0, g0)
+
+    def _accumulate(self, Lw):
+        """Σ_i G_i(L) W_i for per-pixel unit vectors ``Lw`` (Array3f); returns (r, g, b)."""
+        dr, m = self.dr, self.m
+        acc = [m.Float(0.0), m.Float(0.0), m.Float(0.0)]
+        if self.kind == "srbf":
+            for i, C in enumerate(self._centres):
+                cosang = dr.fma(Lw.x, float(C[0]), dr.fma(Lw.y, float(C[1]), Lw.z * float(C[2])))
+                if self.mode == "table+cull":
+                    act = (cosang > self._cos_cut) & self._mask
+                    g = dr.select(act, self._srbf_value(cosang), 0.0)
+                    for c in range(3):
+                        acc[c] = dr.fma(g, self._load(i, c, act), acc[c])
+                else:
+                    g = self._srbf_value(cosang)
+                    for c in range(3):
+                        acc[c] = dr.fma(g, self._load(i, c), acc[c])
+        elif self.kind == "sh":
+            F = self._frame
+            loc = m.Array3f(dr.fma(Lw.x, float(F[0, 0]), dr.fma(Lw.y, float(F[0, 1]), Lw.z * float(F[0, 2]))),
+                            dr.fma(Lw.x, float(F[1, 0]), dr.fma(Lw.y, float(F[1, 1]), Lw.z * float(F[1, 2]))),
+                            dr.fma(Lw.x, float(F[2, 0]), dr.fma(Lw.y, float(F[2, 1]), Lw.z * float(F[2, 2]))))
+            Y = dr.sh_eval(loc, self._lmax)
+            for l in range(self._lmax + 1):
+                for mm in range(-l, l + 1):
+                    i = l * l + l + mm
+                    y = Y[i] if mm % 2 == 0 else -Y[i]  # drjit includes the Condon-Shortley phase; our basis does not
+                    for c in range(3):
+                        acc[c] = dr.fma(y, self._load(i, c), acc[c])
+        else:
+            raise SrbfError(f"point and spot lights need an SRBF or SH basis, not {self.kind!r}")
+        return acc
+
+    def _finish(self, rgb, att=None, to_numpy=True):
+        dr, m = self.dr, self.m
+        out = []
+        for c in range(3):
+            v = rgb[c] if att is None else rgb[c] * att[c]
+            out.append(dr.select(self._mask, v, 0.0))
+        t = time.perf_counter()
+        dr.eval(*out)
+        dr.sync_thread()
+        self.last_seconds = time.perf_counter() - t
+        if not to_numpy:
+            return out
+        return np.stack([np.asarray(x, np.float32) for x in out], axis=-1).reshape(self.H, self.W, 3)
+
+    # -- lights ------------------------------------------------------------------------
+    def directional(self, direction, to_numpy=True):
+        """Relit image ``(H, W, 3)`` float32 under a directional light of irradiance E from ``direction``."""
+        dr, m = self.dr, self.m
+        L = _unit(direction, "direction")
+        B = self.basis.evaluate(L[None])[0]
+        acc = [m.Float(0.0), m.Float(0.0), m.Float(0.0)]
+        for i in range(self.k):
+            g = dr.opaque(m.Float, float(B[i]))
+            act = self._mask & (g != 0.0)
+            for c in range(3):
+                acc[c] = dr.fma(g, self._load(i, c, act), acc[c])
+        return self._finish(acc, None, to_numpy)
+
+    def _point_common(self, position, intensity, falloff):
+        if self._pos is None:
+            raise SrbfError("point and spot lights need per-pixel positions (a dataset with aov.exr: --positions DATASET)")
+        if falloff not in FALLOFFS:
+            raise SrbfError(f"falloff must be one of {', '.join(FALLOFFS)}, not {falloff!r}")
+        dr, m = self.dr, self.m
+        S = self._opaque3(_vec3(position, "light position"))
+        v = S - self._pos
+        d2 = dr.squared_norm(v)
+        inv_d = dr.rsqrt(dr.maximum(d2, 1e-24))
+        Lw = v * inv_d
+        I = _intensity(intensity) / self.E
+        fall = inv_d * inv_d if falloff == "inverse_square" else inv_d
+        att = [fall * dr.opaque(m.Float, float(I[c])) for c in range(3)]
+        return Lw, att
+
+    def point(self, position, intensity=1.0, falloff="inverse_square", to_numpy=True):
+        """Relit image under a point light at ``position`` of radiant intensity ``intensity`` (W/sr)."""
+        Lw, att = self._point_common(position, intensity, falloff)
+        return self._finish(self._accumulate(Lw), att, to_numpy)
+
+    def spot(self, position, target, cutoff_angle=20.0, beam_width=None, intensity=1.0, falloff="inverse_square", to_numpy=True):
+        """Relit image under Mitsuba's ``spot`` light (angles in degrees)."""
+        beam_width = 0.75 * cutoff_angle if beam_width is None else beam_width
+        if not (0 < beam_width <= cutoff_angle <= 90):
+            raise SrbfError(f"spot needs 0 < beam_width <= cutoff_angle <= 90 degrees, got {cutoff_angle}, {beam_width}")
+        dr, m = self.dr, self.m
+        Lw, att = self._point_common(position, intensity, falloff)
+        ax = self._opaque3(_spot_frame(position, target))
+        cos_t = -dr.dot(Lw, ax)
+        cut, beam = math.radians(cutoff_angle), math.radians(beam_width)
+        ang = dr.acos(dr.clip(cos_t, -1.0, 1.0))
+        prof = dr.select(ang <= dr.opaque(m.Float, beam), 1.0, (dr.opaque(m.Float, cut) - ang) * dr.opaque(m.Float, 1.0 / max(cut - beam, 1e-9)))
+        prof = dr.select(ang < dr.opaque(m.Float, cut), prof, 0.0)
+        att = [a * prof for a in att]
+        return self._finish(self._accumulate(Lw), att, to_numpy)
+
+
+def relight_directional(maps, basis, direction, **kw):
+    """One-shot directional relighting (see :class:`Relighter`)."""
+    return Relighter(maps, basis, **{k: v for k, v in kw.items() if k in ("coverage", "backend", "dtype", "irradiance")}).directional(direction)
+
+
+def relight_point(maps, basis=None, positions=None, position=None, intensity=1.0, falloff="inverse_square", **kw):
+    """One-shot point-light relighting (see :class:`Relighter`)."""
+    return Relighter(maps, basis, positions=positions, **kw).point(position, intensity, falloff)
+
+
+def relight_spot(maps, basis=None, positions=None, position=None, target=None, cutoff_angle=20.0, beam_width=None, intensity=1.0, **kw):
+    """One-shot spot-light relighting (see :class:`Relighter`)."""
+    return Relighter(maps, basis, positions=positions, **kw).spot(position, target, cutoff_angle, beam_width, intensity)
+
+
+# -- validation against ground truth --------------------------------------------------
+def control_image(ds, light: dict, images=None, n: int = 4) -> np.ndarray:
+    """The paper's control image (eq. 4): per pixel, the nearest reference images at that
+    pixel's own light vector, interpolated (inverse-distance weights), times the light's
+    attenuation.  ``light`` is a ground-truth entry (point or spot)."""
+    from .bases import interpolate_directions
+
+    imgs = ds.load_images() if images is None else images
+    P = ds.positions()
+    L, d = light_vectors(P, light["position"])
+    idx, w = interpolate_directions(ds.directions, L.reshape(-1, 3), n=n)
+    M, H, W, _ = imgs.shape
+    flat = imgs.reshape(M, H * W, 3)
+    pix = np.arange(H * W)[:, None]
+    out = np.einsum("pn,pnc->pc", w, flat[idx, pix]).reshape(H, W, 3)
+    I = _intensity(light.get("intensity", 1.0))
+    att = (I / ds.irradiance)[None, None, :] / np.maximum(d, 1e-12)[..., None] ** 2
+    if light["type"] == "spot":
+        ax = _spot_frame(light["position"], light["target"])
+        att = att * spot_profile(np.sum(-L * ax, axis=-1), light["cutoff_angle"], light["beam_width"])[..., None]
+    return np.where(ds.coverage()[..., None] > 0, out * att, 0.0).astype(np.float32)
+
+
+def eval_groundtruth(dec, ds, with_control: bool = True) -> list:
+    """PSNR of each ground-truth light relit from ``dec`` (and of the control image) against Mitsuba."""
+    from .metrics import psnr, psnr_hdr
+
+    gts = ds.groundtruth()
+    if not gts:
+        return []
+    if not ds.has_geometry:
+        raise SrbfError(f"{ds.path}: ground truth needs per-pixel positions (aov.exr)")
+    rl = Relighter(dec, positions=ds.positions(), coverage=ds.coverage())
+    imgs = ds.load_images() if with_control else None
+    out = []
+    for i, g in enumerate(gts):
+        ref = ds.load_groundtruth(g)
+        if g["type"] == "point":
+            img = rl.point(g["position"], g.get("intensity", 1.0), g.get("falloff", "inverse_square"))
+        elif g["type"] == "spot":
+            img = rl.spot(g["position"], g["target"], g["cutoff_angle"], g["beam_width"], g.get("intensity", 1.0))
+        else:
+            continue
+        row = {"light": i, "type": g["type"], "image": g["image"], "psnr_db": psnr(img, ref), "psnr_hdr_db": psnr_hdr(img, ref),
+               "mean_ratio": float(img.mean() / max(ref.mean(), 1e-30))}
+        if with_control:
+            ctl = control_image(ds, g, imgs)
+            row["control_psnr_db"] = psnr(ctl, ref)
+            row["control_mean_ratio"] = float(ctl.mean() / max(ref.mean(), 1e-30))
+        out.append(row)
+    return out

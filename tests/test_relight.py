@@ -1,0 +1,143 @@
+"""Relighting kernels (drjit LLVM, and CUDA where present) against the numpy reference and Mitsuba."""
+import math
+
+import numpy as np
+import pytest
+
+import srbf
+from srbf.relight import Relighter, control_image, relight_reference, spot_profile
+
+
+def _has_cuda():
+    try:
+        import drjit as dr
+
+        return dr.has_backend(dr.JitBackend.CUDA)
+    except Exception:
+        return False
+
+
+BACKENDS = ["llvm", pytest.param("cuda", marks=[pytest.mark.gpu, pytest.mark.skipif(not _has_cuda(), reason="no CUDA device")])]
+
+
+@pytest.fixture(scope="module")
+def fitted(small_dataset):
+    ds = srbf.read_dataset(small_dataset)
+    return ds, {b: srbf.fit(ds, basis=b, k=16) for b in ("srbf", "sh")}
+
+
+def _rel(a, b):
+    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-30))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("basis", ["srbf", "sh"])
+@pytest.mark.parametrize("mode", ["table+cull", "exact"])
+def test_kernels_match_numpy_reference(fitted, backend, basis, mode):
+    if basis == "sh" and mode != "exact":
+        pytest.skip("the table and culling are SRBF-only")
+    ds, fits = fitted
+    r = fits[basis]
+    P, cov = ds.positions(), ds.coverage()
+    rl = Relighter(r.maps, r.basis, positions=P, coverage=cov, backend=backend, mode=mode)
+    cull = rl.cull if mode == "table+cull" and basis == "srbf" else None
+    S = [0.9, -1.4, 2.1]
+    for falloff in ("inverse_square", "inverse"):
+        assert _rel(rl.point(S, [5.0, 4.0, 3.0], falloff), relight_reference(r.maps, r.basis, P, cov, point=S, intensity=[5, 4, 3], falloff=falloff, cull=cull)) < 1e-5
+    L = ds.directions[17]
+    assert _rel(rl.directional(L), relight_reference(r.maps, r.basis, P, cov, direction=L)) < 1e-5
+    sp = dict(position=[0.5, -0.5, 2.5], target=[0, 0, 0.3], cutoff_angle=25.0, beam_width=15.0)
+    assert _rel(rl.spot(intensity=7.0, **sp), relight_reference(r.maps, r.basis, P, cov, spot=sp, intensity=7.0, cull=cull)) < 1e-5
+    img = rl.point(S, 5.0)
+    assert np.all(img[cov == 0] == 0) and np.all(np.isfinite(img))
+
+
+def test_culling_error_is_bounded(fitted):
+    ds, fits = fitted
+    r = fits["srbf"]
+    P, cov = ds.positions(), ds.coverage()
+    S = [0.9, -1.4, 2.1]
+    culled = Relighter(r.maps, r.basis, positions=P, coverage=cov, mode="table+cull").point(S, 5.0)
+    exact = relight_reference(r.maps, r.basis, P, cov, point=S, intensity=5.0)
+    # each skipped lobe is below exp(-cull^2/2) = 1.1e-3 of its weight
+    assert _rel(culled, exact) < 5e-3
+
+
+def test_float16_maps_close(fitted):
+    ds, fits = fitted
+    r = fits["srbf"]
+    P, cov = ds.positions(), ds.coverage()
+    a = Relighter(r.maps, r.basis, positions=P, coverage=cov, dtype="float16", mode="exact").point([1, -1, 2], 4.0)
+    b = relight_reference(r.maps, r.basis, P, cov, point=[1, -1, 2], intensity=4.0)
+    assert _rel(a, b) < 2e-3
+
+
+def test_moving_the_light_does_not_recompile(fitted):
+    import drjit as dr
+
+    ds, fits = fitted
+    r = fits["srbf"]
+    rl = Relighter(r.maps, r.basis, positions=ds.positions(), coverage=ds.coverage())
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()
+        rl.point([1, -1, 2], 3.0)
+        first = [h["hash"] for h in dr.kernel_history() if h["type"] == dr.KernelType.JIT]
+        rl.point([1.5, -0.5, 2.2], 2.0)
+        second = [h for h in dr.kernel_history() if h["type"] == dr.KernelType.JIT]
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert first and second
+    assert [h["hash"] for h in second] == first and all(h["cache_hit"] for h in second)
+
+
+def test_spot_profile_matches_mitsuba_definition():
+    ang = np.radians([0, 10, 20, 25, 29.9, 30, 40])
+    prof = spot_profile(np.cos(ang), 30.0, 20.0)
+    np.testing.assert_allclose(prof, [1, 1, 1, 0.5, 0.01, 0, 0], atol=1e-6)
+
+
+def test_bad_light_input(fitted):
+    ds, fits = fitted
+    r = fits["srbf"]
+    rl = Relighter(r.maps, r.basis, positions=ds.positions(), coverage=ds.coverage())
+    with pytest.raises(srbf.SrbfError, match="unit vector"):
+        rl.directional([0, 0, 2])
+    with pytest.raises(srbf.SrbfError, match="finite"):
+        rl.point([np.nan, 0, 1])
+    with pytest.raises(srbf.SrbfError, match="falloff"):
+        rl.point([0, 0, 1], falloff="cubic")
+    with pytest.raises(srbf.SrbfError, match="positions"):
+        Relighter(r.maps, r.basis).point([0, 0, 1])
+
+
+def test_point_light_matches_mitsuba_direct(tmp_path, test_scene):
+    """Unseen scene, direct lighting: the point-light image relit from --raw maps has a mean
+    within 2% of Mitsuba's, and its PSNR is no more than 1 dB below that of off-grid directional lights."""
+    from pipeline import render_dataset, render_groundtruth
+
+    scene = tmp_path / "direct.xml"
+    scene.write_text(open(test_scene).read().replace('<integrator type="path"><integer name="max_depth" value="3"/></integrator>', '<integrator type="direct"/>'))
+    out = tmp_path / "ds"
+    render_dataset(scene, out, grid="12x16", size=(48, 32), spp=16, progress=False)
+    ds = srbf.read_dataset(out)
+    S = np.array([0.6, -1.0, 2.6])
+    d = np.linalg.norm(S - [0, 0, 0.3])
+    render_groundtruth(scene, out, points=[S], intensity=math.pi * d * d, progress=False)
+    # off-grid directional ground truth: a Hammersley set rendered the same way
+    lf = tmp_path / "offgrid.txt"
+    off, _, _ = srbf.hammersley(12, "upper")
+    off = off[np.arccos(off[:, 2]) < np.radians(70)]
+    lf.write_text("\n".join(" ".join(map(str, x)) for x in off))
+    render_dataset(scene, tmp_path / "off", lights=str(lf), size=(48, 32), spp=16, progress=False)
+    offds = srbf.read_dataset(tmp_path / "off")
+    srbf.encode(ds, tmp_path / "raw.srbf", k=25, raw=True)
+    dec = srbf.decode(tmp_path / "raw.srbf")
+    from srbf.relight import eval_groundtruth
+
+    g = eval_groundtruth(dec, ds)[0]
+    assert abs(g["mean_ratio"] - 1) < 0.02, g
+    rec = srbf.evaluate(dec.maps, dec.basis, offds.directions)
+    p_dir = srbf.psnr(rec, offds.load_images())
+    assert g["psnr_db"] > p_dir - 1.0, (g, p_dir)
+    assert g["control_psnr_db"] > 20
