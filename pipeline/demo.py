@@ -1,13 +1,23 @@
-"""``make demo``: render a small default dataset of the bundled ``ding`` scene.
+"""``make demo``: the whole pipeline on the bundled ``ding`` scene, ending in a report.
 
-Later stages (fit, encode, relight, report) extend this script.
+1. render ding (128×128, the Table I 30×40 light grid, 16 spp, direct lighting);
+2. render Mitsuba ground truth under a point light moving around the vessel and a spot;
+3. fit and encode at 0.05 bpp (``srbf encode``);
+4. relight the moving point light and the spot from the file, compare with Mitsuba;
+5. the rate–distortion comparison against JPEG, JPEG 2000, MPEG-2, H.264, HEVC, SH, PCA;
+6. write ``demo/report.md`` with pictures, tables and the commands that reproduce them.
 """
 from __future__ import annotations
 
 import argparse
-import logging
+import json
+import math
 import os
+import shlex
 import sys
+import time
+
+import numpy as np
 
 from srbf._cliutil import run_cli
 
@@ -15,21 +25,199 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def build_parser():
-    p = argparse.ArgumentParser(prog="python -m pipeline.demo", description="Render a small ding dataset.")
+    p = argparse.ArgumentParser(prog="python -m pipeline.demo", description="Render, compress, relight and compare the ding scene.")
     p.add_argument("-o", "--output", default=os.path.join(ROOT, "demo"))
     p.add_argument("--size", default="128x128")
-    p.add_argument("--grid", default="15x20")
+    p.add_argument("--grid", default="30x40")
     p.add_argument("--spp", type=int, default=16)
+    p.add_argument("--bpp", type=float, default=0.05)
+    p.add_argument("--frames", type=int, default=4, help="positions of the moving point light")
     return p
 
 
+def _strip(img):
+    from srbf.imageio import to_srgb8
+
+    return to_srgb8(img)
+
+
+def _save_row(path, images, labels):
+    """A labelled strip of images (sRGB PNG) via matplotlib."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(images)
+    fig, ax = plt.subplots(1, n, figsize=(2.6 * n, 2.9))
+    for a, im, lab in zip(np.atleast_1d(ax), images, labels):
+        a.imshow(im)
+        a.set_title(lab, fontsize=9)
+        a.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def _main(args):
+    from tqdm import tqdm
+
+    import srbf
+    from srbf.baselines import figure21
+    from srbf.codec import decode, encode
+    from srbf.evaluation import eval_file
+    from srbf.relight import Relighter, control_image
+
+    from .groundtruth import render_groundtruth
     from .lights import parse_size
     from .render import render_dataset
 
-    ds = os.path.join(args.output, "ding")
-    res = render_dataset(os.path.join(ROOT, "scenes", "ding.xml"), ds, grid=args.grid, size=parse_size(args.size), spp=args.spp)
-    print(f"demo dataset: {res['path']} ({res['n_lights']} lights, {res['seconds_per_light']:.3f} s per light)")
+    out = os.path.abspath(args.output)
+    os.makedirs(out, exist_ok=True)
+    scene = os.path.join(ROOT, "scenes", "ding.xml")
+    ds_path = os.path.join(out, "ding")
+    W, H = parse_size(args.size)
+    stages = tqdm(total=6, desc="demo", unit="stage", file=sys.stderr, position=0, disable=None)
+    cmds = []
+    t0 = time.perf_counter()
+
+    # 1. dataset
+    stages.set_postfix_str("render")
+    cmds.append(f"python -m pipeline render scenes/ding.xml -o {ds_path} --grid {args.grid} --size {W}x{H} --spp {args.spp}")
+    r = render_dataset(scene, ds_path, grid=args.grid, size=(W, H), spp=args.spp)
+    stages.update(1)
+
+    # 2. ground truth: a point light circling the vessel, and a spot
+    stages.set_postfix_str("ground truth")
+    centre = np.array([0.0, 0.0, 0.55])
+    d = 2.2
+    pts = []
+    for t in np.linspace(0, 2 * math.pi, args.frames, endpoint=False):
+        pts.append(centre + d * np.array([math.cos(t + 0.6) * 0.8, math.sin(t + 0.6) * 0.8 - 0.3, 0.75]))
+    I = math.pi * d * d
+    spot = {"type": "spot", "position": [0.3, -1.6, 2.4], "target": [0.0, 0.0, 0.5], "cutoff_angle": 22.0, "beam_width": 14.0}
+    for p in pts:
+        cmds.append(f"python -m pipeline groundtruth scenes/ding.xml {ds_path} --point={p[0]:.4f},{p[1]:.4f},{p[2]:.4f} --intensity {I:.4f}")
+    cmds.append(f"python -m pipeline groundtruth scenes/ding.xml {ds_path} --spot 0.3,-1.6,2.4:0,0,0.5:22:14 --intensity {I:.4f}")
+    render_groundtruth(scene, ds_path, points=pts, spots=[spot], intensity=I)
+    stages.update(1)
+
+    # 3. encode
+    stages.set_postfix_str("encode")
+    ds = srbf.read_dataset(ds_path)
+    f = os.path.join(out, "ding.srbf")
+    fraw = os.path.join(out, "ding-raw.srbf")
+    cmds.append(f"srbf encode {ds_path} -o {f} --k 25 --bpp {args.bpp}")
+    cmds.append(f"srbf encode {ds_path} -o {fraw} --k 25 --raw")
+    fitted = srbf.fit(ds, k=25)
+    encode(ds, f, bpp=args.bpp, fitted=fitted)
+    encode(ds, fraw, raw=True, fitted=fitted)
+    stages.update(1)
+
+    # 4. evaluate + relight
+    stages.set_postfix_str("relight")
+    cmds.append(f"srbf eval {f} {ds_path} --json")
+    cmds.append(f"srbf eval {fraw} {ds_path} --json")
+    ev = eval_file(f, ds)
+    evraw = eval_file(fraw, ds)
+    dec = decode(f)
+    rl = Relighter(dec, positions=ds.positions(), coverage=ds.coverage())
+    imgs = ds.load_images()
+    gts = ds.groundtruth()
+    pics = []
+    i_ref = int(np.argmin(np.linalg.norm(ds.directions - np.array([0.5, -0.5, 0.7]) / np.linalg.norm([0.5, -0.5, 0.7]), axis=1)))
+    from srbf.evaluation import reconstruct
+
+    rec = srbf.evaluate(dec.maps, dec.basis, ds.directions[i_ref : i_ref + 1])[0]
+    _save_row(os.path.join(out, "reference.png"), [_strip(imgs[i_ref]), _strip(rec), _strip(np.abs(rec - imgs[i_ref]) * 4)],
+              [f"reference #{i_ref}", f"decoded ({ev['bpp']:.3f} bpp)", "|error| x4"])
+    rows = []
+    for j, g in enumerate(gts):
+        if g["type"] == "point":
+            img = rl.point(g["position"], g["intensity"])
+        else:
+            img = rl.spot(g["position"], g["target"], g["cutoff_angle"], g["beam_width"], g["intensity"])
+        ms = rl.last_seconds * 1000
+        ref = ds.load_groundtruth(g)
+        ctl = control_image(ds, g, imgs)
+        name = f"relit-{j}.png"
+        _save_row(os.path.join(out, name), [_strip(ref), _strip(ctl), _strip(img), _strip(np.abs(img - ref) * 4)],
+                  ["Mitsuba ground truth", "control (eq. 4)", f"SRBF from {os.path.basename(f)}", "|SRBF - truth| x4"])
+        pics.append(name)
+        p = g["position"]
+        cmds.append(f"srbf relight {f} --{'point' if g['type'] == 'point' else 'spot'}"
+                    + (f"={p[0]:.4f},{p[1]:.4f},{p[2]:.4f}" if g["type"] == "point" else " 0.3,-1.6,2.4:0,0,0.5:22:14")
+                    + f" --intensity {I:.4f} --positions {ds_path} -o {os.path.join(out, f'relit-{j}.exr')}")
+        rows.append({"light": j, "type": g["type"], "psnr_db": srbf.psnr(img, ref), "control_psnr_db": srbf.psnr(ctl, ref),
+                     "mean_ratio": float(img.mean() / ref.mean()), "ms": ms})
+    stages.update(1)
+
+    # 5. rate-distortion
+    stages.set_postfix_str("rate-distortion")
+    cmds.append(f"srbf bench rd {ds_path} --plot {os.path.join(out, 'rd.png')}")
+    rd = figure21(ds, plot=os.path.join(out, "rd.png"))
+    with open(os.path.join(out, "rd.json"), "w") as fh:
+        json.dump(rd, fh)
+    stages.update(1)
+
+    # 6. report
+    stages.set_postfix_str("report")
+    from srbf.bench import _table
+
+    methods = list(rd["methods"])
+    lines = [
+        "# srbf demo report",
+        "",
+        f"Scene `ding` rendered at {W}x{H}, {ds.n_lights} lights ({args.grid} grid), {args.spp} spp, direct lighting, "
+        f"{r['seconds_per_light']:.3f} s per light on this machine. Total demo time {time.perf_counter() - t0:.0f} s.",
+        "",
+        "## Compression",
+        "",
+        f"k = 25 SRBF maps, constrained fit: first level alone (raw float32 maps) **{evraw['psnr_db']:.2f} dB**; "
+        f"coded at {ev['bpp']:.4f} bpp ({ev['file_bytes']} bytes, real file): **{ev['psnr_db']:.2f} dB** "
+        f"(HDR {ev['psnr_hdr_db']:.2f} dB). PSNR as DESIGN §2: clamped to [0, 1], over all {ds.n_lights} images.",
+        "",
+        "![reference | decoded | error](reference.png)",
+        "",
+        "## Relighting against Mitsuba",
+        "",
+        f"Point light circling the vessel (intensity I = π d², the reference irradiance at the centre) and a spot light; "
+        f"each relit from the {args.bpp:g} bpp file with the drjit kernel, next to the paper's control image "
+        "(eq. 4: per pixel, the 4 nearest reference images at that pixel's light vector).",
+        "",
+        _table(rows, ["light", "type", "psnr_db", "control_psnr_db", "mean_ratio", "ms"],
+               {"psnr_db": "{:.2f}", "control_psnr_db": "{:.2f}", "mean_ratio": "{:.3f}", "ms": "{:.1f}"}),
+        "",
+    ]
+    for p in pics:
+        lines += [f"![ground truth | control | SRBF | error]({p})", ""]
+    lines += [
+        "## Rate–distortion (paper Figure 21)",
+        "",
+        "PSNR (dB, clamped) interpolated at matched rates from each codec's sweep (real file sizes; '-' = outside the sweep).",
+        "",
+        _table(rd["matched"], ["bpp"] + methods, {"bpp": "{:g}", **{m: "{:.2f}" for m in methods}}),
+        "",
+        "![rate-distortion](rd.png)",
+        "",
+        "## Commands",
+        "",
+        "Every figure above comes from these commands (run from the repository root):",
+        "",
+        "```",
+        *cmds,
+        "```",
+        "",
+    ]
+    rep = os.path.join(out, "report.md")
+    from srbf.exr import atomic_path
+
+    with atomic_path(rep, ".md") as tmp:
+        with open(tmp, "w") as fh:
+            fh.write("\n".join(lines))
+    stages.update(1)
+    stages.close()
+    print(f"demo report: {rep}")
     return 0
 
 

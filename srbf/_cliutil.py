@@ -19,10 +19,14 @@ def run_cli(parser, fn, argv=None) -> int:
     def error(message):  # argparse would print the whole usage; keep it to one line
         raise _ArgError(message)
 
-    parser.error = error
-    for a in getattr(parser, "_actions", []):
-        for sp in getattr(a, "choices", {}).values() if isinstance(getattr(a, "choices", None), dict) else []:
-            sp.error = error
+    def patch(p):
+        p.error = error
+        for a in getattr(p, "_actions", []):
+            if isinstance(getattr(a, "choices", None), dict):
+                for sp in a.choices.values():
+                    patch(sp)
+
+    patch(parser)
     try:
         args = parser.parse_args(argv)
     except _ArgError as e:

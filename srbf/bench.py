@@ -233,6 +233,27 @@ def main(a) -> int:
         from .bench_relight import main as rl
 
         return rl(a)
+    if a.bench == "loo":
+        from tqdm import tqdm
+
+        from .dataset import read_dataset
+        from .evaluation import leave_one_out
+
+        ds = read_dataset(a.dataset)
+        rows = []
+        n = len(range(0, ds.n_lights, max(1, a.stride)))
+        bar = tqdm(total=3 * n, desc="leave-one-out", file=sys.stderr, disable=None)
+        for b in ("srbf", "sh", "pca"):
+            kk = a.k if b != "sh" else int(round(a.k**0.5)) ** 2
+            rows.append(leave_one_out(ds, b, kk, a.stride, progress=bar.update))
+        bar.close()
+        res = {"dataset": str(ds.path), "n_lights": ds.n_lights, "rows": rows}
+        if a.json:
+            print(json.dumps(res))
+        else:
+            print(f"leave-one-out on {ds.path} ({ds.n_lights} lights, every {a.stride}. held out): PSNR dB of the predicted image")
+            print(_table(rows, ["basis", "k", "method", "psnr_db", "psnr_hdr_db", "n_held_out"], {"psnr_db": "{:.2f}", "psnr_hdr_db": "{:.2f}"}))
+        return 0
     if a.bench == "decode":
         from .bench_rd import bench_decode
 

@@ -63,6 +63,19 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("dataset")
     v.add_argument("--json", action="store_true")
 
+    r = sub.add_parser("relight", help="relight from a .srbf file under a directional, point or spot light")
+    r.add_argument("file")
+    lg = r.add_mutually_exclusive_group(required=True)
+    lg.add_argument("--direction", help="X,Y,Z unit vector towards the light")
+    lg.add_argument("--point", help="X,Y,Z position of a point light")
+    lg.add_argument("--spot", help="PX,PY,PZ:TX,TY,TZ:CUTOFF_DEG[:BEAM_DEG] (Mitsuba spot)")
+    r.add_argument("--intensity", default="1", help="radiant intensity I (W/sr), or R,G,B (point and spot)")
+    r.add_argument("--falloff", default="inverse_square", choices=["inverse_square", "inverse"])
+    r.add_argument("--positions", help="dataset whose aov.exr gives per-pixel positions and coverage")
+    r.add_argument("--backend", default="auto", choices=["auto", "llvm", "cuda"])
+    r.add_argument("--exposure", type=float, default=0.0, help="PNG only: exposure in stops before the sRGB curve")
+    r.add_argument("-o", "--output", required=True, help="OUT.exr (linear float) or OUT.png (tone-mapped sRGB)")
+
     i = sub.add_parser("info", help="print the header and chunk table")
     i.add_argument("file")
     i.add_argument("--json", action="store_true")
@@ -85,6 +98,19 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument("--methods", nargs="+", help="subset of methods (Figure 21)")
     br.add_argument("--plot", help="PNG path for the plot")
     br.add_argument("--json", action="store_true")
+    bl = bs.add_parser("relight", help="frames per second of the relighting kernels against the bandwidth bound")
+    bl.add_argument("--size", default="1024x256")
+    bl.add_argument("--ks", type=_k, nargs="+")
+    bl.add_argument("--dtypes", nargs="+", default=["float32", "float16"], choices=["float32", "float16"])
+    bl.add_argument("--modes", nargs="+", choices=["poly", "table", "table+cull", "exact"], help="SRBF evaluation modes (default poly)")
+    bl.add_argument("--light", default="point", choices=["point", "directional"])
+    bl.add_argument("--frames", type=int, default=30)
+    bl.add_argument("--json", action="store_true")
+    bo = bs.add_parser("loo", help="leave-one-out prediction PSNR per basis (for captured data)")
+    bo.add_argument("dataset")
+    bo.add_argument("--k", type=_k, default=25)
+    bo.add_argument("--stride", type=int, default=1, help="hold out every N-th light")
+    bo.add_argument("--json", action="store_true")
     bd = bs.add_parser("decode", help="time decoding all maps and one map (default: synthetic 25 maps of 512x512 at 0.05 bpp)")
     bd.add_argument("file", nargs="?")
     bd.add_argument("--bpp", type=_pos_float, default=0.05)
@@ -159,6 +185,74 @@ def _cmd_eval(a):
     return 0
 
 
+def _vec(s, name):
+    try:
+        v = [float(x) for x in s.split(",")]
+    except ValueError:
+        v = []
+    if len(v) != 3:
+        raise SrbfError(f"{name} must be X,Y,Z, got {s!r}")
+    return v
+
+
+def _cmd_relight(a):
+    import numpy as np
+
+    from .codec import decode
+    from .relight import Relighter
+
+    out = a.output
+    ext = os.path.splitext(out)[1].lower()
+    if ext not in (".exr", ".png"):
+        raise SrbfError(f"-o must end in .exr or .png, got {out!r}")
+    try:
+        inten = [float(x) for x in a.intensity.split(",")]
+        inten = inten[0] if len(inten) == 1 else inten
+        if isinstance(inten, list) and len(inten) != 3:
+            raise ValueError
+    except ValueError:
+        raise SrbfError(f"--intensity must be I or R,G,B, got {a.intensity!r}") from None
+    dec = decode(a.file)
+    H, W = dec.maps.shape[1:3]
+    pos = cov = None
+    if a.positions:
+        from .dataset import read_dataset
+
+        ds = read_dataset(a.positions)
+        if (ds.width, ds.height) != (W, H):
+            raise SrbfError(f"--positions {a.positions} is {ds.width}x{ds.height}, the file is {W}x{H}")
+        cov = ds.coverage()
+        if ds.has_geometry:
+            pos = ds.positions()
+    if (a.point or a.spot) and pos is None:
+        raise SrbfError("point and spot lights need --positions DATASET (a dataset with aov.exr)")
+    rl = Relighter(dec, positions=pos, coverage=cov, backend=a.backend)
+    if a.direction:
+        img = rl.directional(_vec(a.direction, "--direction"))
+    elif a.point:
+        img = rl.point(_vec(a.point, "--point"), inten, a.falloff)
+    else:
+        parts = a.spot.split(":")
+        if len(parts) not in (3, 4):
+            raise SrbfError(f"--spot must be POSITION:TARGET:CUTOFF[:BEAM], got {a.spot!r}")
+        try:
+            cut = float(parts[2])
+            beam = float(parts[3]) if len(parts) == 4 else None
+        except ValueError:
+            raise SrbfError(f"--spot angles must be numbers, got {a.spot!r}") from None
+        img = rl.spot(_vec(parts[0], "--spot position"), _vec(parts[1], "--spot target"), cut, beam, inten, a.falloff)
+    if ext == ".exr":
+        from .exr import write_rgb
+
+        write_rgb(out, img)
+    else:
+        from .imageio import write_png_srgb
+
+        write_png_srgb(out, img, exposure=a.exposure)
+    print(f"{out}: {W}x{H} relit in {rl.last_seconds * 1000:.1f} ms ({rl.backend})", file=sys.stderr)
+    return 0
+
+
 def _cmd_info(a):
     from .codec import header_directions
     from .container import CODEC_NAMES, read_header
@@ -190,7 +284,8 @@ def _cmd_bench(a):
 
 
 def _main(a) -> int:
-    return {"encode": _cmd_encode, "decode": _cmd_decode, "eval": _cmd_eval, "info": _cmd_info, "bench": _cmd_bench}[a.cmd](a)
+    return {"encode": _cmd_encode, "decode": _cmd_decode, "eval": _cmd_eval, "info": _cmd_info, "bench": _cmd_bench,
+            "relight": _cmd_relight}[a.cmd](a)
 
 
 def main(argv=None) -> int:

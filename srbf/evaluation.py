@@ -68,3 +68,32 @@ def eval_file(path, dataset, progress=None, groundtruth: bool = True) -> dict:
 
         out["groundtruth"] = eval_groundtruth(dec, ds)
     return out
+
+
+def leave_one_out(ds, basis: str = "srbf", k: int = 25, stride: int = 1, method: str = "constrained", progress=None) -> dict:
+    """Leave-one-out prediction: fit without light i, predict image i, average over i.
+
+    The metric relighting tools for captured data report (no ground truth beyond the
+    captured images).  Every ``stride``-th light is held out in turn.
+
+    Returns ``{"basis", "k", "psnr_db", "psnr_hdr_db", "n_held_out"}``.
+    """
+    import numpy as np
+
+    from .fit import evaluate, fit
+    from .metrics import PSNRAccumulator
+    from .quadrature import voronoi_weights
+
+    imgs = ds.load_images()
+    M = len(imgs)
+    acc = PSNRAccumulator()
+    held = list(range(0, M, max(1, int(stride))))
+    for i in held:
+        keep = np.array([j for j in range(M) if j != i])
+        w = voronoi_weights(ds.directions[keep], ds.frame.pole)
+        kk = min(k, len(keep)) if basis == "pca" else k
+        r = fit(imgs[keep], ds.directions[keep], basis=basis, k=kk, method=method, weights=w, frame=ds.frame)
+        acc.add(evaluate(r.maps, r.basis, ds.directions[i : i + 1])[0], imgs[i])
+        if progress:
+            progress(1)
+    return {"basis": basis, "k": k, "method": "pca" if basis == "pca" else method, "psnr_db": acc.psnr(), "psnr_hdr_db": acc.psnr_hdr(), "n_held_out": len(held)}

@@ -33,6 +33,7 @@ __all__ = ["Relighter", "relight_reference", "relight_directional", "relight_poi
            "control_image", "eval_groundtruth", "light_vectors"]
 
 FALLOFFS = ("inverse_square", "inverse")
+MODES = ("poly", "table", "table+cull", "exact")
 
 
 def _vec3(v, name):
@@ -144,7 +145,7 @@ class Relighter:
     """
 
     def __init__(self, maps, basis=None, positions=None, coverage=None, backend="auto", dtype="float32", irradiance=None,
-                 mode="table+cull", table_size: int = 2048, cull: float = 3.7):
+                 mode="poly", table_size: int = 2048, cull: float = 3.7, poly_degree: int = 12):
         from ._env import load_drjit
 
         if hasattr(maps, "maps") and hasattr(maps, "basis"):
@@ -159,8 +160,8 @@ class Relighter:
             raise SrbfError("a basis with k matching the maps is required")
         if dtype not in ("float32", "float16"):
             raise SrbfError(f"dtype must be float32 or float16, not {dtype!r}")
-        if mode not in ("table+cull", "table", "exact"):
-            raise SrbfError(f"mode must be 'table+cull', 'table' or 'exact', not {mode!r}")
+        if mode not in MODES:
+            raise SrbfError(f"mode must be one of {', '.join(MODES)}, not {mode!r}")
         self.dr, self.backend = load_drjit(backend)
         dr = self.dr
         mod = dr.cuda if self.backend == "cuda" else dr.llvm
@@ -174,9 +175,12 @@ class Relighter:
         self.cull = float(cull)
         E = np.broadcast_to(np.asarray(math.pi if irradiance is None else irradiance, np.float64), (3,))
         self.E = E.astype(np.float64)
-        # maps: one flat array, index (i*3 + c)*P + p
-        flat = np.ascontiguousarray(maps.transpose(0, 3, 1, 2).reshape(-1))
-        self._maps = mod.Float16(flat.astype(np.float16)) if dtype == "float16" else mod.Float(flat)
+        # maps: one device array per (map, channel), so kernels read them with contiguous loads
+        T = mod.Float16 if dtype == "float16" else mod.Float
+        planes = maps.transpose(0, 3, 1, 2).reshape(self.k, 3, -1)
+        self._maps = [[T(np.ascontiguousarray(planes[i, c], dtype=np.float16 if dtype == "float16" else np.float32)) for c in range(3)]
+                      for i in range(self.k)]
+        dr.eval(self._maps)
         cov = np.ones((self.H, self.W), np.float32) if coverage is None else np.asarray(coverage, np.float32)
         if cov.shape != (self.H, self.W):
             raise SrbfError(f"coverage must have shape {(self.H, self.W)}, got {cov.shape}")
@@ -198,6 +202,13 @@ class Relighter:
             self._table = mod.Float(tab)
             self._tsize = int(table_size)
             self._cos_cut = float(np.cos(min(np.pi, self.cull * self._spread)))
+            # Chebyshev fit of G(c) on [cos(5 spread), 1] (G < 4e-6 below), as a power series in t in [-1, 1]
+            self._pmin = float(np.cos(min(np.pi, 5.0 * self._spread)))
+            cc = np.linspace(self._pmin, 1.0, 8192)
+            ch = np.polynomial.chebyshev.Chebyshev.fit(cc, np.exp(-np.arccos(cc) ** 2 / (2 * self._spread**2)), int(poly_degree))
+            self._cheb = np.polynomial.chebyshev.cheb2poly(ch.coef)  # in the mapped variable t
+            self._pscale = 2.0 / (1.0 - self._pmin)
+            self._poff = -(1.0 + self._pmin) / (1.0 - self._pmin)
         elif self.kind == "sh":
             self._lmax = int(basis.lmax)
             fr = basis.frame
@@ -210,11 +221,14 @@ class Relighter:
         return m.Array3f(*(dr.opaque(m.Float, float(x)) for x in v))
 
     def _load(self, i, c, active=None):
+        """Map i, channel c per pixel; with ``active`` a masked gather that skips inactive lanes' memory."""
         dr, m = self.dr, self.m
-        idx = self._idx + np.uint32((i * 3 + c) * self.P)
-        arr = self._maps
-        T = m.Float16 if self.dtype == "float16" else m.Float
-        v = dr.gather(T, arr, idx, active) if active is not None else dr.gather(T, arr, idx)
+        arr = self._maps[i][c]
+        if active is not None:
+            T = m.Float16 if self.dtype == "float16" else m.Float
+            v = dr.gather(T, arr, self._idx, active)
+        else:
+            v = arr
         return m.Float(v) if self.dtype == "float16" else v
 
     def _srbf_value(self, cosang):
@@ -223,6 +237,12 @@ class Relighter:
         if self.mode == "exact":
             a = dr.acos(dr.clip(cosang, -1.0, 1.0))
             return dr.exp(-a * a * (1.0 / (2 * self._spread**2)))
+        if self.mode == "poly":
+            t = dr.fma(dr.clip(cosang, self._pmin, 1.0), self._pscale, self._poff)
+            acc = m.Float(float(self._cheb[-1]))
+            for a in self._cheb[-2::-1]:
+                acc = dr.fma(acc, t, float(a))
+            return dr.select(cosang > self._pmin, acc, 0.0)
         t = (dr.clip(cosang, -1.0, 1.0) + 1.0) * (0.5 * (self._tsize - 1))
         i0 = m.UInt32(dr.minimum(t, self._tsize - 2))
         f = t - m.Float(i0)

@@ -32,7 +32,7 @@ def _rel(a, b):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("basis", ["srbf", "sh"])
-@pytest.mark.parametrize("mode", ["table+cull", "exact"])
+@pytest.mark.parametrize("mode", ["poly", "table", "table+cull", "exact"])
 def test_kernels_match_numpy_reference(fitted, backend, basis, mode):
     if basis == "sh" and mode != "exact":
         pytest.skip("the table and culling are SRBF-only")
