@@ -878,27 +878,70 @@ def decode_maps(data: dict, idx, header, path) -> np.ndarray:
         raise
     except Exception as e:
         raise FormatError(f"{path}: wavelet codec parameters in the header are invalid ({e})") from None
-    def job(maps_part):
-        payloads = [data[(i, c)] for i in maps_part for c in range(3)]
-        coef = decode_planes(payloads, H, W, L)
-        return _from_yuv(inv97(coef, L).reshape(len(maps_part), 3, H, W), matrix).astype(np.float32)
-
-    # maps are independent: decode them on every core (numpy and the range decoder release the GIL)
     import os as _os
-    from concurrent.futures import ThreadPoolExecutor
 
-    nthreads = max(1, min(len(idx), _os.cpu_count() or 1, 8))
-    nparts = min(len(idx), 2 * nthreads)  # a few maps per job: the walk stays batched, threads stay balanced
-    parts = [list(idx[t::nparts]) for t in range(nparts)]
+    ncpu = _os.cpu_count() or 1
+    n = len(idx)
+    out = np.empty((n, H, W, 3), np.float32)
+    payloads = [[data[(i, c)] for c in range(3)] for i in idx]
     try:
-        with ThreadPoolExecutor(nthreads) as ex:
-            outs = list(ex.map(job, parts))
+        if ncpu > 1 and n >= 4 and H * W * n >= _PROCESS_MIN_PIXELS and _fork_ok():
+            _decode_in_processes(payloads, H, W, L, matrix, out, min(ncpu, 8))
+        else:
+            for j in range(n):
+                out[j] = _decode_one_map(payloads[j], H, W, L, matrix)
     except FormatError as e:
         raise FormatError(f"{path}: {e}") from None
     except Exception as e:  # garbage that passed the checksum cannot happen by accident; never crash
         raise FormatError(f"{path}: wavelet data does not decode ({type(e).__name__})") from None
-    out = np.empty((len(idx), H, W, 3), np.float32)
-    for t, o in enumerate(outs):
-        out[t::nparts] = o
     return out
+
+
+_PROCESS_MIN_PIXELS = 1 << 21  # below this many map pixels, forking workers costs more than it saves
+
+
+def _decode_one_map(pl3, H, W, L, matrix) -> np.ndarray:
+    coef = decode_planes(pl3, H, W, L)
+    return _from_yuv(inv97(coef, L).reshape(1, 3, H, W), matrix)[0].astype(np.float32)
+
+
+def _fork_ok() -> bool:
+    import multiprocessing as mp
+
+    return "fork" in mp.get_all_start_methods()
+
+
+def _proc_job(args):
+    name, shape, rows, payloads, H, W, L, matrix = args
+    from multiprocessing import shared_memory
+
+    shm = shared_memory.SharedMemory(name=name)
+    try:
+        arr = np.ndarray(shape, np.float32, buffer=shm.buf)
+        for r, pl3 in zip(rows, payloads):
+            arr[r] = _decode_one_map(pl3, H, W, L, matrix)
+    finally:
+        del arr
+        shm.close()
+    return True
+
+
+def _decode_in_processes(payloads, H, W, L, matrix, out, nproc):
+    """Decode maps in forked worker processes (the walk is Python-bound: threads contend
+    for the GIL), writing straight into shared memory."""
+    import multiprocessing as mp
+    from multiprocessing import shared_memory
+
+    shm = shared_memory.SharedMemory(create=True, size=out.nbytes)
+    try:
+        n = len(payloads)
+        parts = [list(range(t, n, nproc)) for t in range(nproc)]
+        jobs = [(shm.name, out.shape, rows, [payloads[r] for r in rows], H, W, L, matrix) for rows in parts if rows]
+        ctx = mp.get_context("fork")
+        with ctx.Pool(len(jobs)) as pool:
+            pool.map(_proc_job, jobs)
+        out[...] = np.ndarray(out.shape, np.float32, buffer=shm.buf)
+    finally:
+        shm.close()
+        shm.unlink()
 

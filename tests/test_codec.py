@@ -138,6 +138,16 @@ def test_raw_roundtrip_and_random_access(coded, monkeypatch):
     np.testing.assert_array_equal(one.maps[0], full.maps[4])
 
 
+def test_decoding_in_worker_processes_equals_in_process(coded, monkeypatch):
+    ds, fitted, raw, wav, info = coded
+    import srbf.wavelet as wv
+
+    seq = decode(wav).maps
+    monkeypatch.setattr(wv, "_PROCESS_MIN_PIXELS", 0)
+    par = decode(wav).maps
+    np.testing.assert_array_equal(par, seq)
+
+
 def test_header_is_self_describing(coded):
     ds, fitted, raw, wav, info = coded
     h = read_header(wav).header
