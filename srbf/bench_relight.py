@@ -105,7 +105,8 @@ def bench_relight(width=1024, height=256, ks=(9, 16, 25, 36, 49), frames=30, bac
         del rl
         bar.update(1)
     bar.close()
-    return {"results": results, "bandwidth_gb_s": bw, "bound_fps": bound}
+    first = backends[0] if backends else None
+    return {"results": results, "bandwidth_gb_s": bw.get(first), "bandwidth_gb_s_by_backend": bw, "bound_fps": bound}
 
 
 def main(a) -> int:
@@ -116,7 +117,7 @@ def main(a) -> int:
     if a.json:
         print(json.dumps(res))
         return 0
-    print(f"relighting, {a.light} light, {W}x{H}; streaming bandwidth: " + ", ".join(f"{b} {v:.1f} GB/s" for b, v in res["bandwidth_gb_s"].items()))
+    print(f"relighting, {a.light} light, {W}x{H}; streaming bandwidth: " + ", ".join(f"{b} {v:.1f} GB/s" for b, v in res["bandwidth_gb_s_by_backend"].items()))
     print(_table(res["results"], ["backend", "basis", "mode", "k", "dtype", "fps", "bound_fps", "fraction_of_bound"],
                  {"fps": "{:.1f}", "bound_fps": "{:.1f}", "fraction_of_bound": "{:.2f}"}))
     return 0

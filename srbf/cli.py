@@ -52,6 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--raw", action="store_true", help="store float32 maps: the first level only")
     e.add_argument("--half", action="store_true", help="with --raw: float16 maps")
     e.add_argument("--allocation", default="equal", choices=["equal", "variance"], help="rate per map (paper: equal)")
+    e.add_argument("--strict-split", action="store_true", help="keep the Y:U:V = 2:1:1 byte split even where chroma ends up finer than luma")
     e.add_argument("--json", action="store_true")
 
     d = sub.add_parser("decode", help="reconstruct the reference images as EXR (a dataset directory)")
@@ -128,7 +129,8 @@ def _cmd_encode(a):
     bar = _bar(ds.n_lights, "fit")
     try:
         r = encode(ds, a.output, basis=a.basis, k=a.k, fit_method=a.fit, bpp=a.bpp if a.bpp is not None else 0.05,
-                   raw=a.raw, raw_dtype="float16" if a.half else "float32", allocation=a.allocation, progress=bar.update)
+                   raw=a.raw, raw_dtype="float16" if a.half else "float32", allocation=a.allocation, progress=bar.update,
+                   chroma_floor=not a.strict_split)
     finally:
         bar.close()
     r.pop("fit_result", None)

@@ -146,6 +146,7 @@ def encode(
     levels: int | None = None,
     fitted: FitResult | None = None,
     progress=None,
+    chroma_floor: bool = True,
 ) -> dict:
     """Fit a dataset and write it as a ``.srbf`` file.
 
@@ -162,6 +163,9 @@ def encode(
         Store float maps (first level only) instead of coding them.
     allocation : {'equal', 'variance'}
         Rate per map: equal (paper) or the variance-based optimal allocation.
+    chroma_floor : bool
+        Never quantize U/V more finely than Y (their unused share of the 2:1:1 split
+        goes to Y); ``False`` keeps the split strictly.
     fitted : FitResult, optional
         Reuse a fit instead of fitting again.
 
@@ -208,7 +212,8 @@ def encode(
         from .wavelet import encode_maps_to_rate
 
         header["colour"] = {"space": "yuv", "matrix": YUV_MATRIX.tolist(), "split": list(yuv_split)}
-        nbytes, rc = encode_maps_to_rate(res.maps, header, path, bpp=bpp, n_images=M, allocation=allocation, split=yuv_split, levels=levels)
+        nbytes, rc = encode_maps_to_rate(res.maps, header, path, bpp=bpp, n_images=M, allocation=allocation, split=yuv_split, levels=levels,
+                                         chroma_floor=chroma_floor)
     t2 = time.perf_counter()
     return {
         "path": str(path),

@@ -814,8 +814,37 @@ def _allocation(maps_yuv, split, k, allocation):
     return out
 
 
-def encode_maps_to_rate(maps, header, path, *, bpp, n_images, allocation="equal", split=(2, 1, 1), levels=None, max_rounds=4, tol=0.01):
+def _chroma_floor_steps(coef, targets, steps, L, iters: int = 3):
+    """Keep each map's bytes but never quantize U or V more finely than Y.
+
+    Starting from the 2:1:1 steps, chroma steps are raised to the luma step where they
+    are finer, and the bytes this frees go to that map's luma (re-searched).
+    """
+    k = coef.shape[0] // 3
+    t = np.asarray(targets).reshape(k, 3)
+    s = np.asarray(steps, np.float64).reshape(k, 3).copy()
+    uv_star = s[:, 1:].copy()
+    budget = t.sum(axis=1)
+    yi = np.arange(k) * 3
+    uvi = np.stack([yi + 1, yi + 2], axis=1).reshape(-1)
+    for _ in range(iters):
+        uv = np.maximum(uv_star, s[:, :1])
+        est_uv = estimate_bytes(coef[uvi], uv.reshape(-1), L).reshape(k, 2).sum(axis=1)
+        ty = np.maximum(budget - est_uv, 1.0)
+        s[:, 0] = _search_steps(coef[yi], ty, L)
+        s[:, 1:] = np.maximum(uv_star, s[:, :1])
+    return s.reshape(-1)
+
+
+def encode_maps_to_rate(maps, header, path, *, bpp, n_images, allocation="equal", split=(2, 1, 1), levels=None, max_rounds=4, tol=0.01,
+                        chroma_floor: bool = True):
     """Code ``maps (k, H, W, 3)`` so the whole file is ``bpp`` (±``tol``); writes ``path``.
+
+    Bytes are split Y:U:V by ``split`` (the paper's 2:1:1) and equally between maps
+    (or by ``allocation='variance'``).  With ``chroma_floor`` (default) a chroma
+    channel is never quantized more finely than its map's luma: on the near-grey maps of
+    most scenes a strict 2:1:1 split spends half the bytes on chroma at steps 5–10×
+    finer than luma; those bytes go to luma instead.
 
     Returns ``(file_bytes, info)``.
     """
@@ -829,7 +858,7 @@ def encode_maps_to_rate(maps, header, path, *, bpp, n_images, allocation="equal"
     header = dict(header)
     header["codec"] = {"name": "wavelet-v1", "version": _CODEC_VERSION, "wavelet": "cdf97-lifting-symmetric", "levels": L,
                        "quantizer": "deadzone", "recon_offset": _RECON, "entropy": "range-coder (constriction), backward-adaptive context classes",
-                       "allocation": allocation, "target_bpp": bpp}
+                       "allocation": allocation, "target_bpp": bpp, "split": list(split), "chroma_floor": bool(chroma_floor)}
     planes = _to_yuv(maps, header["colour"]["matrix"])  # (k, 3, H, W)
     coef = fwd97(planes.reshape(k * 3, H, W), L)
     target_total = bpp * n_images * W * H / 8.0
@@ -852,6 +881,8 @@ def encode_maps_to_rate(maps, header, path, *, bpp, n_images, allocation="equal"
     for r in range(max_rounds):
         targets = np.maximum(share * payload * scale, 1.0)
         steps = _search_steps(coef, targets, L)
+        if chroma_floor:
+            steps = _chroma_floor_steps(coef, targets, steps, L)
         chunks = encode_planes(coef, steps, L)
         total = overhead + sum(len(c) for c in chunks)
         rounds.append({"round": r, "file_bytes": total, "target_bytes": target_total})

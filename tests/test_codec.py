@@ -39,6 +39,49 @@ def test_lifting_97_symmetric_edges_beat_periodization():
     assert ours < 0.01 * per
 
 
+def test_lifting_codes_better_than_pywt_periodization():
+    """Same quantizer and entropy coder: our symmetric lifting needs fewer bytes than pywt's
+    bior4.4 'periodization' for the same error on a map-like image (non-periodic borders)."""
+    import pywt
+
+    import srbf.wavelet as wv
+
+    H = W = 128
+    yy, xx = np.mgrid[0:H, 0:W] / H
+    img = (np.sin(2.5 * xx + 1) * np.cos(1.7 * yy) + 0.8 * xx - 0.5 * yy).astype(np.float32)
+    L = 4
+
+    def mallat_pywt(x):
+        cs = pywt.wavedec2(x, "bior4.4", mode="periodization", level=L)
+        out = np.zeros((H, W), np.float32)
+        h, w = cs[0].shape
+        out[:h, :w] = cs[0]
+        for (cH, cV, cD) in cs[1:]:
+            h, w = cH.shape
+            out[h : 2 * h, :w] = cH  # high in rows
+            out[:h, w : 2 * w] = cV  # high in columns
+            out[h : 2 * h, w : 2 * w] = cD
+        return out, cs
+
+    def inv_pywt(c, cs):
+        lst = [c[: cs[0].shape[0], : cs[0].shape[1]]]
+        for (cH, cV, cD) in cs[1:]:
+            h, w = cH.shape
+            lst.append((c[h : 2 * h, :w], c[:h, w : 2 * w], c[h : 2 * h, w : 2 * w]))
+        return pywt.waverec2(lst, "bior4.4", mode="periodization")
+
+    ours = fwd97(img[None], L)
+    theirs, cs = mallat_pywt(img)
+    g = wv.subband_gains(H, W, L)
+    for step in (0.02, 0.05):
+        st = np.array([step])
+        b_ours = estimate_bytes(ours, st, L)[0]
+        b_pywt = estimate_bytes(theirs[None], st, L)[0]
+        e_ours = np.mean((inv97(wv._dequantize(wv._quantize(ours, st, g, L), st, g, L), L)[0] - img) ** 2)
+        e_pywt = np.mean((inv_pywt(wv._dequantize(wv._quantize(theirs[None], st, g, L), st, g, L)[0], cs) - img) ** 2)
+        assert b_ours < 0.9 * b_pywt and e_ours < 1.2 * e_pywt, (step, b_ours, b_pywt, e_ours, e_pywt)
+
+
 def test_vanishing_moments():
     # the 9/7 analysis high-pass kills polynomials up to degree 3 (away from borders)
     t = np.arange(64, dtype=np.float64)
@@ -233,6 +276,22 @@ def test_each_damage_is_named(coded, tmp_path, mutate, needle):
         decode(p)
     r = run_module("srbf", "info" if needle != "checksum mismatch in map" else "eval", p, *([] if needle != "checksum mismatch in map" else [ds.path]))
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) <= 2 and "Traceback" not in r.stderr
+
+
+def test_rate_and_quality_on_an_unseen_scene(tmp_path, test_scene):
+    """--bpp 0.05 and 0.1 land within 3 % of the target; PSNR within 1.5 / 0.8 dB of the raw first level."""
+    from pipeline import render_dataset
+
+    render_dataset(test_scene, tmp_path / "d", grid="30x40", size=(64, 48), spp=8, progress=False)  # the paper's grid
+    ds = srbf.read_dataset(tmp_path / "d")
+    fitted = srbf.fit(ds, k=25)
+    encode(ds, tmp_path / "raw.srbf", raw=True, fitted=fitted)
+    raw = srbf.eval_file(tmp_path / "raw.srbf", ds)["psnr_db"]
+    for bpp, slack in ((0.05, 1.5), (0.1, 0.8)):
+        encode(ds, tmp_path / "c.srbf", bpp=bpp, fitted=fitted)
+        e = srbf.eval_file(tmp_path / "c.srbf", ds)
+        assert abs(e["bpp"] - bpp) <= 0.03 * bpp, e
+        assert e["psnr_db"] >= raw - slack, (bpp, e["psnr_db"], raw)
 
 
 def test_bad_cli_input_exit_2(small_dataset, tmp_path):
