@@ -43,6 +43,7 @@ class SRBFBasis:
     spread: float
     frame: Frame = field(default_factory=Frame)
     kind: str = "srbf"
+    recipe: dict | None = None  # how the centres were generated (lets a file store 4 numbers instead of k×3)
 
     def __post_init__(self):
         self.centres = check_unit(np.asarray(self.centres, np.float64).reshape(-1, 3), "SRBF centre")
@@ -57,7 +58,7 @@ class SRBFBasis:
             raise SrbfError(f"an SRBF network needs k >= 2 centres, got {k}")
         frame = frame or Frame()
         c, _, _ = hammersley(int(k), hemisphere, frame, theta_max=theta_max)
-        return cls(c, mean_nearest_spread(c), frame)
+        return cls(c, mean_nearest_spread(c), frame, recipe={"hammersley": int(k), "hemisphere": hemisphere, "theta_max": theta_max})
 
     @property
     def k(self) -> int:
@@ -204,6 +205,12 @@ def basis_from_dict(d: dict):
         frame = Frame(d["pole"], d.get("azimuth_axis"))
         kind = d["kind"]
         if kind == "srbf":
+            if "centres" not in d and "recipe" in d:
+                r = d["recipe"]
+                b = SRBFBasis.hammersley(int(r["hammersley"]), frame, r.get("hemisphere", "upper"), r.get("theta_max"))
+                if abs(b.spread - float(d["spread"])) > 1e-9 * max(1.0, b.spread):
+                    raise SrbfError("SRBF centres recipe does not reproduce the stored spread")
+                return b
             return SRBFBasis(np.array(d["centres"]), float(d["spread"]), frame)
         if kind == "sh":
             return SHBasis(int(d["lmax"]), frame)

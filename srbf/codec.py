@@ -75,7 +75,11 @@ def header_directions(h: dict) -> np.ndarray:
 def _basis_header(basis) -> dict:
     d = basis.to_dict()
     if d["kind"] == "srbf":
-        d["centres_f32"] = _b64(np.asarray(d.pop("centres")))
+        c = np.asarray(d.pop("centres"))
+        if getattr(basis, "recipe", None):
+            d["recipe"] = basis.recipe  # the decoder regenerates the centres (and checks the spread)
+        else:
+            d["centres_f32"] = _b64(c)
     elif d["kind"] == "pca":
         d["sample_dirs_f32"] = _b64(np.asarray(d.pop("sample_dirs")))
         d["values_f32"] = _b64(np.asarray(d.pop("values")))

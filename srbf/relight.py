@@ -12,10 +12,11 @@ reconstructing any reference image:
 
 The :class:`Relighter` holds the maps resident on the device between frames; light
 parameters enter the kernels as opaque values, so moving a light never recompiles.
-SRBF kernels evaluate ``exp(−acos(c)²/2Δ²)`` from the paper's 1-D table over
-``c = L·C_i`` (linear interpolation, 2048 entries) and skip the lobes whose centre is
-further than ``cull`` spreads from a pixel's light vector (their maps are not read:
-masked loads).  SH kernels use drjit's ``sh_eval``.  Pixels without geometry
+SRBF kernels evaluate ``exp(−acos(c)²/2Δ²)`` of ``c = L·C_i`` by default with a
+Chebyshev polynomial fitted over ``[cos 5Δ, 1]`` (the lowest even degree within 4e-6;
+0 below), or with the paper's 1-D table (2048 entries, linear interpolation), optionally
+skipping the lobes further than ``cull`` spreads from a pixel's light vector (masked
+loads), or exactly.  SH kernels use drjit's ``sh_eval``.  Pixels without geometry
 (coverage 0) come out black.
 
 :func:`relight_reference` is the plain numpy version the tests compare against.
@@ -137,15 +138,15 @@ class Relighter:
         Storage of the maps on the device (arithmetic is float32).
     irradiance : float or (3,)
         E of the reference images (DESIGN §2; default from a Decoded, else π).
-    mode : {'table+cull', 'table', 'exact'}
-        SRBF evaluation: the paper's 1-D table with lobe culling (default), the table
-        alone, or exact ``exp``/``acos``.
+    mode : {'poly', 'table', 'table+cull', 'exact'}
+        SRBF evaluation: polynomial (default, fastest on a CPU), the paper's 1-D table,
+        the table with lobe culling, or exact ``exp``/``acos``.
     cull : float
         Lobes further than ``cull`` spreads from L are skipped (G < exp(-cull²/2)).
     """
 
     def __init__(self, maps, basis=None, positions=None, coverage=None, backend="auto", dtype="float32", irradiance=None,
-                 mode="poly", table_size: int = 2048, cull: float = 3.7, poly_degree: int = 12):
+                 mode="poly", table_size: int = 2048, cull: float = 3.7, poly_tol: float = 4e-6):
         from ._env import load_drjit
 
         if hasattr(maps, "maps") and hasattr(maps, "basis"):
@@ -205,7 +206,12 @@ class Relighter:
             # Chebyshev fit of G(c) on [cos(5 spread), 1] (G < 4e-6 below), as a power series in t in [-1, 1]
             self._pmin = float(np.cos(min(np.pi, 5.0 * self._spread)))
             cc = np.linspace(self._pmin, 1.0, 8192)
-            ch = np.polynomial.chebyshev.Chebyshev.fit(cc, np.exp(-np.arccos(cc) ** 2 / (2 * self._spread**2)), int(poly_degree))
+            gg = np.exp(-np.arccos(cc) ** 2 / (2 * self._spread**2))
+            for deg in range(6, 17, 2):  # the lowest even degree within poly_tol
+                ch = np.polynomial.chebyshev.Chebyshev.fit(cc, gg, deg)
+                if np.abs(ch(cc) - gg).max() <= poly_tol:
+                    break
+            self.poly_degree = deg
             self._cheb = np.polynomial.chebyshev.cheb2poly(ch.coef)  # in the mapped variable t
             self._pscale = 2.0 / (1.0 - self._pmin)
             self._poff = -(1.0 + self._pmin) / (1.0 - self._pmin)

@@ -478,7 +478,7 @@ def _walk(q, sink, ll_means, levels, contexts: bool = True, out=None, steps=None
         plane = np.repeat(np.arange(live.size), hh * ww)
         cls = np.zeros(plane.size, np.int16)
         if dec:
-            res, _ = _code_values(sink_sub(sink, live), plane, cls, probs, None)
+            res, _ = _code_values(_SubSink(sink, live), plane, cls, probs, None)
             res = res.reshape(live.size, hh, ww)
             ll = res.copy()
             ll[:, :, 0] = np.cumsum(res[:, :, 0], axis=1)
@@ -489,7 +489,7 @@ def _walk(q, sink, ll_means, levels, contexts: bool = True, out=None, steps=None
             res = ll.copy()
             res[:, :, 1:] = ll[:, :, 1:] - ll[:, :, :-1]
             res[:, 1:, 0] = ll[:, 1:, 0] - ll[:, :-1, 0]
-            _code_values(sink_sub(sink, live), plane, cls, probs, res.reshape(-1).astype(np.int64))
+            _code_values(_SubSink(sink, live), plane, cls, probs, res.reshape(-1).astype(np.int64))
 
     done = {}
     blk_stats = np.zeros((N, 4, 2))  # block-flag counts per plane and context (parent?, sibling?)
@@ -502,7 +502,7 @@ def _walk(q, sink, ll_means, levels, contexts: bool = True, out=None, steps=None
         done[(name, j)] = (rs, cs)
         if not live.size:
             continue
-        sub = sink_sub(sink, live)
+        sub = _SubSink(sink, live)
         nL = live.size
         par_band = done_prev.get((name, j + 1))
         sib_bands = [done_prev[(o, j)] for o in ("LH", "HL") if o != name and (o, j) in done_prev]
@@ -618,7 +618,7 @@ def _code_flags(sink, plane, ctx, probs, flags):
     return out
 
 
-class sink_sub:
+class _SubSink:
     """A view of a sink restricted to the planes ``live`` (indices renumbered 0..len-1)."""
 
     def __init__(self, sink, live):

@@ -36,5 +36,12 @@ def test_ding_point_and_spot_against_mitsuba(tmp_path, max_depth):
         for g in r["groundtruth"]:
             print(f"  {g['type']:5s} light {g['light']}: SRBF {g['psnr_db']:.2f} dB (mean ratio {g['mean_ratio']:.3f}), "
                   f"control {g['control_psnr_db']:.2f} dB (mean ratio {g['control_mean_ratio']:.3f})")
-            assert abs(g["mean_ratio"] - 1) < 0.1
             assert g["psnr_db"] > 20
+            if max_depth == 2 or g["type"] == "point":
+                assert abs(g["mean_ratio"] - 1) < 0.06
+            else:
+                # with global illumination the reference images carry the indirect light of a
+                # fully lit scene, which a narrow spot does not produce: relit spots come out
+                # brighter than Mitsuba's (the per-pixel relighting model is exact only for
+                # direct light); the control image shares the bias
+                assert 1.0 < g["mean_ratio"] < 1.3 and g["control_mean_ratio"] > 1.0
