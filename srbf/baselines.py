@@ -169,11 +169,13 @@ def _ours(ds, imgs, basis, bpp, td, fitted):
 
 
 _SWEEPS = {
-    "jpeg": (1, 2, 3, 5, 8, 12, 20, 35, 50, 70, 90),
+    "jpeg": (1, 3, 5, 8, 12, 20, 35, 50, 70, 90),
     "mpeg2": (31, 24, 18, 12, 8, 5, 3, 2),
     "h264": (51, 46, 42, 38, 34, 30, 26, 22, 18, 14),
     "hevc": (51, 46, 42, 38, 34, 30, 26, 22, 18, 14),
 }
+# if a sweep ends below the highest target rate (very compressible data), it goes on with these
+_EXTEND = {"jpeg": (95, 98, 100), "mpeg2": (1,), "h264": (10, 6, 3, 1), "hevc": (10, 6, 3, 1)}
 
 
 def run_method(ds, imgs, method, bpps=DEFAULT_BPPS, k=25, fits=None, progress=None) -> list:
@@ -181,13 +183,15 @@ def run_method(ds, imgs, method, bpps=DEFAULT_BPPS, k=25, fits=None, progress=No
     M, H, W = imgs.shape[:3]
     rows = []
     with tempfile.TemporaryDirectory() as td:
-        if method in ("srbf", "sh", "pca"):
-            params = bpps
-        elif method == "jpeg2000":
-            params = bpps
+        if method in ("srbf", "sh", "pca", "jpeg2000"):
+            params = list(bpps)
         else:
-            params = _SWEEPS[method]
-        for q in params:
+            params = list(_SWEEPS[method])
+        extra = list(_EXTEND.get(method, ()))
+        i = 0
+        while i < len(params):
+            q = params[i]
+            i += 1
             t = time.perf_counter()
             try:
                 if method in ("srbf", "sh", "pca"):
@@ -205,6 +209,8 @@ def run_method(ds, imgs, method, bpps=DEFAULT_BPPS, k=25, fits=None, progress=No
                          "file_bytes": int(size), "seconds": time.perf_counter() - t})
             if progress:
                 progress(1)
+            if i == len(params) and extra and max(r.get("bpp", 0.0) for r in rows) < max(bpps):
+                params.append(extra.pop(0))
     return rows
 
 
@@ -235,7 +241,8 @@ def figure21(ds, bpps=None, k: int = 25, plot=None, methods=None, progress=True)
     fits = {}
     for b in ("srbf", "sh", "pca"):
         if b in methods:
-            fits[b] = fit(ds, basis=b, k=k, method="constrained")  # SH too: unconstrained SH weights blow up on hemisphere data
+            kb = min(k, ds.n_lights) if b == "pca" else (int(round(k**0.5)) ** 2 if b == "sh" else k)
+            fits[b] = fit(ds, basis=b, k=kb, method="constrained")  # SH too: unconstrained SH weights blow up on hemisphere data
     n = sum(len(bpps) if m in ("srbf", "sh", "pca", "jpeg2000") else len(_SWEEPS[m]) for m in methods)
     bar = tqdm(total=n, desc="figure 21", file=sys.stderr, disable=None if progress else True)
     res = {"dataset": str(ds.path), "width": ds.width, "height": ds.height, "n_lights": ds.n_lights, "k": k, "methods": {}}
