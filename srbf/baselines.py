@@ -221,8 +221,10 @@ def _interp(points, bpp):
     xs = np.log([p[0] for p in pts])
     ys = np.array([p[1] for p in pts])
     x = math.log(bpp)
-    if x < xs[0] - 1e-9 or x > xs[-1] + 1e-9:
-        return None  # never extrapolate
+    tol = math.log(1.03)  # rate control lands within 3 % of a target: such a point counts as at the target
+    if x < xs[0] - tol or x > xs[-1] + tol:
+        return None  # never extrapolate further
+    x = min(max(x, xs[0]), xs[-1])
     return float(np.interp(x, xs, ys))
 
 
