@@ -147,11 +147,6 @@ def _synthesis(y: np.ndarray, axis: int) -> np.ndarray:
     return out
 
 
-def _fwd1(x: np.ndarray) -> np.ndarray:
-    """9/7 analysis along the last axis: [low | high]."""
-    return _analysis(np.asarray(x, np.float32), -1)
-
-
 def _inv1(y: np.ndarray) -> np.ndarray:
     return _synthesis(np.asarray(y, np.float32), -1)
 
@@ -434,15 +429,6 @@ def _code_values(sink, plane, cls, probs, vals):
         else:
             out[nz] = vals[nz]
     return out, cat
-
-
-def _neighbour_mean(absq: np.ndarray, phase_mask: np.ndarray) -> np.ndarray:
-    """Mean |q| over the 4-neighbourhood, counting only positions in ``phase_mask``."""
-    p = np.pad(absq * phase_mask, ((0, 0), (1, 1), (1, 1)))
-    c = np.pad(phase_mask.astype(np.float32), ((1, 1), (1, 1)))
-    s = p[:, :-2, 1:-1] + p[:, 2:, 1:-1] + p[:, 1:-1, :-2] + p[:, 1:-1, 2:]
-    n = c[:-2, 1:-1] + c[2:, 1:-1] + c[1:-1, :-2] + c[1:-1, 2:]
-    return s / np.maximum(n, 1.0)[None]
 
 
 def _walk(q, sink, ll_means, levels, contexts: bool = True, out=None, steps=None, gains=None):
