@@ -22,7 +22,6 @@ nothing the clamp keeps is lost by it (the quantization to 8 bits itself costs a
 """
 from __future__ import annotations
 
-import io
 import math
 import os
 import sys
@@ -85,12 +84,8 @@ def _jpeg(ds, imgs, quality, td):
     total = 0
     acc = PSNRAccumulator()
     for i in range(len(imgs)):
-        buf = io.BytesIO()
-        Image.fromarray(srgb_encode(imgs[i])).save(buf, format="JPEG", quality=int(quality), optimize=True, subsampling=2)
-        b = buf.getvalue()
         p = os.path.join(td, f"{i:04d}.jpg")
-        with open(p, "wb") as f:
-            f.write(b)
+        Image.fromarray(srgb_encode(imgs[i])).save(p, format="JPEG", quality=int(quality), optimize=True, subsampling=2)
         total += os.path.getsize(p)
         acc.add(srgb_decode(np.asarray(Image.open(p).convert("RGB"))), imgs[i])
     return total, acc

@@ -102,12 +102,6 @@ def synthetic_stack(width: int, height: int, n_theta: int, n_phi: int, seed: int
     return out.reshape(M, height, width, 3), d, grid_weights(n_theta, n_phi)
 
 
-def _parse_wh(s):
-    from ._cliutil import parse_wh
-
-    return parse_wh(s)
-
-
 def bench_fit(a) -> dict:
     from .fit import fit
 
@@ -158,7 +152,10 @@ def figure18(ds, ks=(9, 16, 25, 36, 49), plot=None) -> dict:
 
     from tqdm import tqdm
 
+    from .quadrature import dataset_weights
+
     imgs = ds.load_images()
+    weights = dataset_weights(ds)  # the same quadrature for every fit of the figure
     rows = []
     runs = [("srbf", "constrained"), ("srbf", "unconstrained"), ("sh", "unconstrained"), ("sh", "constrained"), ("pca", "pca")]
     bar = tqdm(total=len(ks) * len(runs), desc="figure 18", file=sys.stderr, disable=None)
@@ -166,7 +163,7 @@ def figure18(ds, ks=(9, 16, 25, 36, 49), plot=None) -> dict:
         row = {"k": k}
         for basis, method in runs:
             r = fit(imgs, ds.directions, basis=basis, k=k, method="constrained" if method == "pca" else method,
-                    frame=ds.frame, weights=__import__("srbf.quadrature", fromlist=["x"]).dataset_weights(ds))
+                    frame=ds.frame, weights=weights)
             acc = PSNRAccumulator()
             for b0 in range(0, ds.n_lights, 64):
                 acc.add(evaluate(r.maps, r.basis, ds.directions[b0 : b0 + 64]), imgs[b0 : b0 + 64])
