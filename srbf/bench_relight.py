@@ -3,8 +3,16 @@
 Point light at 1024×256 by default, k ∈ {9, 16, 25, 36, 49}, SRBF against SH, float32
 and float16 maps, on every drjit backend present; beside each, the memory-bandwidth
 bound of the same machine measured in the same run: the bytes a frame must read
-(all k maps, positions, mask) and write (the image) divided by the streaming
-bandwidth of a drjit copy kernel on that backend.
+(all k maps, positions, mask) and write (the image) divided by the bandwidth of a
+drjit streaming kernel (``y = a·x``) over an array of the same total size — the
+bandwidth this machine sustains for a working set that large, which is higher than
+its DRAM bandwidth where the set fits in cache (both are reported).
+
+``--steps`` prints what each step of the SRBF kernel gained, at one k (default 25)
+and float32: exact ``acos``/``exp`` traced every frame, the paper's 1-D table, lobe
+culling by masked gathers, the polynomial, frozen kernels (``drjit.freeze``), and
+computing a group of lobe values before reading their maps.  Every figure is the best
+of ``--repeats`` timings of ``--frames`` frames along a moving light path.
 """
 from __future__ import annotations
 
@@ -17,7 +25,7 @@ import numpy as np
 
 from .bench import _table
 
-__all__ = ["main", "measure_bandwidth", "bench_relight"]
+__all__ = ["main", "measure_bandwidth", "bench_relight", "bench_steps", "STEPS"]
 
 
 def _backends():
@@ -33,22 +41,24 @@ def _backends():
     return out
 
 
-def measure_bandwidth(backend: str, mb: int = 512, reps: int = 5) -> float:
-    """Streaming bandwidth (GB/s, bytes read + written) of ``y = x * 1.0001`` in drjit."""
+def measure_bandwidth(backend: str, mb: float = 512, reps: int = 7) -> float:
+    """Streaming bandwidth (GB/s, bytes read + written) of ``y = x * a`` in drjit, over a
+    ``mb`` MiB array (``mb`` MiB read and ``mb`` MiB written per pass; best of ``reps``)."""
     from ._env import load_drjit
 
     dr, _ = load_drjit(backend)
     m = dr.cuda if backend == "cuda" else dr.llvm
-    n = mb * 2**20 // 4
+    n = max(1 << 16, int(mb * 2**20) // 4)
     x = dr.arange(m.Float, n)
     dr.eval(x)
     best = float("inf")
-    for _ in range(reps):
+    for i in range(reps + 1):
         t = time.perf_counter()
-        y = x * dr.opaque(m.Float, 1.0001)
+        y = x * dr.opaque(m.Float, 1.0001 + i * 1e-6)
         dr.eval(y)
         dr.sync_thread()
-        best = min(best, time.perf_counter() - t)
+        if i:  # the first pass compiles
+            best = min(best, time.perf_counter() - t)
         del y
     return 2 * n * 4 / best / 1e9
 
@@ -62,8 +72,37 @@ def _scene(W, H):
     return P, np.ones((H, W), np.float32)
 
 
+def _frame_bytes(k, W, H, dtype):
+    return k * 3 * W * H * (2 if dtype == "float16" else 4) + W * H * (12 + 1 + 12)
+
+
+def _fps(rl, light, frames, repeats):
+    """Best of ``repeats`` timings of ``frames`` frames along a light path (3 warm-up frames)."""
+    path = [(0.8 * math.cos(t), -0.6 + 0.3 * math.sin(t), 1.2 + 0.3 * math.sin(2 * t)) for t in np.linspace(0, 2 * math.pi, frames + 3)]
+
+    def frame(s):
+        if light == "point":
+            rl.point(s, 2.0, to_numpy=False)
+        else:
+            rl.directional(np.asarray(s) / np.linalg.norm(s), to_numpy=False)
+
+    for s in path[:3]:  # compile + warm up
+        frame(s)
+    best = 0.0
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for s in path[3:]:
+            frame(s)
+        best = max(best, frames / (time.perf_counter() - t))
+    return best
+
+
+def _maps(k, W, H, seed=0):
+    return np.random.default_rng(seed).normal(size=(k, H, W, 3)).astype(np.float32) * 0.1
+
+
 def bench_relight(width=1024, height=256, ks=(9, 16, 25, 36, 49), frames=30, backends=None, dtypes=("float32", "float16"),
-                  modes=("poly",), light="point", progress=True):
+                  modes=("poly",), light="point", progress=True, repeats=3):
     from tqdm import tqdm
 
     from .bases import SHBasis, SRBFBasis
@@ -71,37 +110,25 @@ def bench_relight(width=1024, height=256, ks=(9, 16, 25, 36, 49), frames=30, bac
 
     backends = backends or _backends()
     P, cov = _scene(width, height)
-    rng = np.random.default_rng(0)
-    results, bound, bw = [], {}, {}
+    results, bound, bw, bw_ws = [], {}, {}, {}
     jobs = [(b, k, basis, dt, mode) for b in backends for k in ks for basis in ("srbf", "sh") for dt in dtypes
             for mode in (modes if basis == "srbf" else ("exact",))]
     bar = tqdm(total=len(jobs), desc="relight bench", file=sys.stderr, disable=None if progress else True)
     for b in backends:
         bw[b] = measure_bandwidth(b)
     for b, k, basis, dt, mode in jobs:
-        maps = rng.normal(size=(k, height, width, 3)).astype(np.float32) * 0.1
         bas = SRBFBasis.hammersley(k) if basis == "srbf" else SHBasis.with_k(k)
-        rl = Relighter(maps, bas, positions=P, coverage=cov, backend=b, dtype=dt, mode=mode)
-        path = [(0.8 * math.cos(t), -0.6 + 0.3 * math.sin(t), 1.2 + 0.3 * math.sin(2 * t)) for t in np.linspace(0, 2 * math.pi, frames + 3)]
-
-        def frame(s):
-            if light == "point":
-                rl.point(s, 2.0, to_numpy=False)
-            else:
-                d = np.asarray(s) / np.linalg.norm(s)
-                rl.directional(d, to_numpy=False)
-
-        for s in path[:3]:  # compile + warm up
-            frame(s)
-        t = time.perf_counter()
-        for s in path[3:]:
-            frame(s)
-        fps = frames / (time.perf_counter() - t)
-        nbytes = k * 3 * width * height * (2 if dt == "float16" else 4) + width * height * (12 + 1 + 12)
+        rl = Relighter(_maps(k, width, height), bas, positions=P, coverage=cov, backend=b, dtype=dt, mode=mode)
+        fps = _fps(rl, light, frames, repeats)
+        nbytes = _frame_bytes(k, width, height, dt)
+        ws = (b, nbytes)
+        if ws not in bw_ws:
+            bw_ws[ws] = measure_bandwidth(b, mb=nbytes / 2 / 2**20)  # half read, half written: the frame's bytes in all
         key = f"{basis}-k{k}-{dt}-{b}"
-        bound[key] = bw[b] * 1e9 / nbytes
+        bound[key] = bw_ws[ws] * 1e9 / nbytes
         results.append({"basis": basis, "k": k, "dtype": dt, "backend": b, "light": light, "width": width, "height": height,
-                        "fps": fps, "mode": mode, "bound_fps": bound[key], "fraction_of_bound": fps / bound[key]})
+                        "fps": fps, "mode": mode, "bound_fps": bound[key], "fraction_of_bound": fps / bound[key],
+                        "bandwidth_gb_s": bw_ws[ws], "dram_bound_fps": bw[b] * 1e9 / nbytes})
         del rl
         bar.update(1)
     bar.close()
@@ -109,15 +136,77 @@ def bench_relight(width=1024, height=256, ks=(9, 16, 25, 36, 49), frames=30, bac
     return {"results": results, "bandwidth_gb_s": bw.get(first), "bandwidth_gb_s_by_backend": bw, "bound_fps": bound}
 
 
+# (label, basis, Relighter options): each SRBF row adds one step to the one above it
+STEPS = [
+    ("SRBF exact acos+exp, traced per frame", "srbf", dict(mode="exact", freeze=False, group=1)),
+    ("SRBF paper's 1-D table", "srbf", dict(mode="table", freeze=False, group=1)),
+    ("SRBF table + lobe culling (masked gathers)", "srbf", dict(mode="table+cull", freeze=False, group=1)),
+    ("SRBF polynomial p(c)^(2^m) instead of the table", "srbf", dict(mode="poly", freeze=False, group=1)),
+    ("SRBF + frozen kernel (drjit.freeze)", "srbf", dict(mode="poly", freeze=True, group=1)),
+    ("SRBF + lobe values before map loads (group 16) = default", "srbf", dict(mode="poly", freeze=True, group=16)),
+    ("SRBF culling again, with freeze and grouping", "srbf", dict(mode="table+cull", freeze=True, group=16)),
+    ("SH sh_eval, traced per frame", "sh", dict(freeze=False)),
+    ("SH + frozen kernel = default", "sh", dict(freeze=True)),
+]
+
+
+def bench_steps(width=1024, height=256, k=25, frames=30, backend=None, light="point", progress=True, repeats=3):
+    from tqdm import tqdm
+
+    from .bases import SHBasis, SRBFBasis
+    from .relight import Relighter
+
+    backend = backend or _backends()[0]
+    P, cov = _scene(width, height)
+    maps = _maps(k, width, height)
+    nbytes = _frame_bytes(k, width, height, "float32")
+    bw = measure_bandwidth(backend, mb=nbytes / 2 / 2**20)
+    rows, prev = [], None
+    for label, basis, opts in tqdm(STEPS, desc="relight steps", file=sys.stderr, disable=None if progress else True):
+        bas = SRBFBasis.hammersley(k) if basis == "srbf" else SHBasis.with_k(k)
+        rl = Relighter(maps, bas, positions=P, coverage=cov, backend=backend, **opts)
+        fps = _fps(rl, light, frames, repeats)
+        row = {"step": label, "basis": basis, "k": k, "backend": backend, "fps": fps, "fraction_of_bound": fps * nbytes / (bw * 1e9),
+               "gain_over_previous": (fps / prev - 1.0) if (prev and basis == "srbf" and not label.startswith("SRBF culling again")) else None}
+        if basis == "srbf" and not label.startswith("SRBF culling again"):
+            prev = fps
+        if basis == "sh" and opts.get("freeze") is False:
+            prev_sh = fps
+        elif basis == "sh":
+            row["gain_over_previous"] = fps / prev_sh - 1.0
+        rows.append(row)
+        del rl
+    return {"rows": rows, "bandwidth_gb_s": bw, "bound_fps": bw * 1e9 / nbytes, "width": width, "height": height, "k": k}
+
+
 def main(a) -> int:
-    W, H = (int(x) for x in a.size.lower().split("x"))
+    from ._cliutil import parse_wh
+    from ._errors import SrbfError
+
+    W, H = parse_wh(a.size)
+    if a.frames < 1 or a.repeats < 1:
+        raise SrbfError("--frames and --repeats must be at least 1")
+    if a.steps:
+        k = a.ks[0] if a.ks else 25
+        res = bench_steps(W, H, k=k, frames=a.frames, light=a.light, repeats=a.repeats)
+        if a.json:
+            print(json.dumps(res))
+            return 0
+        print(f"SRBF kernel steps, {a.light} light, {W}x{H}, k={k}, float32, {res['rows'][0]['backend']}; "
+              f"bandwidth at the frame's size {res['bandwidth_gb_s']:.1f} GB/s, bound {res['bound_fps']:.0f} fps")
+        for r in res["rows"]:
+            r["gain"] = "" if r["gain_over_previous"] is None else f"{100 * r['gain_over_previous']:+.0f} %"
+        print(_table(res["rows"], ["step", "fps", "fraction_of_bound", "gain"], {"fps": "{:.0f}", "fraction_of_bound": "{:.2f}"}))
+        return 0
     ks = tuple(a.ks) if a.ks else (9, 16, 25, 36, 49)
     modes = tuple(a.modes) if a.modes else ("poly",)
-    res = bench_relight(W, H, ks=ks, frames=a.frames, dtypes=tuple(a.dtypes), modes=modes, light=a.light)
+    res = bench_relight(W, H, ks=ks, frames=a.frames, dtypes=tuple(a.dtypes), modes=modes, light=a.light, repeats=a.repeats)
     if a.json:
         print(json.dumps(res))
         return 0
-    print(f"relighting, {a.light} light, {W}x{H}; streaming bandwidth: " + ", ".join(f"{b} {v:.1f} GB/s" for b, v in res["bandwidth_gb_s_by_backend"].items()))
-    print(_table(res["results"], ["backend", "basis", "mode", "k", "dtype", "fps", "bound_fps", "fraction_of_bound"],
-                 {"fps": "{:.1f}", "bound_fps": "{:.1f}", "fraction_of_bound": "{:.2f}"}))
+    print(f"relighting, {a.light} light, {W}x{H}; DRAM streaming bandwidth (512 MiB): "
+          + ", ".join(f"{b} {v:.1f} GB/s" for b, v in res["bandwidth_gb_s_by_backend"].items())
+          + "; bound_fps uses the bandwidth measured at each frame's size (bandwidth_gb_s)")
+    print(_table(res["results"], ["backend", "basis", "mode", "k", "dtype", "fps", "bandwidth_gb_s", "bound_fps", "fraction_of_bound", "dram_bound_fps"],
+                 {"fps": "{:.1f}", "bound_fps": "{:.1f}", "fraction_of_bound": "{:.2f}", "bandwidth_gb_s": "{:.1f}", "dram_bound_fps": "{:.1f}"}))
     return 0

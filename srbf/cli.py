@@ -106,6 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--modes", nargs="+", choices=["poly", "table", "table+cull", "exact"], help="SRBF evaluation modes (default poly)")
     bl.add_argument("--light", default="point", choices=["point", "directional"])
     bl.add_argument("--frames", type=int, default=30)
+    bl.add_argument("--repeats", type=int, default=3, help="timings per configuration; the best is reported")
+    bl.add_argument("--steps", action="store_true", help="what each step of the SRBF kernel gains (k from --ks, default 25)")
     bl.add_argument("--json", action="store_true")
     bo = bs.add_parser("loo", help="leave-one-out prediction PSNR per basis (for captured data)")
     bo.add_argument("dataset")

@@ -12,9 +12,9 @@ reconstructing any reference image:
 
 The :class:`Relighter` holds the maps resident on the device between frames; light
 parameters enter the kernels as opaque values, so moving a light never recompiles.
-SRBF kernels evaluate ``exp(−acos(c)²/2Δ²)`` of ``c = L·C_i`` by default with a
-Chebyshev polynomial fitted over ``[cos 5Δ, 1]`` (the lowest even degree within 4e-6;
-0 below), or with the paper's 1-D table (2048 entries, linear interpolation), optionally
+SRBF kernels evaluate ``exp(−acos(c)²/2Δ²)`` of ``c = L·C_i`` by default as ``p(c)^(2^m)``,
+a Chebyshev fit over ``[cos 5Δ, 1]`` raised to a power of two (the cheapest pair within
+4e-6 in float32), or with the paper's 1-D table (2048 entries, linear interpolation), optionally
 skipping the lobes further than ``cull`` spreads from a pixel's light vector (masked
 loads), or exactly.  SH kernels use drjit's ``sh_eval``.  Pixels without geometry
 (coverage 0) come out black.
@@ -143,10 +143,16 @@ class Relighter:
         the table with lobe culling, or exact ``exp``/``acos``.
     cull : float
         Lobes further than ``cull`` spreads from L are skipped (G < exp(-cull²/2)).
+    freeze : bool
+        Record each light type's kernel once with ``drjit.freeze`` and replay it for later
+        frames (no Python tracing per frame); False traces every frame.
+    group : int
+        SRBF lobes whose values are computed before their maps are read (1: interleaved).
     """
 
     def __init__(self, maps, basis=None, positions=None, coverage=None, backend="auto", dtype="float32", irradiance=None,
-                 mode="poly", table_size: int = 2048, cull: float = 3.7, poly_tol: float = 4e-6):
+                 mode="poly", table_size: int = 2048, cull: float = 3.7, poly_tol: float = 4e-6, freeze: bool = True,
+                 group: int = 16):
         from ._env import load_drjit
 
         if hasattr(maps, "maps") and hasattr(maps, "basis"):
@@ -163,6 +169,8 @@ class Relighter:
             raise SrbfError(f"dtype must be float32 or float16, not {dtype!r}")
         if mode not in MODES:
             raise SrbfError(f"mode must be one of {', '.join(MODES)}, not {mode!r}")
+        if int(group) < 1:
+            raise SrbfError(f"group must be at least 1, not {group}")
         self.dr, self.backend = load_drjit(backend)
         dr = self.dr
         mod = dr.cuda if self.backend == "cuda" else dr.llvm
@@ -173,6 +181,7 @@ class Relighter:
         self.kind = getattr(basis, "kind", "?")
         self.dtype = dtype
         self.mode = mode
+        self.group = int(group)
         self.cull = float(cull)
         E = np.broadcast_to(np.asarray(math.pi if irradiance is None else irradiance, np.float64), (3,))
         self.E = E.astype(np.float64)
@@ -181,97 +190,129 @@ class Relighter:
         planes = maps.transpose(0, 3, 1, 2).reshape(self.k, 3, -1)
         self._maps = [[T(np.ascontiguousarray(planes[i, c], dtype=np.float16 if dtype == "float16" else np.float32)) for c in range(3)]
                       for i in range(self.k)]
-        dr.eval(self._maps)
         cov = np.ones((self.H, self.W), np.float32) if coverage is None else np.asarray(coverage, np.float32)
         if cov.shape != (self.H, self.W):
             raise SrbfError(f"coverage must have shape {(self.H, self.W)}, got {cov.shape}")
-        self._mask = mod.Bool(cov.reshape(-1) > 0)
-        self._pos = None
+        # everything a kernel reads lives in this dict, the frozen kernels' one array argument
+        self._state = {"maps": self._maps, "mask": mod.Bool(cov.reshape(-1) > 0), "idx": dr.arange(mod.UInt32, self.P)}
+        self._has_pos = positions is not None
         if positions is not None:
             P = np.asarray(positions, np.float32)
             if P.shape != (self.H, self.W, 3):
                 raise SrbfError(f"positions must have shape {(self.H, self.W, 3)}, got {P.shape}")
             if not np.all(np.isfinite(P)):
                 raise SrbfError("positions contain NaN or Inf")
-            self._pos = mod.Array3f(P[..., 0].reshape(-1), P[..., 1].reshape(-1), P[..., 2].reshape(-1))
-        self._idx = dr.arange(mod.UInt32, self.P)
+            self._state["pos"] = mod.Array3f(P[..., 0].reshape(-1), P[..., 1].reshape(-1), P[..., 2].reshape(-1))
         if self.kind == "srbf":
             self._centres = np.asarray(basis.centres, np.float64)
             self._spread = float(basis.spread)
             c = np.linspace(-1.0, 1.0, int(table_size))
             tab = np.exp(-np.arccos(c) ** 2 / (2 * self._spread**2)).astype(np.float32)
-            self._table = mod.Float(tab)
+            self._state["table"] = mod.Float(tab)
             self._tsize = int(table_size)
             self._cos_cut = float(np.cos(min(np.pi, self.cull * self._spread)))
-            # Chebyshev fit of G(c) on [cos(5 spread), 1] (G < 4e-6 below), as a power series in t in [-1, 1]
-            self._pmin = float(np.cos(min(np.pi, 5.0 * self._spread)))
-            cc = np.linspace(self._pmin, 1.0, 8192)
-            gg = np.exp(-np.arccos(cc) ** 2 / (2 * self._spread**2))
-            for deg in range(6, 17, 2):  # the lowest even degree within poly_tol
-                ch = np.polynomial.chebyshev.Chebyshev.fit(cc, gg, deg)
-                if np.abs(ch(cc) - gg).max() <= poly_tol:
-                    break
-            self.poly_degree = deg
-            self._cheb = np.polynomial.chebyshev.cheb2poly(ch.coef)  # in the mapped variable t
-            self._pscale = 2.0 / (1.0 - self._pmin)
-            self._poff = -(1.0 + self._pmin) / (1.0 - self._pmin)
+            self._fit_poly(poly_tol)
         elif self.kind == "sh":
             self._lmax = int(basis.lmax)
             fr = basis.frame
             self._frame = np.stack([fr.azimuth_axis, fr.b, fr.pole])  # rows: local x, y, z in world coordinates
+        dr.eval(self._state)
+        self.frozen = bool(freeze) and hasattr(dr, "freeze")
+        wrap = dr.freeze if self.frozen else (lambda f: f)
+        # one recording per light type (and falloff); replays skip Python tracing altogether
+        self._k_dir = wrap(lambda st, g: self._masked(st, self._accumulate_const(st, g)))
+        self._k_point = wrap(lambda st, S, I, falloff: self._point_body(st, S, I, falloff, None))
+        self._k_spot = wrap(lambda st, S, I, falloff, spot: self._point_body(st, S, I, falloff, spot))
         self.last_seconds = 0.0
+
+    def _fit_poly(self, tol):
+        """G(c) = p(t)^(2^m) with t = (c − c_min)·s − 1 mapping [cos 5Δ, 1] to [−1, 1]: the pair
+        (m, degree of p) with the fewest multiply-adds whose error stays within ``tol``
+        (G < 4e-6 below cos 5Δ).  Powers ``m > 0`` smooth the lobe, so p needs a lower degree."""
+        self._pmin = float(np.cos(min(np.pi, 5.0 * self._spread)))
+        cc = np.linspace(self._pmin, 1.0, 8192)
+        gg = np.exp(-np.arccos(cc) ** 2 / (2 * self._spread**2))
+        best = None
+        for m_ in range(4):
+            h = gg ** (0.5**m_)
+            for deg in range(2, 21):
+                ch = np.polynomial.chebyshev.Chebyshev.fit(cc, h, deg)
+                coef = np.polynomial.chebyshev.cheb2poly(ch.coef)  # power series in t
+                t = np.linspace(-1.0, 1.0, 8192).astype(np.float32)
+                p = np.full_like(t, np.float32(coef[-1]))
+                for a in coef[-2::-1]:  # evaluated in float32, as the kernel does
+                    p = p * t + np.float32(a)
+                if np.abs(p.astype(np.float64) ** (2**m_) - gg).max() <= tol:
+                    if best is None or deg + m_ < best[0] + best[1]:
+                        best = (deg, m_, coef)
+                    break
+        if best is None:
+            raise SrbfError(f"no polynomial of degree <= 20 reaches {tol:g} for spread {self._spread:g}; use mode='table' or 'exact'")
+        self.poly_degree, self.poly_power, self._cheb = best
+        scale = 2.0 / (1.0 - self._pmin)
+        # t = L · (scale C) + off: the change of variable folded into the dot product
+        self._cs = self._centres * scale
+        self._poff = -1.0 - self._pmin * scale
 
     # -- helpers ---------------------------------------------------------------------
     def _opaque3(self, v):
         dr, m = self.dr, self.m
         return m.Array3f(*(dr.opaque(m.Float, float(x)) for x in v))
 
-    def _load(self, i, c, active=None):
+    def _load(self, st, i, c, active=None):
         """Map i, channel c per pixel; with ``active`` a masked gather that skips inactive lanes' memory."""
         dr, m = self.dr, self.m
-        arr = self._maps[i][c]
+        arr = st["maps"][i][c]
         if active is not None:
             T = m.Float16 if self.dtype == "float16" else m.Float
-            v = dr.gather(T, arr, self._idx, active)
+            v = dr.gather(T, arr, st["idx"], active)
         else:
             v = arr
         return m.Float(v) if self.dtype == "float16" else v
 
-    def _srbf_value(self, cosang):
-        """G(c) from the 1-D table (linear interpolation) or exactly."""
+    def _srbf_value(self, st, Lw, i):
+        """G_i(L) = exp(−acos(L·C_i)²/2Δ²): polynomial, the 1-D table (linear interpolation), or exactly."""
         dr, m = self.dr, self.m
-        if self.mode == "exact":
-            a = dr.acos(dr.clip(cosang, -1.0, 1.0))
-            return dr.exp(-a * a * (1.0 / (2 * self._spread**2)))
+        C = self._centres[i]
         if self.mode == "poly":
-            t = dr.fma(dr.clip(cosang, self._pmin, 1.0), self._pscale, self._poff)
+            cs = self._cs[i]
+            t = dr.fma(Lw.x, float(cs[0]), dr.fma(Lw.y, float(cs[1]), dr.fma(Lw.z, float(cs[2]), self._poff)))
+            t = dr.maximum(t, -1.0)  # below cos 5Δ: p(−1)^(2^m) ≈ G(cos 5Δ) < 4e-6
             acc = m.Float(float(self._cheb[-1]))
             for a in self._cheb[-2::-1]:
                 acc = dr.fma(acc, t, float(a))
-            return dr.select(cosang > self._pmin, acc, 0.0)
+            for _ in range(self.poly_power):
+                acc = acc * acc
+            return acc, None
+        cosang = dr.fma(Lw.x, float(C[0]), dr.fma(Lw.y, float(C[1]), Lw.z * float(C[2])))
+        if self.mode == "exact":
+            a = dr.acos(dr.clip(cosang, -1.0, 1.0))
+            return dr.exp(-a * a * (1.0 / (2 * self._spread**2))), None
         t = (dr.clip(cosang, -1.0, 1.0) + 1.0) * (0.5 * (self._tsize - 1))
         i0 = m.UInt32(dr.minimum(t, self._tsize - 2))
         f = t - m.Float(i0)
-        g0 = dr.gather(m.Float, self._table, i0)
-        g1 = dr.gather(m.Float, self._table, i0 + 1)
-        return dr.fma(f, g1 - g0, g0)
+        g0 = dr.gather(m.Float, st["table"], i0)
+        g1 = dr.gather(m.Float, st["table"], i0 + 1)
+        g = dr.fma(f, g1 - g0, g0)
+        if self.mode == "table+cull":
+            act = (cosang > self._cos_cut) & st["mask"]
+            return dr.select(act, g, 0.0), act
+        return g, None
 
-    def _accumulate(self, Lw):
-        """Σ_i G_i(L) W_i for per-pixel unit vectors ``Lw`` (Array3f); returns (r, g, b)."""
+    def _accumulate(self, st, Lw):
+        """Σ_i G_i(L) W_i for per-pixel unit vectors ``Lw`` (Array3f); returns (r, g, b).
+
+        SRBF: the lobe values of ``group`` lobes are computed before their maps are read, so
+        the loads of a group issue back to back (interleaving each lobe's arithmetic with
+        its three loads runs measurably slower on a CPU; ``srbf bench relight --steps``)."""
         dr, m = self.dr, self.m
         acc = [m.Float(0.0), m.Float(0.0), m.Float(0.0)]
         if self.kind == "srbf":
-            for i, C in enumerate(self._centres):
-                cosang = dr.fma(Lw.x, float(C[0]), dr.fma(Lw.y, float(C[1]), Lw.z * float(C[2])))
-                if self.mode == "table+cull":
-                    act = (cosang > self._cos_cut) & self._mask
-                    g = dr.select(act, self._srbf_value(cosang), 0.0)
+            for g0 in range(0, self.k, self.group):
+                vals = [(i, *self._srbf_value(st, Lw, i)) for i in range(g0, min(self.k, g0 + self.group))]
+                for i, g, act in vals:
                     for c in range(3):
-                        acc[c] = dr.fma(g, self._load(i, c, act), acc[c])
-                else:
-                    g = self._srbf_value(cosang)
-                    for c in range(3):
-                        acc[c] = dr.fma(g, self._load(i, c), acc[c])
+                        acc[c] = dr.fma(g, self._load(st, i, c, act), acc[c])
         elif self.kind == "sh":
             F = self._frame
             loc = m.Array3f(dr.fma(Lw.x, float(F[0, 0]), dr.fma(Lw.y, float(F[0, 1]), Lw.z * float(F[0, 2]))),
@@ -283,18 +324,44 @@ class Relighter:
                     i = l * l + l + mm
                     y = Y[i] if mm % 2 == 0 else -Y[i]  # drjit includes the Condon-Shortley phase; our basis does not
                     for c in range(3):
-                        acc[c] = dr.fma(y, self._load(i, c), acc[c])
+                        acc[c] = dr.fma(y, self._load(st, i, c), acc[c])
         else:
             raise SrbfError(f"point and spot lights need an SRBF or SH basis, not {self.kind!r}")
         return acc
 
-    def _finish(self, rgb, att=None, to_numpy=True):
+    def _accumulate_const(self, st, g):
+        """Σ_i g_i W_i for per-frame basis values ``g`` (opaque scalars): the directional light."""
         dr, m = self.dr, self.m
-        out = []
-        for c in range(3):
-            v = rgb[c] if att is None else rgb[c] * att[c]
-            out.append(dr.select(self._mask, v, 0.0))
+        acc = [m.Float(0.0), m.Float(0.0), m.Float(0.0)]
+        for i in range(self.k):
+            act = st["mask"] & (g[i] != 0.0)
+            for c in range(3):
+                acc[c] = dr.fma(g[i], self._load(st, i, c, act), acc[c])
+        return acc
+
+    def _masked(self, st, rgb, att=None):
+        dr = self.dr
+        return [dr.select(st["mask"], rgb[c] if att is None else rgb[c] * att[c], 0.0) for c in range(3)]
+
+    def _point_body(self, st, S, I, falloff, spot):
+        dr, m = self.dr, self.m
+        v = S - st["pos"]
+        d2 = dr.squared_norm(v)
+        inv_d = dr.rsqrt(dr.maximum(d2, 1e-24))
+        Lw = v * inv_d
+        fall = inv_d * inv_d if falloff == "inverse_square" else inv_d
+        if spot is not None:
+            ax, cut, beam, inv_width = spot
+            cos_t = -dr.dot(Lw, ax)
+            ang = dr.acos(dr.clip(cos_t, -1.0, 1.0))
+            prof = dr.select(ang <= beam, 1.0, (cut - ang) * inv_width)
+            fall = fall * dr.select(ang < cut, prof, 0.0)
+        return self._masked(st, self._accumulate(st, Lw), [fall * I[c] for c in range(3)])
+
+    def _run(self, kernel, *args, to_numpy=True):
+        dr = self.dr
         t = time.perf_counter()
+        out = kernel(self._state, *args)
         dr.eval(*out)
         dr.sync_thread()
         self.last_seconds = time.perf_counter() - t
@@ -308,34 +375,22 @@ class Relighter:
         dr, m = self.dr, self.m
         L = _unit(direction, "direction")
         B = self.basis.evaluate(L[None])[0]
-        acc = [m.Float(0.0), m.Float(0.0), m.Float(0.0)]
-        for i in range(self.k):
-            g = dr.opaque(m.Float, float(B[i]))
-            act = self._mask & (g != 0.0)
-            for c in range(3):
-                acc[c] = dr.fma(g, self._load(i, c, act), acc[c])
-        return self._finish(acc, None, to_numpy)
+        return self._run(self._k_dir, [dr.opaque(m.Float, float(b)) for b in B], to_numpy=to_numpy)
 
-    def _point_common(self, position, intensity, falloff):
-        if self._pos is None:
+    def _point_args(self, position, intensity, falloff):
+        if not self._has_pos:
             raise SrbfError("point and spot lights need per-pixel positions (a dataset with aov.exr: --positions DATASET)")
         if falloff not in FALLOFFS:
             raise SrbfError(f"falloff must be one of {', '.join(FALLOFFS)}, not {falloff!r}")
         dr, m = self.dr, self.m
         S = self._opaque3(_vec3(position, "light position"))
-        v = S - self._pos
-        d2 = dr.squared_norm(v)
-        inv_d = dr.rsqrt(dr.maximum(d2, 1e-24))
-        Lw = v * inv_d
         I = _intensity(intensity) / self.E
-        fall = inv_d * inv_d if falloff == "inverse_square" else inv_d
-        att = [fall * dr.opaque(m.Float, float(I[c])) for c in range(3)]
-        return Lw, att
+        return S, [dr.opaque(m.Float, float(I[c])) for c in range(3)]
 
     def point(self, position, intensity=1.0, falloff="inverse_square", to_numpy=True):
         """Relit image under a point light at ``position`` of radiant intensity ``intensity`` (W/sr)."""
-        Lw, att = self._point_common(position, intensity, falloff)
-        return self._finish(self._accumulate(Lw), att, to_numpy)
+        S, I = self._point_args(position, intensity, falloff)
+        return self._run(self._k_point, S, I, falloff, to_numpy=to_numpy)
 
     def spot(self, position, target, cutoff_angle=20.0, beam_width=None, intensity=1.0, falloff="inverse_square", to_numpy=True):
         """Relit image under Mitsuba's ``spot`` light (angles in degrees)."""
@@ -343,15 +398,11 @@ class Relighter:
         if not (0 < beam_width <= cutoff_angle <= 90):
             raise SrbfError(f"spot needs 0 < beam_width <= cutoff_angle <= 90 degrees, got {cutoff_angle}, {beam_width}")
         dr, m = self.dr, self.m
-        Lw, att = self._point_common(position, intensity, falloff)
-        ax = self._opaque3(_spot_frame(position, target))
-        cos_t = -dr.dot(Lw, ax)
+        S, I = self._point_args(position, intensity, falloff)
         cut, beam = math.radians(cutoff_angle), math.radians(beam_width)
-        ang = dr.acos(dr.clip(cos_t, -1.0, 1.0))
-        prof = dr.select(ang <= dr.opaque(m.Float, beam), 1.0, (dr.opaque(m.Float, cut) - ang) * dr.opaque(m.Float, 1.0 / max(cut - beam, 1e-9)))
-        prof = dr.select(ang < dr.opaque(m.Float, cut), prof, 0.0)
-        att = [a * prof for a in att]
-        return self._finish(self._accumulate(Lw), att, to_numpy)
+        spot = (self._opaque3(_spot_frame(position, target)), dr.opaque(m.Float, cut), dr.opaque(m.Float, beam),
+                dr.opaque(m.Float, 1.0 / max(cut - beam, 1e-9)))
+        return self._run(self._k_spot, S, I, falloff, spot, to_numpy=to_numpy)
 
 
 def relight_directional(maps, basis, direction, **kw):

@@ -91,6 +91,36 @@ def test_moving_the_light_does_not_recompile(fitted):
     assert [h["hash"] for h in second] == first and all(h["cache_hit"] for h in second)
 
 
+@pytest.mark.parametrize("basis", ["srbf", "sh"])
+def test_frozen_replays_follow_the_light(fitted, basis):
+    """Later frames replay the recorded kernel: each must use its own light, not the first."""
+    ds, fits = fitted
+    r = fits[basis]
+    P, cov = ds.positions(), ds.coverage()
+    rl = Relighter(r.maps, r.basis, positions=P, coverage=cov)
+    assert rl.frozen
+    for S, I in (([0.9, -1.4, 2.1], 5.0), ([-1.2, 0.4, 1.7], [1.0, 2.0, 3.0]), ([0.1, 0.2, 3.0], 9.0)):
+        assert _rel(rl.point(S, I), relight_reference(r.maps, r.basis, P, cov, point=S, intensity=I)) < 1e-5
+    for L in ds.directions[[3, 17, 30]]:
+        assert _rel(rl.directional(L), relight_reference(r.maps, r.basis, P, cov, direction=L)) < 1e-5
+    for cut, beam, tgt in ((25.0, 15.0, [0, 0, 0.3]), (40.0, 10.0, [0.2, -0.1, 0.0])):
+        sp = dict(position=[0.5, -0.5, 2.5], target=tgt, cutoff_angle=cut, beam_width=beam)
+        assert _rel(rl.spot(intensity=7.0, **sp), relight_reference(r.maps, r.basis, P, cov, spot=sp, intensity=7.0)) < 1e-5
+
+
+def test_unfrozen_and_grouped_kernels_agree(fitted):
+    ds, fits = fitted
+    r = fits["srbf"]
+    P, cov = ds.positions(), ds.coverage()
+    S = [0.9, -1.4, 2.1]
+    a = Relighter(r.maps, r.basis, positions=P, coverage=cov, freeze=False, group=1).point(S, 5.0)
+    b = Relighter(r.maps, r.basis, positions=P, coverage=cov, group=5).point(S, 5.0)
+    ref = relight_reference(r.maps, r.basis, P, cov, point=S, intensity=5.0)
+    assert _rel(a, ref) < 1e-5 and _rel(b, ref) < 1e-5
+    with pytest.raises(srbf.SrbfError, match="group"):
+        Relighter(r.maps, r.basis, group=0)
+
+
 def test_spot_profile_matches_mitsuba_definition():
     ang = np.radians([0, 10, 20, 25, 29.9, 30, 40])
     prof = spot_profile(np.cos(ang), 30.0, 20.0)
