@@ -136,17 +136,18 @@ def bench_relight(width=1024, height=256, ks=(9, 16, 25, 36, 49), frames=30, bac
     return {"results": results, "bandwidth_gb_s": bw.get(first), "bandwidth_gb_s_by_backend": bw, "bound_fps": bound}
 
 
-# (label, basis, Relighter options): each SRBF row adds one step to the one above it
+# (label, basis, Relighter options, detour): each SRBF row adds one step to the last row that is
+# not a detour, and its gain is against that row
 STEPS = [
-    ("SRBF exact acos+exp, traced per frame", "srbf", dict(mode="exact", freeze=False, group=1)),
-    ("SRBF paper's 1-D table", "srbf", dict(mode="table", freeze=False, group=1)),
-    ("SRBF table + lobe culling (masked gathers)", "srbf", dict(mode="table+cull", freeze=False, group=1)),
-    ("SRBF polynomial p(c)^(2^m) instead of the table", "srbf", dict(mode="poly", freeze=False, group=1)),
-    ("SRBF + frozen kernel (drjit.freeze)", "srbf", dict(mode="poly", freeze=True, group=1)),
-    ("SRBF + lobe values before map loads (group 16) = default", "srbf", dict(mode="poly", freeze=True, group=16)),
-    ("SRBF culling again, with freeze and grouping", "srbf", dict(mode="table+cull", freeze=True, group=16)),
-    ("SH sh_eval, traced per frame", "sh", dict(freeze=False)),
-    ("SH + frozen kernel = default", "sh", dict(freeze=True)),
+    ("SRBF exact acos+exp, traced per frame", "srbf", dict(mode="exact", freeze=False, group=1), False),
+    ("SRBF paper's 1-D table", "srbf", dict(mode="table", freeze=False, group=1), False),
+    ("SRBF table + lobe culling (masked gathers)", "srbf", dict(mode="table+cull", freeze=False, group=1), True),
+    ("SRBF polynomial p(c)^(2^m) instead of the table", "srbf", dict(mode="poly", freeze=False, group=1), False),
+    ("SRBF + frozen kernel (drjit.freeze)", "srbf", dict(mode="poly", freeze=True, group=1), False),
+    ("SRBF + lobe values before map loads (group 16) = default", "srbf", dict(mode="poly", freeze=True, group=16), False),
+    ("SRBF culling again, with freeze and grouping", "srbf", dict(mode="table+cull", freeze=True, group=16), True),
+    ("SH sh_eval, traced per frame", "sh", dict(freeze=False), False),
+    ("SH + frozen kernel = default", "sh", dict(freeze=True), False),
 ]
 
 
@@ -161,22 +162,63 @@ def bench_steps(width=1024, height=256, k=25, frames=30, backend=None, light="po
     maps = _maps(k, width, height)
     nbytes = _frame_bytes(k, width, height, "float32")
     bw = measure_bandwidth(backend, mb=nbytes / 2 / 2**20)
-    rows, prev = [], None
-    for label, basis, opts in tqdm(STEPS, desc="relight steps", file=sys.stderr, disable=None if progress else True):
+    rows, prev = [], {}
+    for label, basis, opts, detour in tqdm(STEPS, desc="relight steps", file=sys.stderr, disable=None if progress else True):
         bas = SRBFBasis.hammersley(k) if basis == "srbf" else SHBasis.with_k(k)
         rl = Relighter(maps, bas, positions=P, coverage=cov, backend=backend, **opts)
         fps = _fps(rl, light, frames, repeats)
-        row = {"step": label, "basis": basis, "k": k, "backend": backend, "fps": fps, "fraction_of_bound": fps * nbytes / (bw * 1e9),
-               "gain_over_previous": (fps / prev - 1.0) if (prev and basis == "srbf" and not label.startswith("SRBF culling again")) else None}
-        if basis == "srbf" and not label.startswith("SRBF culling again"):
-            prev = fps
-        if basis == "sh" and opts.get("freeze") is False:
-            prev_sh = fps
-        elif basis == "sh":
-            row["gain_over_previous"] = fps / prev_sh - 1.0
-        rows.append(row)
+        rows.append({"step": label, "basis": basis, "k": k, "backend": backend, "fps": fps, "fraction_of_bound": fps * nbytes / (bw * 1e9),
+                     "gain_over_previous": fps / prev[basis] - 1.0 if basis in prev else None})
+        if not detour:
+            prev[basis] = fps
         del rl
     return {"rows": rows, "bandwidth_gb_s": bw, "bound_fps": bw * 1e9 / nbytes, "width": width, "height": height, "k": k}
+
+
+def probe_loads(n: int = 1024 * 256, planes: int = 75, backend=None, reps: int = 5) -> dict:
+    """Milliseconds for one kernel summing ``planes`` arrays of ``n`` floats: by contiguous
+    loads, by gathers at ``arange`` indices (what skipping lobes per pixel needs), and with
+    each read inside a symbolic ``if`` that is always / never taken (whether the backend
+    skips a branch's memory)."""
+    from ._env import load_drjit
+
+    dr, backend = load_drjit(backend or _backends()[0])
+    m = dr.cuda if backend == "cuda" else dr.llvm
+    rng = np.random.default_rng(1)
+    st = {"a": [m.Float(rng.normal(size=n).astype(np.float32)) for _ in range(planes)], "i": dr.arange(m.UInt32, n)}
+    dr.eval(st)
+
+    def loads(st, s, thr):
+        acc = m.Float(0.0)
+        for x in st["a"]:
+            acc = dr.fma(acc, s, x)
+        return acc
+
+    def gathers(st, s, thr):
+        acc = m.Float(0.0)
+        for x in st["a"]:
+            acc = dr.fma(acc, s, dr.gather(m.Float, x, st["i"]))
+        return acc
+
+    def branches(st, s, thr):
+        acc = m.Float(0.0)
+        cond = dr.fma(m.Float(st["i"]), 0.0, s) > thr  # per lane, read before the branches
+        for x in st["a"]:  # x is read inside the branch only
+            acc = dr.if_stmt(args=(acc, s), cond=cond, true_fn=lambda a, s_, x=x: dr.fma(a, s_, x), false_fn=lambda a, s_: a)
+        return acc
+
+    out = {}
+    for name, fn, thr in (("loads", loads, 0.0), ("gathers", gathers, 0.0), ("if_taken", branches, 0.0), ("if_not_taken", branches, 10.0)):
+        f = dr.freeze(fn)
+        best = float("inf")
+        for i in range(reps + 2):
+            t = time.perf_counter()
+            dr.eval(f(st, dr.opaque(m.Float, 1.0 + 1e-4 * i), dr.opaque(m.Float, thr)))
+            dr.sync_thread()
+            if i >= 2:
+                best = min(best, time.perf_counter() - t)
+        out[name + "_ms"] = best * 1e3
+    return out
 
 
 def main(a) -> int:
@@ -189,6 +231,7 @@ def main(a) -> int:
     if a.steps:
         k = a.ks[0] if a.ks else 25
         res = bench_steps(W, H, k=k, frames=a.frames, light=a.light, repeats=a.repeats)
+        res["probe"] = probe_loads(W * H, 3 * k, reps=a.repeats)
         if a.json:
             print(json.dumps(res))
             return 0
@@ -197,6 +240,10 @@ def main(a) -> int:
         for r in res["rows"]:
             r["gain"] = "" if r["gain_over_previous"] is None else f"{100 * r['gain_over_previous']:+.0f} %"
         print(_table(res["rows"], ["step", "fps", "fraction_of_bound", "gain"], {"fps": "{:.0f}", "fraction_of_bound": "{:.2f}"}))
+        p = res["probe"]
+        print(f"\nreading {3 * k} planes of {W * H} floats in one kernel: {p['loads_ms']:.2f} ms by contiguous loads, "
+              f"{p['gathers_ms']:.2f} ms by gathers; inside a symbolic if: {p['if_taken_ms']:.2f} ms taken, "
+              f"{p['if_not_taken_ms']:.2f} ms never taken")
         return 0
     ks = tuple(a.ks) if a.ks else (9, 16, 25, 36, 49)
     modes = tuple(a.modes) if a.modes else ("poly",)

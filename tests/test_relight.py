@@ -171,3 +171,39 @@ def test_point_light_matches_mitsuba_direct(tmp_path, test_scene):
     p_dir = srbf.psnr(rec, offds.load_images())
     assert g["psnr_db"] > p_dir - 1.0, (g, p_dir)
     assert g["control_psnr_db"] > 20
+
+
+def test_bench_relight_json_and_steps():
+    """`srbf bench relight --json` has the fields the issue specifies, bounds follow from the
+    bandwidth and frame bytes, and --steps reports each gain against its predecessor."""
+    import json
+
+    from .conftest import run_module
+    from srbf.bench_relight import STEPS
+
+    p = run_module("srbf", "bench", "relight", "--size", "64x32", "--ks", "9", "--frames", "2", "--repeats", "1", "--json")
+    assert p.returncode == 0, p.stderr
+    res = json.loads(p.stdout)
+    assert {(r["basis"], r["dtype"]) for r in res["results"]} == {(b, d) for b in ("srbf", "sh") for d in ("float32", "float16")}
+    for r in res["results"]:
+        assert {"basis", "k", "dtype", "backend", "light", "width", "height", "fps"} <= set(r)
+        assert (r["width"], r["height"], r["k"], r["light"]) == (64, 32, 9, "point") and r["fps"] > 0
+        nbytes = 9 * 3 * 64 * 32 * (2 if r["dtype"] == "float16" else 4) + 64 * 32 * 25
+        key = f"{r['basis']}-k9-{r['dtype']}-{r['backend']}"
+        assert math.isclose(res["bound_fps"][key], r["bandwidth_gb_s"] * 1e9 / nbytes, rel_tol=1e-9)
+    assert res["bandwidth_gb_s"] > 0
+    p = run_module("srbf", "bench", "relight", "--steps", "--size", "64x32", "--ks", "9", "--frames", "2", "--repeats", "1", "--json")
+    assert p.returncode == 0, p.stderr
+    res = json.loads(p.stdout)
+    rows = res["rows"]
+    assert [r["step"] for r in rows] == [s[0] for s in STEPS]
+    last = {}
+    for r, (_, basis, _, detour) in zip(rows, STEPS):
+        if basis in last:
+            assert math.isclose(r["gain_over_previous"], r["fps"] / last[basis] - 1.0, rel_tol=1e-9)
+        else:
+            assert r["gain_over_previous"] is None
+        if not detour:
+            last[basis] = r["fps"]
+    assert set(res["probe"]) == {"loads_ms", "gathers_ms", "if_taken_ms", "if_not_taken_ms"}
+    assert run_module("srbf", "bench", "relight", "--repeats", "0").returncode == 2
