@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.srbf-installed
 PYTEST_ARGS ?=
 
-.PHONY: setup llvm demo test test-slow bench clean
+.PHONY: setup llvm demo demo-verify test test-slow bench clean
 
 setup: llvm $(STAMP)
 
@@ -21,6 +21,10 @@ $(STAMP): pyproject.toml
 
 demo: setup
 	$(PY) -m pipeline.demo
+
+# rerun the commands demo/report.json lists (into demo/rerun) and compare every figure
+demo-verify: setup
+	$(PY) -m pipeline.demo --verify
 
 test: setup
 	$(PY) -m pytest -q -m "not slow and not gpu" $(PYTEST_ARGS)

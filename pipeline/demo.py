@@ -32,6 +32,8 @@ def build_parser():
     p.add_argument("--spp", type=int, default=16)
     p.add_argument("--bpp", type=float, default=0.05)
     p.add_argument("--frames", type=int, default=4, help="positions of the moving point light")
+    p.add_argument("--verify", action="store_true",
+                   help="rerun the commands listed in OUTPUT/report.json into OUTPUT/rerun and check that every figure matches")
     return p
 
 
@@ -59,7 +61,17 @@ def _save_row(path, images, labels):
     plt.close(fig)
 
 
+def _write_json(path, obj):
+    from srbf.exr import atomic_path
+
+    with atomic_path(path, ".json") as tmp:
+        with open(tmp, "w") as fh:
+            json.dump(obj, fh, default=float)
+
+
 def _main(args):
+    if args.verify:
+        return verify(os.path.abspath(args.output))
     from tqdm import tqdm
 
     import srbf
@@ -92,9 +104,9 @@ def _main(args):
     centre = np.array([0.0, 0.0, 0.55])
     d = 2.2
     pts = []
-    for t in np.linspace(0, 2 * math.pi, args.frames, endpoint=False):
-        pts.append(centre + d * np.array([math.cos(t + 0.6) * 0.8, math.sin(t + 0.6) * 0.8 - 0.3, 0.75]))
-    I = math.pi * d * d
+    for t in np.linspace(0, 2 * math.pi, args.frames, endpoint=False):  # rounded as the commands print them
+        pts.append(np.round(centre + d * np.array([math.cos(t + 0.6) * 0.8, math.sin(t + 0.6) * 0.8 - 0.3, 0.75]), 4))
+    I = round(math.pi * d * d, 4)
     spot = {"type": "spot", "position": [0.3, -1.6, 2.4], "target": [0.0, 0.0, 0.5], "cutoff_angle": 22.0, "beam_width": 14.0}
     for p in pts:
         cmds.append(f"python -m pipeline groundtruth scenes/ding.xml {ds_path} --point={p[0]:.4f},{p[1]:.4f},{p[2]:.4f} --intensity {I:.4f}")
@@ -116,10 +128,12 @@ def _main(args):
 
     # 4. evaluate + relight
     stages.set_postfix_str("relight")
-    cmds.append(f"srbf eval {f} {ds_path} --json")
-    cmds.append(f"srbf eval {fraw} {ds_path} --json")
+    cmds.append(f"srbf eval {f} {ds_path} --json > {os.path.join(out, 'eval.json')}")
+    cmds.append(f"srbf eval {fraw} {ds_path} --json > {os.path.join(out, 'eval-raw.json')}")
     ev = eval_file(f, ds)
     evraw = eval_file(fraw, ds)
+    _write_json(os.path.join(out, "eval.json"), ev)
+    _write_json(os.path.join(out, "eval-raw.json"), evraw)
     dec = decode(f)
     rl = Relighter(dec, positions=ds.positions(), coverage=ds.coverage())
     imgs = ds.load_images()
@@ -132,12 +146,17 @@ def _main(args):
     _save_row(os.path.join(out, "reference.png"), [_strip(imgs[i_ref]), _strip(rec), _strip(np.abs(rec - imgs[i_ref]) * 4)],
               [f"reference #{i_ref}", f"decoded ({ev['bpp']:.3f} bpp)", "|error| x4"])
     rows = []
+    byimg = {r["image"]: r for r in ev.get("groundtruth", [])}
+    from srbf.exr import write_rgb
+
     for j, g in enumerate(gts):
-        if g["type"] == "point":
-            img = rl.point(g["position"], g["intensity"])
-        else:
-            img = rl.spot(g["position"], g["target"], g["cutoff_angle"], g["beam_width"], g["intensity"])
+        for _ in range(2):  # the second call is timed: the first records the kernel
+            if g["type"] == "point":
+                img = rl.point(g["position"], g["intensity"])
+            else:
+                img = rl.spot(g["position"], g["target"], g["cutoff_angle"], g["beam_width"], g["intensity"])
         ms = rl.last_seconds * 1000
+        write_rgb(os.path.join(out, f"relit-{j}.exr"), img)
         ref = ds.load_groundtruth(g)
         ctl = control_image(ds, g, imgs)
         name = f"relit-{j}.png"
@@ -148,16 +167,16 @@ def _main(args):
         cmds.append(f"srbf relight {f} --{'point' if g['type'] == 'point' else 'spot'}"
                     + (f"={p[0]:.4f},{p[1]:.4f},{p[2]:.4f}" if g["type"] == "point" else " 0.3,-1.6,2.4:0,0,0.5:22:14")
                     + f" --intensity {I:.4f} --positions {ds_path} -o {os.path.join(out, f'relit-{j}.exr')}")
-        rows.append({"light": j, "type": g["type"], "psnr_db": srbf.psnr(img, ref), "control_psnr_db": srbf.psnr(ctl, ref),
-                     "mean_ratio": float(img.mean() / ref.mean()), "ms": ms})
+        e = byimg[g["image"]]  # the figures `srbf eval` reports for this light
+        rows.append({"light": j, "type": g["type"], "psnr_db": e["psnr_db"], "control_psnr_db": e["control_psnr_db"],
+                     "mean_ratio": e["mean_ratio"], "ms": ms})
     stages.update(1)
 
     # 5. rate-distortion
     stages.set_postfix_str("rate-distortion")
-    cmds.append(f"srbf bench rd {ds_path} --plot {os.path.join(out, 'rd.png')}")
+    cmds.append(f"srbf bench rd {ds_path} --plot {os.path.join(out, 'rd.png')} --json > {os.path.join(out, 'rd.json')}")
     rd = figure21(ds, plot=os.path.join(out, "rd.png"))
-    with open(os.path.join(out, "rd.json"), "w") as fh:
-        json.dump(rd, fh)
+    _write_json(os.path.join(out, "rd.json"), rd)
     stages.update(1)
 
     # 6. report
@@ -185,6 +204,9 @@ def _main(args):
         f"each relit from the {args.bpp:g} bpp file with the drjit kernel, next to the paper's control image "
         "(eq. 4: per pixel, the 4 nearest reference images at that pixel's light vector).",
         "",
+        "(`psnr_db`, `control_psnr_db`, `mean_ratio`: from `srbf eval`, i.e. eval.json; `ms`: the demo's own timing of a "
+        "warm frame, which no rerun reproduces exactly.)",
+        "",
         _table(rows, ["light", "type", "psnr_db", "control_psnr_db", "mean_ratio", "ms"],
                {"psnr_db": "{:.2f}", "control_psnr_db": "{:.2f}", "mean_ratio": "{:.3f}", "ms": "{:.1f}"}),
         "",
@@ -202,13 +224,15 @@ def _main(args):
         "",
         "## Commands",
         "",
-        "Every figure above comes from these commands (run from the repository root):",
+        "Every figure above comes from these commands (run from the repository root; the JSON files they write hold "
+        "the figures). `python -m pipeline.demo --verify` reruns them into `rerun/` and compares every figure.",
         "",
         "```",
         *cmds,
         "```",
         "",
     ]
+    _write_json(os.path.join(out, "report.json"), {"output": out, "commands": cmds, "lights": len(gts)})
     rep = os.path.join(out, "report.md")
     from srbf.exr import atomic_path
 
@@ -219,6 +243,115 @@ def _main(args):
     stages.close()
     print(f"demo report: {rep}")
     return 0
+
+
+# -- --verify ------------------------------------------------------------------------------------
+def _close(a, b, tol):
+    return a is None and b is None or (a is not None and b is not None and abs(a - b) <= tol)
+
+
+def _compare_eval(name, a, b, checks):
+    for key, tol in (("psnr_db", 0.005), ("psnr_hdr_db", 0.005), ("bpp", 5e-5), ("file_bytes", 0)):
+        checks.append((f"{name} {key}", a[key], b[key], _close(a[key], b[key], tol)))
+    ga = {g["image"]: g for g in a.get("groundtruth", [])}
+    for g in b.get("groundtruth", []):
+        h = ga.get(g["image"])
+        for key, tol in (("psnr_db", 0.005), ("control_psnr_db", 0.005), ("mean_ratio", 5e-4)):
+            checks.append((f"{name} {g['image']} {key}", None if h is None else h[key], g[key], h is not None and _close(h[key], g[key], tol)))
+
+
+def _compare_rd(a, b, checks):
+    for m, pts in a["methods"].items():
+        qts = b["methods"].get(m, [])
+        checks.append((f"rd {m}: points", len(pts), len(qts), len(pts) == len(qts)))
+        for p, q in zip(pts, qts):
+            for key, tol in (("bpp", 5e-5), ("psnr_db", 0.005), ("file_bytes", 0)):
+                if key in p or key in q:
+                    checks.append((f"rd {m} @{p.get('param', p.get('bpp'))} {key}", p.get(key), q.get(key), _close(p.get(key), q.get(key), tol)))
+    for ra, rb in zip(a["matched"], b["matched"]):
+        for m in a["methods"]:
+            checks.append((f"rd matched {m} @{ra['bpp']:g}", ra[m], rb.get(m), _close(ra[m], rb.get(m), 0.005)))
+
+
+def _max_diff_images(da, db):
+    """Largest |a − b| over every channel of every EXR below ``da`` and its twin below ``db``;
+    the number compared; the twins that are missing."""
+    from srbf.exr import read_channels
+
+    worst, n, missing = 0.0, 0, []
+    for dirpath, _, files in os.walk(da):
+        for fn in sorted(files):
+            if not fn.endswith(".exr"):
+                continue
+            pa = os.path.join(dirpath, fn)
+            pb = os.path.join(db, os.path.relpath(pa, da))
+            if not os.path.exists(pb):
+                missing.append(pb)
+                continue
+            x, y = read_channels(pa), read_channels(pb)
+            if set(x) != set(y):
+                missing.append(pb)
+                continue
+            for c in x:
+                worst = max(worst, float(np.abs(np.asarray(x[c], np.float64) - np.asarray(y[c], np.float64)).max()))
+            n += 1
+    return worst, n, missing
+
+
+def verify(out) -> int:
+    """Rerun the report's commands into ``out/rerun`` and compare every figure with the report's."""
+    import shutil
+    import subprocess
+
+    from tqdm import tqdm
+
+    from srbf._errors import SrbfError
+
+    rep = os.path.join(out, "report.json")
+    if not os.path.exists(rep):
+        raise SrbfError(f"{rep} not found: run `make demo` (python -m pipeline.demo) first")
+    with open(rep) as fh:
+        meta = json.load(fh)
+    src = meta["output"]
+    rerun = os.path.join(out, "rerun")
+    shutil.rmtree(rerun, ignore_errors=True)
+    os.makedirs(rerun)
+    env = dict(os.environ)
+    venv_bin = os.path.dirname(sys.executable)
+    env["PATH"] = venv_bin + os.pathsep + env.get("PATH", "")
+    for c in tqdm(meta["commands"], desc="rerun", file=sys.stderr, disable=None):
+        cmd = c.replace(src, rerun)
+        if cmd.startswith("python "):
+            cmd = shlex.quote(sys.executable) + cmd[len("python"):]
+        p = subprocess.run(["bash", "-c", "set -o pipefail; " + cmd], cwd=ROOT, env=env, capture_output=True, text=True)
+        if p.returncode != 0:
+            raise SrbfError(f"rerun failed ({p.returncode}): {cmd}: {p.stderr.strip().splitlines()[-1] if p.stderr.strip() else ''}")
+    checks = []
+    load = lambda d, n: json.load(open(os.path.join(d, n)))  # noqa: E731
+    _compare_eval("eval", load(src, "eval.json"), load(rerun, "eval.json"), checks)
+    _compare_eval("eval-raw", load(src, "eval-raw.json"), load(rerun, "eval-raw.json"), checks)
+    _compare_rd(load(src, "rd.json"), load(rerun, "rd.json"), checks)
+    for sub in ("ding",):
+        worst, n, missing = _max_diff_images(os.path.join(src, sub), os.path.join(rerun, sub))
+        checks.append((f"{sub}/ EXRs ({n} files, {len(missing)} missing): max |diff|", 0.0, worst, worst <= 1e-6 and not missing))
+    relit = [f"relit-{j}.exr" for j in range(meta["lights"])]
+    from srbf.exr import read_rgb
+
+    for r in relit:
+        a, b = read_rgb(os.path.join(src, r)), read_rgb(os.path.join(rerun, r))
+        rel = float(np.abs(a - b).max() / max(np.abs(a).max(), 1e-30))
+        checks.append((f"{r}: max |diff| / max", 0.0, rel, rel <= 1e-5))
+    for name in ("ding.srbf", "ding-raw.srbf"):
+        same = open(os.path.join(src, name), "rb").read() == open(os.path.join(rerun, name), "rb").read()
+        checks.append((f"{name} byte-identical", True, same, same))
+    bad = [c for c in checks if not c[3]]
+    print(f"{len(checks)} figures compared, {len(checks) - len(bad)} match, {len(bad)} differ (report: {out}, rerun: {rerun})")
+    for name, a, b, _ in bad:
+        print(f"  DIFFERS {name}: report {a}, rerun {b}")
+    with open(os.path.join(out, "verify.txt"), "w") as fh:
+        for name, a, b, ok in checks:
+            fh.write(f"{'ok' if ok else 'DIFFERS'}\t{name}\t{a}\t{b}\n")
+    return 0 if not bad else 1
 
 
 def main(argv=None):
