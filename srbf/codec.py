@@ -10,6 +10,7 @@ from __future__ import annotations
 import base64
 import logging
 import math
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -202,7 +203,8 @@ def encode(
         "lights": lights_header(data),
         "irradiance": np.asarray(data.irradiance, float).tolist(),
         "fit": {"method": res.info.get("method"), "tol": res.info.get("tol"), "rho": res.info.get("rho")},
-        "source": {"dataset": str(data.path), "n_lights": M},
+        # the dataset's name, not its path: the same data coded anywhere gives the same bytes
+        "source": {"dataset": os.path.basename(os.path.normpath(str(data.path))), "n_lights": M},
     }
     if raw:
         header["colour"] = {"space": "rgb"}

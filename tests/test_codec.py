@@ -159,6 +159,19 @@ def test_rate_control_hits_target(coded):
     assert info["file_bytes"] == size
 
 
+def test_same_data_elsewhere_codes_to_the_same_bytes(coded, tmp_path):
+    """A file depends on the data, not on where the dataset lies (the demo's --verify relies on it)."""
+    import shutil
+
+    ds, fitted, raw, wav, info = coded
+    moved = tmp_path / "elsewhere" / "deeper" / os.path.basename(str(ds.path))
+    shutil.copytree(ds.path, moved)
+    ds2 = srbf.read_dataset(moved)
+    out = tmp_path / "w.srbf"
+    encode(ds2, out, bpp=0.5, fitted=srbf.fit(ds2, k=9))
+    assert out.read_bytes() == wav.read_bytes()
+
+
 def test_raw_roundtrip_and_random_access(coded, monkeypatch):
     ds, fitted, raw, wav, info = coded
     d = decode(raw)
