@@ -223,30 +223,62 @@ def _interp(points, bpp):
     return float(np.interp(x, xs, ys))
 
 
-def figure21(ds, bpps=None, k: int = 25, plot=None, methods=None, progress=True) -> dict:
-    """All methods on one dataset: the rate sweeps and PSNR interpolated at matched rates."""
+OURS = ("srbf", "sh", "pca")
+
+
+def _k_for(basis, k, n_lights):
+    return min(k, n_lights) if basis == "pca" else (int(round(k**0.5)) ** 2 if basis == "sh" else k)
+
+
+def figure21(ds, bpps=None, k=25, plot=None, methods=None, progress=True) -> dict:
+    """All methods on one dataset: the rate sweeps and PSNR interpolated at matched rates.
+
+    ``k`` may be a list: SRBF, SH and PCA are then swept at every k (each point carries its
+    ``k``), and the matched table takes, at each rate, the best k for that rate (``matched_k``
+    says which) — the operating curve of a user who picks k for the rate."""
     from tqdm import tqdm
 
     from .fit import fit
 
     bpps = tuple(bpps) if bpps else DEFAULT_BPPS
+    ks = [int(k)] if np.isscalar(k) else [int(x) for x in k]
+    if not ks or min(ks) < 1:
+        raise SrbfError("k must be at least 1")
     methods = list(methods) if methods else list(METHODS)
     bad = [m for m in methods if m not in METHODS]
     if bad:
         raise SrbfError(f"unknown method(s) {', '.join(bad)}; choose from {', '.join(METHODS)}")
     imgs = ds.load_images()
-    fits = {}
-    for b in ("srbf", "sh", "pca"):
-        if b in methods:
-            kb = min(k, ds.n_lights) if b == "pca" else (int(round(k**0.5)) ** 2 if b == "sh" else k)
-            fits[b] = fit(ds, basis=b, k=kb, method="constrained")  # SH too: unconstrained SH weights blow up on hemisphere data
-    n = sum(len(bpps) if m in ("srbf", "sh", "pca", "jpeg2000") else len(_SWEEPS[m]) for m in methods)
+    runs = {m: sorted({_k_for(m, kk, ds.n_lights) for kk in ks}) if m in OURS else [None] for m in methods}
+    n = sum(len(runs[m]) * len(bpps) if m in ("srbf", "sh", "pca", "jpeg2000") else len(_SWEEPS[m]) for m in methods)
     bar = tqdm(total=n, desc="figure 21", file=sys.stderr, disable=None if progress else True)
-    res = {"dataset": str(ds.path), "width": ds.width, "height": ds.height, "n_lights": ds.n_lights, "k": k, "methods": {}}
+    res = {"dataset": str(ds.path), "width": ds.width, "height": ds.height, "n_lights": ds.n_lights,
+           "k": ks[0] if len(ks) == 1 else ks, "methods": {}}
     for m in methods:
-        res["methods"][m] = run_method(ds, imgs, m, bpps, k, fits, progress=bar.update)
+        pts = []
+        for kb in runs[m]:
+            fits = {m: fit(ds, basis=m, k=kb, method="constrained")} if m in OURS else None  # SH constrained too: unconstrained SH weights blow up on hemisphere data
+            rows = run_method(ds, imgs, m, bpps, kb, fits, progress=bar.update)
+            if m in OURS:
+                for r in rows:
+                    r["k"] = kb
+            pts += rows
+            del fits
+        res["methods"][m] = pts
     bar.close()
-    res["matched"] = [{"bpp": b, **{m: _interp(res["methods"][m], b) for m in methods}} for b in bpps]
+
+    def best(m, b):
+        if m not in OURS:
+            return _interp(res["methods"][m], b), None
+        cand = [(_interp([p for p in res["methods"][m] if p.get("k") == kb], b), kb) for kb in runs[m]]
+        cand = [c for c in cand if c[0] is not None]
+        return max(cand) if cand else (None, None)
+
+    res["matched"], res["matched_k"] = [], []
+    for b in bpps:
+        got = {m: best(m, b) for m in methods}
+        res["matched"].append({"bpp": b, **{m: got[m][0] for m in methods}})
+        res["matched_k"].append({"bpp": b, **{m: got[m][1] for m in methods if m in OURS}})
     if plot:
         import matplotlib
 
@@ -255,9 +287,11 @@ def figure21(ds, bpps=None, k: int = 25, plot=None, methods=None, progress=True)
 
         fig, ax = plt.subplots(figsize=(7, 4.5))
         for m in methods:
-            pts = sorted((p["bpp"], p["psnr_db"]) for p in res["methods"][m] if "bpp" in p)
-            if pts:
-                ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-" if m in ("srbf", "sh", "pca") else ".--", label=m)
+            for kb in runs[m]:
+                pts = sorted((p["bpp"], p["psnr_db"]) for p in res["methods"][m] if "bpp" in p and p.get("k") == kb)
+                if pts:
+                    lab = m if kb is None or len(runs[m]) == 1 else f"{m} k={kb}"
+                    ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-" if m in OURS else ".--", label=lab)
         ax.set_xscale("log")
         ax.set_xlim(0.005, 1.0)
         ax.set_xlabel("overall bit rate (bpp, real file sizes)")
@@ -275,3 +309,7 @@ def print_figure21(res) -> None:
     print(f"Figure 21: {res['dataset']} ({res['width']}x{res['height']}, {res['n_lights']} lights), k={res['k']}; "
           "PSNR dB (clamped), interpolated at matched rates ('-': that rate is outside the method's sweep)")
     print(_table(res["matched"], ["bpp"] + methods, {"bpp": "{:g}", **{m: "{:.2f}" for m in methods}}))
+    if not np.isscalar(res["k"]) and res.get("matched_k"):
+        ours = [m for m in methods if m in OURS]
+        print("the k that gave each of those figures (best of k=" + ", ".join(map(str, res["k"])) + " at that rate):")
+        print(_table(res["matched_k"], ["bpp"] + ours, {"bpp": "{:g}"}))

@@ -165,7 +165,9 @@ def main(a) -> int:
     ds = read_dataset(a.dataset)
     if a.figure == 20:
         bpps = tuple(a.bpps) if a.bpps else DEFAULT_BPPS_20
-        res = figure20(ds, k=a.k, bpps=bpps, plot=a.plot)
+        if len(a.k) != 1:
+            raise SrbfError("--figure 20 takes one --k")
+        res = figure20(ds, k=a.k[0], bpps=bpps, plot=a.plot)
         if a.json:
             print(json.dumps(res))
             return 0
@@ -176,7 +178,7 @@ def main(a) -> int:
         return 0
     from .baselines import figure21, print_figure21
 
-    res = figure21(ds, bpps=a.bpps, k=a.k, plot=a.plot, methods=a.methods)
+    res = figure21(ds, bpps=a.bpps, k=a.k[0] if len(a.k) == 1 else a.k, plot=a.plot, methods=a.methods)
     if a.json:
         print(json.dumps(res))
     else:

@@ -95,7 +95,8 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument("dataset")
     br.add_argument("--figure", type=int, default=21, choices=[20, 21])
     br.add_argument("--bpps", type=_pos_float, nargs="+", help="target bit rates")
-    br.add_argument("--k", type=_k, default=25)
+    br.add_argument("--k", type=_k, nargs="+", default=[25],
+                    help="maps (Figure 21: several k sweep SRBF/SH/PCA at each and match each rate with its best k)")
     br.add_argument("--methods", nargs="+", help="subset of methods (Figure 21)")
     br.add_argument("--plot", help="PNG path for the plot")
     br.add_argument("--json", action="store_true")
