@@ -348,9 +348,12 @@ def verify(out) -> int:
     print(f"{len(checks)} figures compared, {len(checks) - len(bad)} match, {len(bad)} differ (report: {out}, rerun: {rerun})")
     for name, a, b, _ in bad:
         print(f"  DIFFERS {name}: report {a}, rerun {b}")
-    with open(os.path.join(out, "verify.txt"), "w") as fh:
-        for name, a, b, ok in checks:
-            fh.write(f"{'ok' if ok else 'DIFFERS'}\t{name}\t{a}\t{b}\n")
+    from srbf.exr import atomic_path
+
+    with atomic_path(os.path.join(out, "verify.txt"), ".txt") as tmp:
+        with open(tmp, "w") as fh:
+            for name, a, b, ok in checks:
+                fh.write(f"{'ok' if ok else 'DIFFERS'}\t{name}\t{a}\t{b}\n")
     return 0 if not bad else 1
 
 
