@@ -232,13 +232,13 @@ class Relighter:
         self._pmin = float(np.cos(min(np.pi, 5.0 * self._spread)))
         cc = np.linspace(self._pmin, 1.0, 8192)
         gg = np.exp(-np.arccos(cc) ** 2 / (2 * self._spread**2))
+        t = np.linspace(-1.0, 1.0, cc.size).astype(np.float32)  # cc in the mapped variable
         best = None
         for m_ in range(4):
             h = gg ** (0.5**m_)
             for deg in range(2, 21):
                 ch = np.polynomial.chebyshev.Chebyshev.fit(cc, h, deg)
                 coef = np.polynomial.chebyshev.cheb2poly(ch.coef)  # power series in t
-                t = np.linspace(-1.0, 1.0, 8192).astype(np.float32)
                 p = np.full_like(t, np.float32(coef[-1]))
                 for a in coef[-2::-1]:  # evaluated in float32, as the kernel does
                     p = p * t + np.float32(a)
@@ -330,13 +330,14 @@ class Relighter:
         return acc
 
     def _accumulate_const(self, st, g):
-        """Σ_i g_i W_i for per-frame basis values ``g`` (opaque scalars): the directional light."""
+        """Σ_i g_i W_i for per-frame basis values ``g`` (opaque scalars): the directional light.
+        Contiguous loads of every map: masking the reads of zero weights would need gathers,
+        which cost more than the reads they skip on a CPU (``srbf bench relight --steps``)."""
         dr, m = self.dr, self.m
         acc = [m.Float(0.0), m.Float(0.0), m.Float(0.0)]
         for i in range(self.k):
-            act = st["mask"] & (g[i] != 0.0)
             for c in range(3):
-                acc[c] = dr.fma(g[i], self._load(st, i, c, act), acc[c])
+                acc[c] = dr.fma(g[i], self._load(st, i, c), acc[c])
         return acc
 
     def _masked(self, st, rgb, att=None):
