@@ -122,11 +122,23 @@ def bench_decode(a) -> int:
                   "frame": {"pole": [0, 0, 1], "azimuth_axis": [1, 0, 0]},
                   "lights": {"n": 1200, "grid": {"n_theta": 30, "n_phi": 40, "hemisphere": "upper"}, "pole": [0, 0, 1], "azimuth_axis": [1, 0, 0]},
                   "irradiance": [np.pi] * 3, "source": {"n_lights": 1200}}
+        from .wavelet import _Estimator
+
+        bpp = getattr(a, "bpp", None) or 0.05
         fd, tmp = tempfile.mkstemp(suffix=".srbf")
         os.close(fd)
+        # the rate search in one process, then shared out as `srbf encode` does (same bytes)
         t = time.perf_counter()
-        encode_maps_to_rate(maps, header, tmp, bpp=getattr(a, "bpp", None) or 0.05, n_images=1200)
+        encode_maps_to_rate(maps, header, tmp, bpp=bpp, n_images=1200, processes=1)
+        enc1_s = time.perf_counter() - t
+        with open(tmp, "rb") as f:
+            serial_bytes = f.read()
+        t = time.perf_counter()
+        encode_maps_to_rate(maps, header, tmp, bpp=bpp, n_images=1200)
         enc_s = time.perf_counter() - t
+        with open(tmp, "rb") as f:
+            same = f.read() == serial_bytes
+        enc_procs = _Estimator(np.zeros((3 * k, H, W), np.float32), 1).nproc
         path = tmp
     try:
         info = read_header(path)
@@ -146,7 +158,8 @@ def bench_decode(a) -> int:
                "seconds_all_maps_median": float(np.median(runs)), "seconds_all_maps_min": float(np.min(runs)),
                "seconds_one_map_median": float(np.median(one))}
         if tmp:
-            res["seconds_encode"] = enc_s
+            res.update({"seconds_encode": enc_s, "encode_processes": enc_procs, "seconds_encode_1_process": enc1_s,
+                        "encode_same_bytes": same})
     finally:
         if tmp:
             os.unlink(tmp)
@@ -156,6 +169,9 @@ def bench_decode(a) -> int:
         print(f"decode {res['k']} maps of {res['width']}x{res['height']}x3 ({res['codec']}, {res['file_bytes']} bytes), {res['threads']} threads:")
         print(_table([res], ["seconds_all_maps_median", "seconds_all_maps_min", "seconds_one_map_median"],
                      {"seconds_all_maps_median": "{:.3f}", "seconds_all_maps_min": "{:.3f}", "seconds_one_map_median": "{:.3f}"}))
+        if tmp:
+            print(f"encode to {bpp} bpp (rate control): {res['seconds_encode_1_process']:.2f} s in 1 process, "
+                  f"{res['seconds_encode']:.2f} s in {res['encode_processes']}; same bytes: {same}")
     return 0
 
 

@@ -744,18 +744,87 @@ def _from_yuv(planes, matrix):
     return np.einsum("ij,kjhw->khwi", inv, planes)
 
 
-def _search_steps(coef, targets, levels, iters: int = 18, rtol: float = 0.004):
-    """Base steps per plane so that the estimated bytes meet ``targets`` (bisection/secant in log Δ)."""
+class _Estimator:
+    """``estimate_bytes`` of (a subset of) the planes ``coef (N, H, W)``, shared out over
+    forked worker processes when the planes are large enough to pay for it.
+
+    Each plane's code length depends on that plane alone (its models adapt per plane),
+    so splitting the planes between processes gives exactly the serial figures; the
+    cost walk is Python-bound, which is why threads would not help.  Use as a context
+    manager (the pool lives until ``__exit__``); ``est(steps, idx)`` returns bytes per
+    plane of ``coef[idx]`` (all planes when ``idx`` is None).
+    """
+
+    def __init__(self, coef, levels, processes: int | None = None):
+        import os as _os
+
+        self.coef, self.levels = coef, int(levels)
+        N, H, W = coef.shape
+        if processes is None:
+            processes = _os.cpu_count() or 1
+            if N * H * W < _PROCESS_MIN_PIXELS or N < 4 or not _fork_ok():
+                processes = 1
+        self.nproc = max(1, min(int(processes), 8, N))
+        self.pool = None
+
+    def __enter__(self):
+        if self.nproc > 1:
+            import multiprocessing as mp
+
+            global _EST_COEF
+            _EST_COEF = (self.coef, self.levels)  # inherited by the forked workers
+            try:
+                self.pool = mp.get_context("fork").Pool(self.nproc)
+            finally:
+                _EST_COEF = None
+        return self
+
+    def __exit__(self, *exc):
+        if self.pool is not None:
+            self.pool.terminate()
+            self.pool.join()
+            self.pool = None
+        return False
+
+    def __call__(self, steps, idx=None):
+        idx = np.arange(self.coef.shape[0]) if idx is None else np.asarray(idx, np.int64)
+        steps = np.asarray(steps, np.float64).reshape(-1)
+        if self.pool is None or idx.size < 2:
+            return estimate_bytes(self.coef[idx], steps, self.levels)
+        parts = [p for p in np.array_split(np.arange(idx.size), min(self.nproc, idx.size)) if p.size]
+        res = self.pool.map(_est_job, [(idx[p], steps[p]) for p in parts])
+        return np.concatenate(res)
+
+
+_EST_COEF = None
+
+
+def _est_job(args):
+    idx, steps = args
+    coef, levels = _EST_COEF
+    return estimate_bytes(coef[idx], steps, levels)
+
+
+def _search_steps(coef, targets, levels, iters: int = 18, rtol: float = 0.004, est=None, idx=None):
+    """Base steps per plane so that the estimated bytes meet ``targets`` (bisection/secant in log Δ).
+
+    ``est`` (an ``_Estimator`` over a larger set of planes) with ``idx`` searches the
+    planes ``idx`` of that set; ``coef`` is then ignored.
+    """
+    if est is None:
+        est, idx = (lambda st, _i=None: estimate_bytes(coef, st, levels)), None
+    else:
+        coef = est.coef if idx is None else est.coef[idx]
     N = coef.shape[0]
     amax = np.maximum(np.abs(coef).reshape(N, -1).max(axis=1), 1e-20)
     lo = np.log(amax * 2.0**-22)  # fine step: many bytes
     hi = np.log(amax * 8.0)  # everything rounds to zero
-    b_lo = estimate_bytes(coef, np.exp(lo), levels)
-    b_hi = estimate_bytes(coef, np.exp(hi), levels)
+    b_lo = est(np.exp(lo), idx)
+    b_hi = est(np.exp(hi), idx)
     x = 0.5 * (lo + hi)
     best = np.exp(hi)
     for _ in range(iters):
-        b = estimate_bytes(coef, np.exp(x), levels)
+        b = est(np.exp(x), idx)
         over = b > targets
         lo = np.where(over, x, lo)
         b_lo = np.where(over, b, b_lo)
@@ -800,7 +869,7 @@ def _allocation(maps_yuv, split, k, allocation):
     return out
 
 
-def _chroma_floor_steps(coef, targets, steps, L, iters: int = 3):
+def _chroma_floor_steps(coef, targets, steps, L, iters: int = 3, est=None):
     """Keep each map's bytes but never quantize U or V more finely than Y.
 
     Starting from the 2:1:1 steps, chroma steps are raised to the luma step where they
@@ -813,24 +882,28 @@ def _chroma_floor_steps(coef, targets, steps, L, iters: int = 3):
     budget = t.sum(axis=1)
     yi = np.arange(k) * 3
     uvi = np.stack([yi + 1, yi + 2], axis=1).reshape(-1)
+    if est is None:
+        est = _Estimator(coef, L, processes=1)
     for _ in range(iters):
         uv = np.maximum(uv_star, s[:, :1])
-        est_uv = estimate_bytes(coef[uvi], uv.reshape(-1), L).reshape(k, 2).sum(axis=1)
+        est_uv = est(uv.reshape(-1), uvi).reshape(k, 2).sum(axis=1)
         ty = np.maximum(budget - est_uv, 1.0)
-        s[:, 0] = _search_steps(coef[yi], ty, L)
+        s[:, 0] = _search_steps(None, ty, L, est=est, idx=yi)
         s[:, 1:] = np.maximum(uv_star, s[:, :1])
     return s.reshape(-1)
 
 
 def encode_maps_to_rate(maps, header, path, *, bpp, n_images, allocation="equal", split=(2, 1, 1), levels=None, max_rounds=4, tol=0.01,
-                        chroma_floor: bool = True):
+                        chroma_floor: bool = True, processes: int | None = None):
     """Code ``maps (k, H, W, 3)`` so the whole file is ``bpp`` (±``tol``); writes ``path``.
 
     Bytes are split Y:U:V by ``split`` (the paper's 2:1:1) and equally between maps
     (or by ``allocation='variance'``).  With ``chroma_floor`` (default) a chroma
     channel is never quantized more finely than its map's luma: on the near-grey maps of
     most scenes a strict 2:1:1 split spends half the bytes on chroma at steps 5–10×
-    finer than luma; those bytes go to luma instead.
+    finer than luma; those bytes go to luma instead.  The rate search's cost walks run
+    in ``processes`` forked workers (default: one per core for large inputs, 1 below
+    that); the file is the same byte for byte whatever the count.
 
     Returns ``(file_bytes, info)``.
     """
@@ -864,17 +937,18 @@ def encode_maps_to_rate(maps, header, path, *, bpp, n_images, allocation="equal"
     share = _allocation(planes, split, k, allocation).reshape(-1)
     scale = 1.0
     rounds = []
-    for r in range(max_rounds):
-        targets = np.maximum(share * payload * scale, 1.0)
-        steps = _search_steps(coef, targets, L)
-        if chroma_floor:
-            steps = _chroma_floor_steps(coef, targets, steps, L)
-        chunks = encode_planes(coef, steps, L)
-        total = overhead + sum(len(c) for c in chunks)
-        rounds.append({"round": r, "file_bytes": total, "target_bytes": target_total})
-        if abs(total - target_total) <= tol * target_total:
-            break
-        scale *= (target_total - overhead) / max(total - overhead, 1.0)
+    with _Estimator(coef, L, processes=processes) as est:
+        for r in range(max_rounds):
+            targets = np.maximum(share * payload * scale, 1.0)
+            steps = _search_steps(None, targets, L, est=est)
+            if chroma_floor:
+                steps = _chroma_floor_steps(coef, targets, steps, L, est=est)
+            chunks = encode_planes(coef, steps, L)
+            total = overhead + sum(len(c) for c in chunks)
+            rounds.append({"round": r, "file_bytes": total, "target_bytes": target_total})
+            if abs(total - target_total) <= tol * target_total:
+                break
+            scale *= (target_total - overhead) / max(total - overhead, 1.0)
     nbytes = write_file(path, header, [(i // 3, i % 3, 2, c) for i, c in enumerate(chunks)])
     info = {"levels": L, "rounds": rounds, "steps": steps.tolist(), "overhead_bytes": overhead, "target_bytes": target_total,
             "seconds": time.perf_counter() - t0}

@@ -204,6 +204,46 @@ def test_decoding_in_worker_processes_equals_in_process(coded, monkeypatch):
     np.testing.assert_array_equal(par, seq)
 
 
+def test_rate_search_in_worker_processes_codes_the_same_bytes(coded, tmp_path, monkeypatch):
+    """The rate search's cost walks shared out over processes give the serial file byte for byte."""
+    ds, fitted, raw, wav, info = coded
+    import srbf.wavelet as wv
+
+    if not wv._fork_ok():
+        pytest.skip("no fork start method")
+    used = []
+    orig_enter = wv._Estimator.__enter__
+
+    def spy(self):
+        out = orig_enter(self)
+        used.append(self.pool is not None)
+        return out
+
+    monkeypatch.setattr(wv._Estimator, "__enter__", spy)
+    monkeypatch.setattr(wv, "_PROCESS_MIN_PIXELS", 0)
+    monkeypatch.setattr(os, "cpu_count", lambda: 3)  # also on a one-core machine: three workers
+    out = tmp_path / "par.srbf"
+    encode(ds, out, bpp=0.5, fitted=fitted)
+    assert used == [True]
+    assert out.read_bytes() == wav.read_bytes()
+
+
+def test_estimator_splits_any_subset_exactly():
+    from srbf.wavelet import _Estimator, _fork_ok
+
+    if not _fork_ok():
+        pytest.skip("no fork start method")
+    p = _smooth_planes(n=7, seed=3)
+    L = default_levels(64, 48)
+    c = fwd97(p, L)
+    steps = np.geomspace(0.3, 0.003, 7)
+    with _Estimator(c, L, processes=3) as est:
+        assert est.pool is not None
+        np.testing.assert_array_equal(est(steps), estimate_bytes(c, steps, L))
+        idx = np.array([5, 1, 6])
+        np.testing.assert_array_equal(est(steps[idx], idx), estimate_bytes(c[idx], steps[idx], L))
+
+
 def test_header_is_self_describing(coded):
     ds, fitted, raw, wav, info = coded
     h = read_header(wav).header
