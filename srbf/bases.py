@@ -208,6 +208,11 @@ def basis_from_dict(d: dict):
             if "centres" not in d and "recipe" in d:
                 r = d["recipe"]
                 b = SRBFBasis.hammersley(int(r["hammersley"]), frame, r.get("hemisphere", "upper"), r.get("theta_max"))
+                scale = float(r.get("spread_scale", 1.0))
+                if scale != 1.0:
+                    if not (np.isfinite(scale) and 0.1 <= scale <= 4.0):
+                        raise SrbfError(f"SRBF spread scale {scale} in the recipe is out of range")
+                    b = SRBFBasis(b.centres, b.spread * scale, frame, recipe=dict(r))
                 if abs(b.spread - float(d["spread"])) > 1e-9 * max(1.0, b.spread):
                     raise SrbfError("SRBF centres recipe does not reproduce the stored spread")
                 return b

@@ -47,6 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--basis", default="srbf", choices=["srbf", "sh", "pca"])
     e.add_argument("--k", type=_k, default=25)
     e.add_argument("--fit", default="constrained", choices=["constrained", "unconstrained", "ridge"])
+    e.add_argument("--spread-scale", default="1",
+                   help="SRBF spread as a multiple of the paper's (mean nearest-centre distance), 0.1..4, "
+                        "or 'auto' (chosen by hold-out on a pixel sample; default 1)")
     g = e.add_mutually_exclusive_group()
     g.add_argument("--bpp", type=_pos_float, default=None, help="target overall bit rate (default 0.05)")
     g.add_argument("--raw", action="store_true", help="store float32 maps: the first level only")
@@ -122,6 +125,13 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _spread_arg(v: str) -> float:
+    try:
+        return float(v)
+    except ValueError:
+        raise SrbfError(f"--spread-scale must be a number in [0.1, 4] or 'auto', got {v!r}") from None
+
+
 def _cmd_encode(a):
     from .codec import encode
     from .dataset import read_dataset
@@ -133,11 +143,13 @@ def _cmd_encode(a):
     try:
         r = encode(ds, a.output, basis=a.basis, k=a.k, fit_method=a.fit, bpp=a.bpp if a.bpp is not None else 0.05,
                    raw=a.raw, raw_dtype="float16" if a.half else "float32", allocation=a.allocation, progress=bar.update,
-                   chroma_floor=not a.strict_split)
+                   chroma_floor=not a.strict_split,
+                   spread_scale=a.spread_scale if a.spread_scale == "auto" else _spread_arg(a.spread_scale))
     finally:
         bar.close()
     r.pop("fit_result", None)
-    print(f"{a.output}: {r['file_bytes']} bytes, {r['bpp']:.4f} bpp, {r['basis']} k={r['k']} ({r['fit']})", file=sys.stderr)
+    sp = f", spread {r['spread']:.4f} rad ({r['spread_scale']:g}x the paper's)" if r.get("spread") else ""
+    print(f"{a.output}: {r['file_bytes']} bytes, {r['bpp']:.4f} bpp, {r['basis']} k={r['k']} ({r['fit']}){sp}", file=sys.stderr)
     if a.json:
         print(json.dumps(r, default=float))
     return 0

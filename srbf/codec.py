@@ -152,6 +152,7 @@ def encode(
     fitted: FitResult | None = None,
     progress=None,
     chroma_floor: bool = True,
+    spread_scale: float = 1.0,
 ) -> dict:
     """Fit a dataset and write it as a ``.srbf`` file.
 
@@ -173,6 +174,8 @@ def encode(
         goes to Y); ``False`` keeps the split strictly.
     fitted : FitResult, optional
         Reuse a fit instead of fitting again.
+    spread_scale : float
+        SRBF: the spread as a multiple of the paper's (see :func:`srbf.fit`).
 
     Returns
     -------
@@ -187,7 +190,7 @@ def encode(
             raise SrbfError(f"--bpp must be in (0, 64], got {bpp}")
     if raw_dtype not in ("float32", "float16"):
         raise SrbfError(f"raw dtype must be float32 or float16, not {raw_dtype!r}")
-    res = fitted or fit(data, basis=basis, k=k, method=fit_method, progress=progress)
+    res = fitted or fit(data, basis=basis, k=k, method=fit_method, progress=progress, spread_scale=spread_scale)
     t1 = time.perf_counter()
     k = res.k
     H, W = res.maps.shape[1:3]
@@ -228,6 +231,9 @@ def encode(
         "k": k,
         "basis": res.basis.kind,
         "fit": res.info.get("method"),
+        "spread": getattr(res.basis, "spread", None),
+        "spread_scale": (getattr(res.basis, "recipe", None) or {}).get("spread_scale", 1.0) if res.basis.kind == "srbf" else None,
+        "spread_search": res.info.get("spread_search"),
         "seconds_fit": t1 - t0,
         "seconds_code": t2 - t1,
         "rate_control": rc,

@@ -240,6 +240,7 @@ def fit(
     tile: int = 1 << 16,
     batch: int = 64,
     progress=None,
+    spread_scale: float = 1.0,
 ) -> FitResult:
     """Fit k basis functions to every pixel-channel of a light stack.
 
@@ -265,6 +266,11 @@ def fit(
     solver : {'newton', 'bisection'}
     tile : int
         Pixel-channels per tile.
+    spread_scale : float or 'auto'
+        SRBF only: multiply the paper's spread (mean distance to the nearest centre) by
+        this, in [0.1, 4].  ``'auto'`` picks it from ``SPREAD_SCALES`` by hold-out on a
+        pixel sample (every 8th light held out; one extra pass over the images); the
+        result is in ``info['spread_search']``.
 
     Returns
     -------
@@ -304,8 +310,24 @@ def fit(
 
     if isinstance(basis, str) and basis == "pca":
         return _fit_pca(data if is_ds else images, directions, k, frame, progress, t0)
+    search = None
+    if isinstance(spread_scale, str) and spread_scale == "auto":
+        if basis != "srbf":
+            raise SrbfError(f"a spread scale applies to the SRBF basis only, not {basis!r}")
+        spread_scale, search = _search_spread(data if is_ds else images, directions, k, frame, method, tol, solver)
+    try:
+        spread_scale = float(spread_scale)
+    except (TypeError, ValueError):
+        raise SrbfError(f"spread scale must be a number in [0.1, 4] or 'auto', got {spread_scale!r}") from None
+    if not (np.isfinite(spread_scale) and 0.1 <= spread_scale <= 4.0):
+        raise SrbfError(f"spread scale must be in [0.1, 4], got {spread_scale}")
     if isinstance(basis, str):
         basis = make_basis(basis, k, directions, frame)
+        if spread_scale != 1.0:
+            if basis.kind != "srbf":
+                raise SrbfError(f"a spread scale applies to the SRBF basis only, not {basis.kind!r}")
+            basis = SRBFBasis(basis.centres, basis.spread * float(spread_scale), basis.frame,
+                              recipe=dict(basis.recipe or {}, spread_scale=float(spread_scale)))
     k = basis.k
     if k > M and method == "unconstrained":
         log.warning("k = %d basis functions from only %d lights: the unconstrained fit is underdetermined", k, M)
@@ -364,6 +386,7 @@ def fit(
         n_o[c0:c1] = n
     t3 = time.perf_counter()
     info = {
+        "spread_search": search,
         "method": method,
         "solver": solver if method == "constrained" else None,
         "tol": tol,
@@ -400,6 +423,44 @@ def _fit_pca(data, directions, k, frame, progress, t0) -> FitResult:
     z = np.zeros((H, W, 3), np.float32)
     info = {"method": "pca", "seconds": time.perf_counter() - t0, "explained": float(s[order].sum() / max(s.sum(), 1e-300))}
     return FitResult(maps.reshape(k, H, W, 3), basis, z, np.full((H, W, 3), np.nan, np.float32), info)
+
+
+SPREAD_SCALES = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.25, 1.5, 1.75, 2.0)
+
+
+def _search_spread(data, directions, k, frame, method, tol, solver, n_pixels: int = 8192, seed: int = 0):
+    """Choose the SRBF spread scale by hold-out: fit a random sample of pixels from the
+    lights other than every 8th (every 4th below 32 lights) and predict those held out.
+
+    Returns ``(scale, {"held_out": n, "pixels": n, "psnr_db": {scale: dB}})``; the PSNR is
+    DESIGN §2's (clamped to [0, 1]) over the held-out images of the sample.
+    """
+    M = len(directions)
+    is_ds = hasattr(data, "load_image")
+    H, W = (data.height, data.width) if is_ds else data.shape[1:3]
+    rng = np.random.default_rng(seed)
+    sel = np.sort(rng.choice(H * W, size=min(n_pixels, H * W), replace=False))
+    if is_ds:
+        X = np.stack([data.load_image(i).reshape(H * W, 3)[sel] for i in range(M)])
+    else:
+        X = np.asarray(data, np.float32).reshape(M, H * W, 3)[:, sel]
+    stride = 8 if M >= 32 else 4
+    held = np.arange(M) % stride == stride // 2
+    if held.sum() < 1 or (~held).sum() < 2:
+        return 1.0, None
+    tr = ~held
+    Xt, Xh = X[tr][:, None], np.clip(X[held], 0.0, 1.0)
+    base = make_basis("srbf", k, directions, frame)
+    wt = voronoi_weights(directions[tr], frame.pole)
+    scores = {}
+    for s in SPREAD_SCALES:
+        b = SRBFBasis(base.centres, base.spread * s, base.frame, recipe=base.recipe)
+        r = fit(Xt, directions[tr], basis=b, method=method, weights=wt, frame=frame, tol=tol, solver=solver)
+        pred = np.clip(evaluate(r.maps, b, directions[held]), 0.0, 1.0)[:, 0]
+        mse = float(np.mean((pred - Xh) ** 2))
+        scores[s] = 10.0 * np.log10(1.0 / max(mse, 1e-20))
+    best = max(scores, key=lambda s: (round(scores[s], 6), -abs(s - 1.0)))
+    return float(best), {"held_out": int(held.sum()), "pixels": int(sel.size), "psnr_db": {str(s): v for s, v in scores.items()}}
 
 
 def evaluate(maps, basis, directions, tile: int = 1 << 16) -> np.ndarray:

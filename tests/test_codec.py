@@ -354,7 +354,35 @@ def test_bad_cli_input_exit_2(small_dataset, tmp_path):
         (["encode", tmp_path / "nope", "-o", tmp_path / "x.srbf"], "does not exist"),
         (["encode", small_dataset, "-o", tmp_path / "x.srbf", "--basis", "sh", "--k", "20", "--raw"], "square"),
         (["info", tmp_path / "nope.srbf"], "no such file"),
+        (["encode", small_dataset, "-o", tmp_path / "x.srbf", "--spread-scale", "0"], "spread scale"),
+        (["encode", small_dataset, "-o", tmp_path / "x.srbf", "--spread-scale", "nan"], "spread scale"),
+        (["encode", small_dataset, "-o", tmp_path / "x.srbf", "--basis", "sh", "--spread-scale", "0.8"], "SRBF basis only"),
     ]:
         r = run_module("srbf", *args)
         assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert not (tmp_path / "x.srbf").exists()
+
+
+def test_spread_scale_travels_in_the_file(coded, tmp_path):
+    """A scaled spread is fitted, stored as a recipe, and the decoder rebuilds exactly that basis."""
+    ds, fitted, raw, wav, info = coded
+    f8 = srbf.fit(ds, k=9, spread_scale=0.8)
+    assert f8.basis.spread == pytest.approx(0.8 * fitted.basis.spread, rel=1e-12)
+    np.testing.assert_array_equal(f8.basis.centres, fitted.basis.centres)
+    assert not np.allclose(f8.maps, fitted.maps)  # a different basis gives different weights
+    p = tmp_path / "s.srbf"
+    r = run_module("srbf", "encode", ds.path, "-o", p, "--k", "9", "--raw", "--spread-scale", "0.8")
+    assert r.returncode == 0, r.stderr
+    d = decode(p)
+    assert d.basis.spread == pytest.approx(f8.basis.spread, rel=1e-12)
+    np.testing.assert_array_equal(d.maps, f8.maps)
+    # the reconstruction from the file is the fit's own (wrong spread => different images)
+    np.testing.assert_allclose(srbf.evaluate(d.maps, d.basis, ds.directions), srbf.evaluate(f8.maps, f8.basis, ds.directions), atol=1e-6)
+    assert d.header["basis"]["recipe"]["spread_scale"] == 0.8
+    # the relighting kernels (polynomial lobes fitted to the stored spread) agree with it
+    from srbf.relight import relight_directional
+
+    L = ds.directions[5]
+    img = relight_directional(d.maps, d.basis, L)
+    ref = srbf.evaluate(f8.maps, f8.basis, L[None])[0]
+    np.testing.assert_allclose(img, ref, atol=2e-4 * max(1.0, float(np.abs(ref).max())))

@@ -198,3 +198,36 @@ def test_srbf_comparable_to_sh_on_unseen_rendered_scene(small_dataset):
     h = fit(ds, basis="sh", k=25, method="unconstrained")
     ps, ph = psnr(evaluate(s, None, ds.directions), imgs), psnr(evaluate(h, None, ds.directions), imgs)
     assert ps > ph - 1.0, (ps, ph)
+
+
+@pytest.mark.parametrize("true_scale", [0.7, 1.25])
+def test_auto_spread_finds_the_spread_of_the_data(true_scale):
+    """Images made from SRBFs of a known spread: the hold-out search picks that spread,
+    the paper's default does worse, and the choice travels with the basis."""
+    from srbf.fit import SPREAD_SCALES, make_basis
+
+    dirs, _, _ = grid_directions(12, 16)
+    base = make_basis("srbf", 16, dirs, Frame())
+    true = SRBFBasis(base.centres, base.spread * true_scale)
+    rng = np.random.default_rng(4)
+    w = rng.uniform(0.0, 0.3, size=(16, 5, 6, 3)).astype(np.float32)
+    imgs = evaluate(w, true, dirs)
+    r = fit(imgs, dirs, k=16, method="unconstrained", spread_scale="auto")
+    assert true_scale in SPREAD_SCALES
+    assert r.basis.spread == pytest.approx(base.spread * true_scale, rel=1e-9)
+    assert r.basis.recipe["spread_scale"] == true_scale
+    ss = r.info["spread_search"]["psnr_db"]
+    assert max(ss, key=ss.get) == str(true_scale) and ss[str(true_scale)] > ss["1.0"] + 10
+    err_auto = np.abs(evaluate(r.maps, r.basis, dirs) - imgs).max()
+    r1 = fit(imgs, dirs, k=16, method="unconstrained")
+    assert err_auto < 1e-3 < np.abs(evaluate(r1.maps, r1.basis, dirs) - imgs).max()
+
+
+def test_spread_scale_arguments():
+    dirs, _, _ = grid_directions(4, 6)
+    imgs = np.ones((24, 2, 2, 3), np.float32)
+    for bad in (0.0, 5.0, float("nan"), "wide"):
+        with pytest.raises(SrbfError, match="spread scale"):
+            fit(imgs, dirs, k=9, spread_scale=bad)
+    with pytest.raises(SrbfError, match="SRBF basis only"):
+        fit(imgs, dirs, basis="sh", k=9, spread_scale="auto")
