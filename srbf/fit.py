@@ -309,8 +309,12 @@ def fit(
     P = H * W * 3
 
     if isinstance(basis, str) and basis == "pca":
+        if not (isinstance(spread_scale, (int, float)) and spread_scale == 1.0):
+            raise SrbfError("a spread scale applies to the SRBF basis only, not 'pca'")
         return _fit_pca(data if is_ds else images, directions, k, frame, progress, t0)
     search = None
+    if not isinstance(basis, str) and not (isinstance(spread_scale, (int, float)) and spread_scale == 1.0):
+        raise SrbfError("a spread scale applies to basis='srbf' by name; give a basis object its own spread instead")
     if isinstance(spread_scale, str) and spread_scale == "auto":
         if basis != "srbf":
             raise SrbfError(f"a spread scale applies to the SRBF basis only, not {basis!r}")
