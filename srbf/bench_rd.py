@@ -122,7 +122,7 @@ def bench_decode(a) -> int:
                   "frame": {"pole": [0, 0, 1], "azimuth_axis": [1, 0, 0]},
                   "lights": {"n": 1200, "grid": {"n_theta": 30, "n_phi": 40, "hemisphere": "upper"}, "pole": [0, 0, 1], "azimuth_axis": [1, 0, 0]},
                   "irradiance": [np.pi] * 3, "source": {"n_lights": 1200}}
-        from .wavelet import _Estimator
+        from .wavelet import rate_processes
 
         bpp = getattr(a, "bpp", None) or 0.05
         fd, tmp = tempfile.mkstemp(suffix=".srbf")
@@ -138,7 +138,7 @@ def bench_decode(a) -> int:
         enc_s = time.perf_counter() - t
         with open(tmp, "rb") as f:
             same = f.read() == serial_bytes
-        enc_procs = _Estimator(np.zeros((3 * k, H, W), np.float32), 1).nproc
+        enc_procs = rate_processes(3 * k, H, W)
         path = tmp
     try:
         info = read_header(path)

@@ -308,16 +308,13 @@ def fit(
         raise SrbfError(f"weights must be {M} finite non-negative numbers")
     P = H * W * 3
 
+    if not (isinstance(spread_scale, (int, float)) and spread_scale == 1.0) and not (isinstance(basis, str) and basis == "srbf"):
+        what = repr(basis) if isinstance(basis, str) else f"a {getattr(basis, 'kind', type(basis).__name__)} basis object"
+        raise SrbfError(f"a spread scale applies to basis='srbf' only (a basis object carries its own spread), not {what}")
     if isinstance(basis, str) and basis == "pca":
-        if not (isinstance(spread_scale, (int, float)) and spread_scale == 1.0):
-            raise SrbfError("a spread scale applies to the SRBF basis only, not 'pca'")
         return _fit_pca(data if is_ds else images, directions, k, frame, progress, t0)
     search = None
-    if not isinstance(basis, str) and not (isinstance(spread_scale, (int, float)) and spread_scale == 1.0):
-        raise SrbfError("a spread scale applies to basis='srbf' by name; give a basis object its own spread instead")
     if isinstance(spread_scale, str) and spread_scale == "auto":
-        if basis != "srbf":
-            raise SrbfError(f"a spread scale applies to the SRBF basis only, not {basis!r}")
         spread_scale, search = _search_spread(data if is_ds else images, directions, k, frame, method, tol, solver)
     try:
         spread_scale = float(spread_scale)
@@ -328,8 +325,6 @@ def fit(
     if isinstance(basis, str):
         basis = make_basis(basis, k, directions, frame)
         if spread_scale != 1.0:
-            if basis.kind != "srbf":
-                raise SrbfError(f"a spread scale applies to the SRBF basis only, not {basis.kind!r}")
             basis = SRBFBasis(basis.centres, basis.spread * float(spread_scale), basis.frame,
                               recipe=dict(basis.recipe or {}, spread_scale=float(spread_scale)))
     k = basis.k

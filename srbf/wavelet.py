@@ -756,15 +756,9 @@ class _Estimator:
     """
 
     def __init__(self, coef, levels, processes: int | None = None):
-        import os as _os
-
         self.coef, self.levels = coef, int(levels)
-        N, H, W = coef.shape
-        if processes is None:
-            processes = _os.cpu_count() or 1
-            if N * H * W < _PROCESS_MIN_PIXELS or N < 4 or not _fork_ok():
-                processes = 1
-        self.nproc = max(1, min(int(processes), 8, N))
+        N = coef.shape[0]
+        self.nproc = max(1, min(int(rate_processes(*coef.shape) if processes is None else processes), 8, N))
         self.pool = None
 
     def __enter__(self):
@@ -799,22 +793,26 @@ class _Estimator:
 _EST_COEF = None
 
 
+def rate_processes(n_planes: int, height: int, width: int) -> int:
+    """How many processes the rate search uses by default for these planes: one per
+    core (at most 8), or 1 when they are too small to pay for forking."""
+    import os as _os
+
+    if n_planes * height * width < _PROCESS_MIN_PIXELS or n_planes < 4 or not _fork_ok():
+        return 1
+    return max(1, min(_os.cpu_count() or 1, 8, n_planes))
+
+
 def _est_job(args):
     idx, steps = args
     coef, levels = _EST_COEF
     return estimate_bytes(coef[idx], steps, levels)
 
 
-def _search_steps(coef, targets, levels, iters: int = 18, rtol: float = 0.004, est=None, idx=None):
-    """Base steps per plane so that the estimated bytes meet ``targets`` (bisection/secant in log Δ).
-
-    ``est`` (an ``_Estimator`` over a larger set of planes) with ``idx`` searches the
-    planes ``idx`` of that set; ``coef`` is then ignored.
-    """
-    if est is None:
-        est, idx = (lambda st, _i=None: estimate_bytes(coef, st, levels)), None
-    else:
-        coef = est.coef if idx is None else est.coef[idx]
+def _search_steps(est, targets, idx=None, iters: int = 18, rtol: float = 0.004):
+    """Base steps for the planes ``idx`` of ``est`` (an ``_Estimator``; all planes when
+    None) so that their estimated bytes meet ``targets`` (bisection/secant in log Δ)."""
+    coef = est.coef if idx is None else est.coef[idx]
     N = coef.shape[0]
     amax = np.maximum(np.abs(coef).reshape(N, -1).max(axis=1), 1e-20)
     lo = np.log(amax * 2.0**-22)  # fine step: many bytes
@@ -869,26 +867,24 @@ def _allocation(maps_yuv, split, k, allocation):
     return out
 
 
-def _chroma_floor_steps(coef, targets, steps, L, iters: int = 3, est=None):
+def _chroma_floor_steps(est, targets, steps, iters: int = 3):
     """Keep each map's bytes but never quantize U or V more finely than Y.
 
     Starting from the 2:1:1 steps, chroma steps are raised to the luma step where they
     are finer, and the bytes this frees go to that map's luma (re-searched).
     """
-    k = coef.shape[0] // 3
+    k = est.coef.shape[0] // 3
     t = np.asarray(targets).reshape(k, 3)
     s = np.asarray(steps, np.float64).reshape(k, 3).copy()
     uv_star = s[:, 1:].copy()
     budget = t.sum(axis=1)
     yi = np.arange(k) * 3
     uvi = np.stack([yi + 1, yi + 2], axis=1).reshape(-1)
-    if est is None:
-        est = _Estimator(coef, L, processes=1)
     for _ in range(iters):
         uv = np.maximum(uv_star, s[:, :1])
         est_uv = est(uv.reshape(-1), uvi).reshape(k, 2).sum(axis=1)
         ty = np.maximum(budget - est_uv, 1.0)
-        s[:, 0] = _search_steps(None, ty, L, est=est, idx=yi)
+        s[:, 0] = _search_steps(est, ty, yi)
         s[:, 1:] = np.maximum(uv_star, s[:, :1])
     return s.reshape(-1)
 
@@ -940,9 +936,9 @@ def encode_maps_to_rate(maps, header, path, *, bpp, n_images, allocation="equal"
     with _Estimator(coef, L, processes=processes) as est:
         for r in range(max_rounds):
             targets = np.maximum(share * payload * scale, 1.0)
-            steps = _search_steps(None, targets, L, est=est)
+            steps = _search_steps(est, targets)
             if chroma_floor:
-                steps = _chroma_floor_steps(coef, targets, steps, L, est=est)
+                steps = _chroma_floor_steps(est, targets, steps)
             chunks = encode_planes(coef, steps, L)
             total = overhead + sum(len(c) for c in chunks)
             rounds.append({"round": r, "file_bytes": total, "target_bytes": target_total})

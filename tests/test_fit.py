@@ -229,9 +229,7 @@ def test_spread_scale_arguments():
     for bad in (0.0, 5.0, float("nan"), "wide"):
         with pytest.raises(SrbfError, match="spread scale"):
             fit(imgs, dirs, k=9, spread_scale=bad)
-    with pytest.raises(SrbfError, match="by name"):
-        fit(imgs, dirs, basis=SRBFBasis.hammersley(9), spread_scale=0.8)
-    for basis in ("sh", "pca"):
+    for basis in ("sh", "pca", SRBFBasis.hammersley(9)):
         for sc in ("auto", 0.8):
-            with pytest.raises(SrbfError, match="SRBF basis only"):
+            with pytest.raises(SrbfError, match="applies to basis='srbf' only"):
                 fit(imgs, dirs, basis=basis, k=9, spread_scale=sc)
