@@ -60,6 +60,17 @@ class SRBFBasis:
         c, _, _ = hammersley(int(k), hemisphere, frame, theta_max=theta_max)
         return cls(c, mean_nearest_spread(c), frame, recipe={"hammersley": int(k), "hemisphere": hemisphere, "theta_max": theta_max})
 
+    def scaled(self, factor: float) -> "SRBFBasis":
+        """The same centres with the spread multiplied by ``factor`` (in [0.1, 4]); the
+        factor joins the recipe so a file can regenerate this basis."""
+        f = float(factor)
+        if not (np.isfinite(f) and 0.1 <= f <= 4.0):
+            raise SrbfError(f"spread scale must be in [0.1, 4], got {factor}")
+        if f == 1.0:
+            return self
+        recipe = None if self.recipe is None else {**self.recipe, "spread_scale": f * self.recipe.get("spread_scale", 1.0)}
+        return SRBFBasis(self.centres, self.spread * f, self.frame, recipe=recipe)
+
     @property
     def k(self) -> int:
         return len(self.centres)
@@ -208,11 +219,7 @@ def basis_from_dict(d: dict):
             if "centres" not in d and "recipe" in d:
                 r = d["recipe"]
                 b = SRBFBasis.hammersley(int(r["hammersley"]), frame, r.get("hemisphere", "upper"), r.get("theta_max"))
-                scale = float(r.get("spread_scale", 1.0))
-                if scale != 1.0:
-                    if not (np.isfinite(scale) and 0.1 <= scale <= 4.0):
-                        raise SrbfError(f"SRBF spread scale {scale} in the recipe is out of range")
-                    b = SRBFBasis(b.centres, b.spread * scale, frame, recipe=dict(r))
+                b = b.scaled(r.get("spread_scale", 1.0))
                 if abs(b.spread - float(d["spread"])) > 1e-9 * max(1.0, b.spread):
                     raise SrbfError("SRBF centres recipe does not reproduce the stored spread")
                 return b

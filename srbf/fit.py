@@ -320,13 +320,10 @@ def fit(
         spread_scale = float(spread_scale)
     except (TypeError, ValueError):
         raise SrbfError(f"spread scale must be a number in [0.1, 4] or 'auto', got {spread_scale!r}") from None
-    if not (np.isfinite(spread_scale) and 0.1 <= spread_scale <= 4.0):
-        raise SrbfError(f"spread scale must be in [0.1, 4], got {spread_scale}")
     if isinstance(basis, str):
         basis = make_basis(basis, k, directions, frame)
-        if spread_scale != 1.0:
-            basis = SRBFBasis(basis.centres, basis.spread * float(spread_scale), basis.frame,
-                              recipe=dict(basis.recipe or {}, spread_scale=float(spread_scale)))
+        if basis.kind == "srbf":
+            basis = basis.scaled(spread_scale)
     k = basis.k
     if k > M and method == "unconstrained":
         log.warning("k = %d basis functions from only %d lights: the unconstrained fit is underdetermined", k, M)
@@ -453,7 +450,7 @@ def _search_spread(data, directions, k, frame, method, tol, solver, n_pixels: in
     wt = voronoi_weights(directions[tr], frame.pole)
     scores = {}
     for s in SPREAD_SCALES:
-        b = SRBFBasis(base.centres, base.spread * s, base.frame, recipe=base.recipe)
+        b = base.scaled(s)
         r = fit(Xt, directions[tr], basis=b, method=method, weights=wt, frame=frame, tol=tol, solver=solver)
         pred = np.clip(evaluate(r.maps, b, directions[held]), 0.0, 1.0)[:, 0]
         mse = float(np.mean((pred - Xh) ** 2))

@@ -793,14 +793,19 @@ class _Estimator:
 _EST_COEF = None
 
 
-def rate_processes(n_planes: int, height: int, width: int) -> int:
-    """How many processes the rate search uses by default for these planes: one per
-    core (at most 8), or 1 when they are too small to pay for forking."""
+def _worker_count(n_jobs: int, pixels: int) -> int:
+    """Processes for ``n_jobs`` independent jobs over ``pixels`` in all: one per core (at
+    most 8 and ``n_jobs``), or 1 when the work is too small to pay for forking."""
     import os as _os
 
-    if n_planes * height * width < _PROCESS_MIN_PIXELS or n_planes < 4 or not _fork_ok():
+    if pixels < _PROCESS_MIN_PIXELS or n_jobs < 4 or not _fork_ok():
         return 1
-    return max(1, min(_os.cpu_count() or 1, 8, n_planes))
+    return max(1, min(_os.cpu_count() or 1, 8, n_jobs))
+
+
+def rate_processes(n_planes: int, height: int, width: int) -> int:
+    """How many processes the rate search uses by default for these planes."""
+    return _worker_count(n_planes, n_planes * height * width)
 
 
 def _est_job(args):
@@ -965,15 +970,13 @@ def decode_maps(data: dict, idx, header, path) -> np.ndarray:
         raise
     except Exception as e:
         raise FormatError(f"{path}: wavelet codec parameters in the header are invalid ({e})") from None
-    import os as _os
-
-    ncpu = _os.cpu_count() or 1
     n = len(idx)
     out = np.empty((n, H, W, 3), np.float32)
     payloads = [[data[(i, c)] for c in range(3)] for i in idx]
+    nproc = _worker_count(n, H * W * n)
     try:
-        if ncpu > 1 and n >= 4 and H * W * n >= _PROCESS_MIN_PIXELS and _fork_ok():
-            _decode_in_processes(payloads, H, W, L, matrix, out, min(ncpu, 8))
+        if nproc > 1:
+            _decode_in_processes(payloads, H, W, L, matrix, out, nproc)
         else:
             for j in range(n):
                 out[j] = _decode_one_map(payloads[j], H, W, L, matrix)
