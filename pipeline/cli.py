@@ -6,29 +6,17 @@ import json
 import logging
 import sys
 
+from srbf._checks import parse_intensity, parse_spot, parse_vec3
 from srbf._cliutil import run_cli
+from srbf._errors import SrbfError
 
-from .lights import parse_size, parse_vec3
-
-
-def _intensity(s: str):
-    try:
-        v = [float(x) for x in s.split(",")]
-    except ValueError:
-        v = []
-    if len(v) not in (1, 3):
-        from srbf._errors import SrbfError
-
-        raise SrbfError(f"--intensity must be I or R,G,B, got {s!r}")
-    return v[0] if len(v) == 1 else v
+from .lights import parse_size
 
 
 def _defines(items):
     out = {}
     for it in items:
         if "=" not in it or not it.split("=", 1)[0].strip():
-            from srbf._errors import SrbfError
-
             raise SrbfError(f"-D expects NAME=VALUE, got {it!r}")
         k, v = it.split("=", 1)
         out[k.strip()] = v.strip()
@@ -84,8 +72,6 @@ def _main(args) -> int:
 
         pole = parse_vec3(args.pole, "--pole") if args.pole else None
         if args.spp is not None and not (1 <= args.spp <= 1 << 20):
-            from srbf._errors import SrbfError
-
             raise SrbfError(f"--spp must be in 1..1048576, got {args.spp}")
         res = render_dataset(
             args.scene, args.output, grid=args.grid, lights=args.lights,
@@ -96,11 +82,11 @@ def _main(args) -> int:
         print(f"dataset: {res['path']} ({res['n_lights']} lights; rendered {res['rendered']}, kept {res['kept']}; "
               f"{res['seconds_per_light']:.3f} s per light)", file=sys.stderr)
     elif args.cmd == "groundtruth":
-        from .groundtruth import parse_spot, render_groundtruth
+        from .groundtruth import render_groundtruth
 
         pts = [parse_vec3(p, "--point") for p in args.point]
         spots = [parse_spot(s) for s in args.spot]
-        new = render_groundtruth(args.scene, args.dataset, pts, spots, intensity=_intensity(args.intensity), variant=args.variant)
+        new = render_groundtruth(args.scene, args.dataset, pts, spots, intensity=parse_intensity(args.intensity), variant=args.variant)
         res = {"dataset": args.dataset, "rendered": new}
         print(f"groundtruth: {len(new)} new image(s) in {args.dataset}/groundtruth", file=sys.stderr)
     else:

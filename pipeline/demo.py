@@ -14,12 +14,25 @@ import json
 import math
 import os
 import shlex
+import shutil
+import subprocess
 import sys
 import time
 
 import numpy as np
 
+import srbf
 from srbf._cliutil import run_cli
+from srbf._errors import SrbfError
+from srbf.bench.rd import figure21
+from srbf.bench.report import progress, table
+from srbf.colour import to_srgb8
+from srbf.exr import atomic_path, read_channels, read_rgb, write_rgb
+from srbf.relight import Relighter, control_image
+
+from .groundtruth import render_groundtruth
+from .lights import parse_size
+from .render import render_dataset
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -38,8 +51,6 @@ def build_parser():
 
 
 def _strip(img):
-    from srbf.imageio import to_srgb8
-
     return to_srgb8(img)
 
 
@@ -62,8 +73,6 @@ def _save_row(path, images, labels):
 
 
 def _write_json(path, obj):
-    from srbf.exr import atomic_path
-
     with atomic_path(path, ".json") as tmp:
         with open(tmp, "w") as fh:
             json.dump(obj, fh, default=float)
@@ -72,24 +81,12 @@ def _write_json(path, obj):
 def _main(args):
     if args.verify:
         return verify(os.path.abspath(args.output))
-    from tqdm import tqdm
-
-    import srbf
-    from srbf.baselines import figure21
-    from srbf.codec import decode, encode
-    from srbf.evaluation import eval_file
-    from srbf.relight import Relighter, control_image
-
-    from .groundtruth import render_groundtruth
-    from .lights import parse_size
-    from .render import render_dataset
-
     out = os.path.abspath(args.output)
     os.makedirs(out, exist_ok=True)
     scene = os.path.join(ROOT, "scenes", "ding.xml")
     ds_path = os.path.join(out, "ding")
     W, H = parse_size(args.size)
-    stages = tqdm(total=6, desc="demo", unit="stage", file=sys.stderr, position=0, disable=None)
+    stages = progress(6, "demo", unit="stage")
     cmds = []
     t0 = time.perf_counter()
 
@@ -122,32 +119,29 @@ def _main(args):
     cmds.append(f"srbf encode {ds_path} -o {f} --k 25 --bpp {args.bpp}")
     cmds.append(f"srbf encode {ds_path} -o {fraw} --k 25 --raw")
     fitted = srbf.fit(ds, k=25)
-    encode(ds, f, bpp=args.bpp, fitted=fitted)
-    encode(ds, fraw, raw=True, fitted=fitted)
+    srbf.encode(ds, f, bpp=args.bpp, fitted=fitted)
+    srbf.encode(ds, fraw, raw=True, fitted=fitted)
     stages.update(1)
 
     # 4. evaluate + relight
     stages.set_postfix_str("relight")
     cmds.append(f"srbf eval {f} {ds_path} --json > {os.path.join(out, 'eval.json')}")
     cmds.append(f"srbf eval {fraw} {ds_path} --json > {os.path.join(out, 'eval-raw.json')}")
-    ev = eval_file(f, ds)
-    evraw = eval_file(fraw, ds)
+    ev = srbf.evaluate_file(f, ds)
+    evraw = srbf.evaluate_file(fraw, ds)
     _write_json(os.path.join(out, "eval.json"), ev)
     _write_json(os.path.join(out, "eval-raw.json"), evraw)
-    dec = decode(f)
-    rl = Relighter(dec, positions=ds.positions(), coverage=ds.coverage())
+    dec = srbf.decode(f)
+    rl = Relighter.from_decoded(dec, positions=ds.positions(), coverage=ds.coverage())
     imgs = ds.load_images()
     gts = ds.groundtruth()
     pics = []
     i_ref = int(np.argmin(np.linalg.norm(ds.directions - np.array([0.5, -0.5, 0.7]) / np.linalg.norm([0.5, -0.5, 0.7]), axis=1)))
-    from srbf.evaluation import reconstruct
-
-    rec = srbf.evaluate(dec.maps, dec.basis, ds.directions[i_ref : i_ref + 1])[0]
+    rec = srbf.reconstruct(dec, ds.directions[i_ref : i_ref + 1])[0]
     _save_row(os.path.join(out, "reference.png"), [_strip(imgs[i_ref]), _strip(rec), _strip(np.abs(rec - imgs[i_ref]) * 4)],
               [f"reference #{i_ref}", f"decoded ({ev['bpp']:.3f} bpp)", "|error| x4"])
     rows = []
     byimg = {r["image"]: r for r in ev.get("groundtruth", [])}
-    from srbf.exr import write_rgb
 
     for j, g in enumerate(gts):
         for _ in range(2):  # the second call is timed: the first records the kernel
@@ -181,8 +175,6 @@ def _main(args):
 
     # 6. report
     stages.set_postfix_str("report")
-    from srbf.bench import _table
-
     methods = list(rd["methods"])
     lines = [
         "# srbf demo report",
@@ -207,7 +199,7 @@ def _main(args):
         "(`psnr_db`, `control_psnr_db`, `mean_ratio`: from `srbf eval`, i.e. eval.json; `ms`: the demo's own timing of a "
         "warm frame, which no rerun reproduces exactly.)",
         "",
-        _table(rows, ["light", "type", "psnr_db", "control_psnr_db", "mean_ratio", "ms"],
+        table(rows, ["light", "type", "psnr_db", "control_psnr_db", "mean_ratio", "ms"],
                {"psnr_db": "{:.2f}", "control_psnr_db": "{:.2f}", "mean_ratio": "{:.3f}", "ms": "{:.1f}"}),
         "",
     ]
@@ -218,7 +210,7 @@ def _main(args):
         "",
         "PSNR (dB, clamped) interpolated at matched rates from each codec's sweep (real file sizes; '-' = outside the sweep).",
         "",
-        _table(rd["matched"], ["bpp"] + methods, {"bpp": "{:g}", **{m: "{:.2f}" for m in methods}}),
+        table(rd["matched"], ["bpp"] + methods, {"bpp": "{:g}", **{m: "{:.2f}" for m in methods}}),
         "",
         "![rate-distortion](rd.png)",
         "",
@@ -234,7 +226,6 @@ def _main(args):
     ]
     _write_json(os.path.join(out, "report.json"), {"output": out, "commands": cmds, "lights": len(gts)})
     rep = os.path.join(out, "report.md")
-    from srbf.exr import atomic_path
 
     with atomic_path(rep, ".md") as tmp:
         with open(tmp, "w") as fh:
@@ -276,8 +267,6 @@ def _compare_rd(a, b, checks):
 def _max_diff_images(da, db):
     """Largest |a − b| over every channel of every EXR below ``da`` and its twin below ``db``;
     the number compared; the twins that are missing."""
-    from srbf.exr import read_channels
-
     worst, n, missing = 0.0, 0, []
     for dirpath, _, files in os.walk(da):
         for fn in sorted(files):
@@ -300,13 +289,6 @@ def _max_diff_images(da, db):
 
 def verify(out) -> int:
     """Rerun the report's commands into ``out/rerun`` and compare every figure with the report's."""
-    import shutil
-    import subprocess
-
-    from tqdm import tqdm
-
-    from srbf._errors import SrbfError
-
     rep = os.path.join(out, "report.json")
     if not os.path.exists(rep):
         raise SrbfError(f"{rep} not found: run `make demo` (python -m pipeline.demo) first")
@@ -319,13 +301,16 @@ def verify(out) -> int:
     env = dict(os.environ)
     venv_bin = os.path.dirname(sys.executable)
     env["PATH"] = venv_bin + os.pathsep + env.get("PATH", "")
-    for c in tqdm(meta["commands"], desc="rerun", file=sys.stderr, disable=None):
+    bar = progress(len(meta["commands"]), "rerun")
+    for c in meta["commands"]:
         cmd = c.replace(src, rerun)
         if cmd.startswith("python "):
             cmd = shlex.quote(sys.executable) + cmd[len("python"):]
         p = subprocess.run(["bash", "-c", "set -o pipefail; " + cmd], cwd=ROOT, env=env, capture_output=True, text=True)
         if p.returncode != 0:
             raise SrbfError(f"rerun failed ({p.returncode}): {cmd}: {p.stderr.strip().splitlines()[-1] if p.stderr.strip() else ''}")
+        bar.update(1)
+    bar.close()
     checks = []
     load = lambda d, n: json.load(open(os.path.join(d, n)))  # noqa: E731
     _compare_eval("eval", load(src, "eval.json"), load(rerun, "eval.json"), checks)
@@ -335,8 +320,6 @@ def verify(out) -> int:
         worst, n, missing = _max_diff_images(os.path.join(src, sub), os.path.join(rerun, sub))
         checks.append((f"{sub}/ EXRs ({n} files, {len(missing)} missing): max |diff|", 0.0, worst, worst <= 1e-6 and not missing))
     relit = [f"relit-{j}.exr" for j in range(meta["lights"])]
-    from srbf.exr import read_rgb
-
     for r in relit:
         a, b = read_rgb(os.path.join(src, r)), read_rgb(os.path.join(rerun, r))
         rel = float(np.abs(a - b).max() / max(np.abs(a).max(), 1e-30))
@@ -348,8 +331,6 @@ def verify(out) -> int:
     print(f"{len(checks)} figures compared, {len(checks) - len(bad)} match, {len(bad)} differ (report: {out}, rerun: {rerun})")
     for name, a, b, _ in bad:
         print(f"  DIFFERS {name}: report {a}, rerun {b}")
-    from srbf.exr import atomic_path
-
     with atomic_path(os.path.join(out, "verify.txt"), ".txt") as tmp:
         with open(tmp, "w") as fh:
             for name, a, b, ok in checks:

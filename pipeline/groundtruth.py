@@ -20,28 +20,7 @@ from srbf.exr import write_rgb
 
 from .scene import LoadedScene, SceneSpec
 
-__all__ = ["render_groundtruth", "parse_spot"]
-
-
-def parse_spot(s: str) -> dict:
-    """``'PX,PY,PZ:TX,TY,TZ:CUTOFF[:BEAM]'`` → spot description (angles in degrees)."""
-    from .lights import parse_vec3
-
-    parts = str(s).split(":")
-    if len(parts) not in (3, 4):
-        raise SrbfError(f"--spot must be POSITION:TARGET:CUTOFF_DEG[:BEAM_WIDTH_DEG], got {s!r}")
-    pos = parse_vec3(parts[0], "--spot position")
-    tgt = parse_vec3(parts[1], "--spot target")
-    try:
-        cutoff = float(parts[2])
-        beam = float(parts[3]) if len(parts) == 4 else cutoff * 0.75
-    except ValueError:
-        raise SrbfError(f"--spot angles must be numbers, got {s!r}") from None
-    if not (0 < cutoff <= 90) or not (0 < beam <= cutoff):
-        raise SrbfError(f"--spot needs 0 < beam_width <= cutoff <= 90 degrees, got cutoff {cutoff}, beam {beam}")
-    if np.linalg.norm(tgt - pos) < 1e-9:
-        raise SrbfError("--spot target must differ from its position")
-    return {"type": "spot", "position": pos.tolist(), "target": tgt.tolist(), "cutoff_angle": cutoff, "beam_width": beam}
+__all__ = ["render_groundtruth"]
 
 
 def render_groundtruth(scene_path, dataset_path, points=(), spots=(), intensity=1.0, variant=None, progress=True) -> list:

@@ -14,17 +14,13 @@ import sys
 import numpy as np
 
 from srbf._errors import SrbfError
+from srbf.colour import srgb_to_linear
 from srbf.dataset import DatasetWriter
 from srbf.sphere import Frame, check_unit
 
-__all__ = ["import_diligent", "import_uwpsm", "import_lp", "srgb_to_linear"]
+__all__ = ["import_diligent", "import_uwpsm", "import_lp"]
 
 POLE = (0.0, 0.0, 1.0)
-
-
-def srgb_to_linear(x):
-    x = np.asarray(x, dtype=np.float32)
-    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4).astype(np.float32)
 
 
 def _imread(path: str) -> np.ndarray:

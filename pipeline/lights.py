@@ -7,6 +7,7 @@ import re
 
 import numpy as np
 
+from srbf._checks import check_unit, parse_vec3, parse_wh
 from srbf._errors import SrbfError
 from srbf.sphere import Frame, grid_directions, hammersley
 
@@ -15,29 +16,12 @@ __all__ = ["parse_grid", "parse_size", "parse_vec3", "light_set", "read_light_fi
 
 def parse_grid(s: str) -> tuple[int, int]:
     """``'30x40'`` → ``(n_theta, n_phi) = (30, 40)``."""
-    m = re.fullmatch(r"\s*(\d+)\s*[xX×]\s*(\d+)\s*", str(s))
-    if not m or int(m.group(1)) < 1 or int(m.group(2)) < 1:
-        raise SrbfError(f"--grid must be N_THETAxN_PHI with positive integers (e.g. 30x40), got {s!r}")
-    return int(m.group(1)), int(m.group(2))
+    return parse_wh(s, "--grid", "N_THETAxN_PHI", limit=1000)
 
 
 def parse_size(s: str) -> tuple[int, int]:
     """``'1024x256'`` → ``(width, height)``."""
-    m = re.fullmatch(r"\s*(\d+)\s*[xX×]\s*(\d+)\s*", str(s))
-    if not m or not (1 <= int(m.group(1)) <= 16384 and 1 <= int(m.group(2)) <= 16384):
-        raise SrbfError(f"--size must be WIDTHxHEIGHT with integers in 1..16384 (e.g. 512x512), got {s!r}")
-    return int(m.group(1)), int(m.group(2))
-
-
-def parse_vec3(s: str, name: str) -> np.ndarray:
-    """``'1,2,3'`` → float64 array; finite values required."""
-    try:
-        v = np.array([float(x) for x in str(s).replace(" ", "").split(",")], dtype=np.float64)
-    except ValueError:
-        v = np.zeros(0)
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise SrbfError(f"{name} must be three finite numbers X,Y,Z, got {s!r}")
-    return v
+    return parse_wh(s, "--size")
 
 
 def read_light_file(path: str) -> np.ndarray:
@@ -76,15 +60,7 @@ def read_light_file(path: str) -> np.ndarray:
     a = np.array(rows, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != 3:
         raise SrbfError(f"{path}: each light must be a 3-vector")
-    if not np.all(np.isfinite(a)):
-        raise SrbfError(f"{path}: light list contains NaN or Inf")
-    n = np.linalg.norm(a, axis=1)
-    for i, v in enumerate(n):
-        if v < 1e-12:
-            raise SrbfError(f"{path}: light #{i} is the zero vector")
-        if abs(v - 1) > 1e-3:
-            raise SrbfError(f"{path}: light #{i} is not a unit vector (length {v:.6g})")
-    return a / n[:, None]
+    return check_unit(a, f"{path}: light")
 
 
 def light_set(grid: str | None, lights: str | None, hemisphere: str, frame: Frame):

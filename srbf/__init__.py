@@ -4,31 +4,39 @@ Implements Leung, Wong, Lam & Choy, *An RBF-based Compression Method for
 Image-based Relighting*: per-pixel SRBF fits (first level), wavelet coding of the
 relighting maps (second level), and relighting under directional, point and spot lights.
 
-Typical use::
+Typical use (numpy in, numpy out; ``ds`` a rendered dataset directory)::
 
     import srbf
     ds = srbf.read_dataset("data/ding")
     srbf.encode(ds, "ding.srbf", k=25, bpp=0.05)
     dec = srbf.decode("ding.srbf")
     img = srbf.relight_point(dec, positions=ds.positions(), position=[0, -1, 2], intensity=10)
+    quality = srbf.evaluate_file("ding.srbf", ds)          # PSNR and bit rate
+
+Layout: :mod:`srbf.fitting` (first level), :mod:`srbf.codec` (second level and the
+file), :mod:`srbf.relight` (kernels), :mod:`srbf.evaluation` (reconstruction and
+scores), :mod:`srbf.bench` (the benchmarks; the ``srbf[bench]`` extra).
 """
 from . import _env  # noqa: F401  (must run before drjit/mitsuba are imported anywhere)
-from ._errors import DatasetError, FormatError, SrbfError
-from .bases import PCABasis, SHBasis, SRBFBasis
-from .codec import Decoded, decode, encode
+from ._errors import BackendError, DatasetError, FormatError, SrbfError
+from ._version import __version__
+from .bases import Basis, PCABasis, SHBasis, SRBFBasis
+from .codec import Decoded, EncodeResult, decode, encode, encode_maps
 from .dataset import Dataset, DatasetWriter, read_dataset
-from .evaluation import eval_file
+from .evaluation import evaluate_file, leave_one_out, reconstruct
 from .exr import read_rgb, write_rgb
-from .fit import FitResult, evaluate, fit
+from .fitting import FitResult, fit
 from .metrics import bits_per_pixel, psnr, psnr_hdr
+from .relight import Relighter, relight_directional, relight_point, relight_reference, relight_spot
 from .sphere import Frame, geodesic, grid_directions, hammersley, mean_nearest_spread
 
-__version__ = "0.1.0"
-
 __all__ = [
-    "SrbfError", "FormatError", "DatasetError",
+    "__version__",
+    "SrbfError", "FormatError", "DatasetError", "BackendError",
     "Dataset", "DatasetWriter", "read_dataset", "read_rgb", "write_rgb",
     "Frame", "grid_directions", "hammersley", "geodesic", "mean_nearest_spread",
-    "SRBFBasis", "SHBasis", "PCABasis", "FitResult", "fit", "evaluate",
-    "encode", "decode", "Decoded", "eval_file", "psnr", "psnr_hdr", "bits_per_pixel",
+    "Basis", "SRBFBasis", "SHBasis", "PCABasis", "FitResult", "fit", "reconstruct",
+    "encode", "encode_maps", "decode", "Decoded", "EncodeResult",
+    "evaluate_file", "leave_one_out", "psnr", "psnr_hdr", "bits_per_pixel",
+    "Relighter", "relight_directional", "relight_point", "relight_spot", "relight_reference",
 ]

@@ -1,19 +1,58 @@
-"""Shared command-line plumbing: one-line errors and exit status 2 on bad input."""
+"""Command-line plumbing shared by ``srbf`` and ``python -m pipeline``: one-line errors,
+exit status 2 on bad input (3 when a backend is missing), values that start with a
+minus sign, argument types and progress bars."""
 from __future__ import annotations
 
+import argparse
 import logging
 import os
+import re
 import sys
 
-from ._errors import SrbfError
+from ._errors import BackendError, SrbfError
+
+__all__ = ["run_cli", "int_in", "positive_float", "progress_bar", "join_negative_values"]
 
 
 class _ArgError(Exception):
     pass
 
 
+# a value that argparse would take for an option: '-0.45,0.35,0.82', '-1', '-.5:0,0,1:20'
+_NEGATIVE_VALUE = re.compile(r"-\.?\d")
+
+
+def join_negative_values(parser: argparse.ArgumentParser, argv):
+    """Write ``--opt -0.45,0.35,0.82`` as ``--opt=-0.45,0.35,0.82`` for every option that
+    takes one value, so a value may start with a minus sign with or without ``=``
+    (argparse alone reads it as an unknown option)."""
+    takes_value = set()
+
+    def collect(p):
+        for a in p._actions:
+            if a.option_strings and a.nargs is None and not isinstance(a, (argparse._StoreConstAction, argparse._CountAction)):
+                takes_value.update(s for s in a.option_strings if s.startswith("--"))
+            if isinstance(a, argparse._SubParsersAction):
+                for sp in a.choices.values():
+                    collect(sp)
+
+    collect(parser)
+    out, i = [], 0
+    argv = list(argv)
+    while i < len(argv):
+        tok = argv[i]
+        if tok in takes_value and i + 1 < len(argv) and _NEGATIVE_VALUE.match(argv[i + 1]):
+            out.append(f"{tok}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(tok)
+        i += 1
+    return out
+
+
 def run_cli(parser, fn, argv=None) -> int:
-    """Parse ``argv`` and run ``fn(args)``; user mistakes print ``prog: error: …`` and return 2."""
+    """Parse ``argv`` and run ``fn(args)``; user mistakes print ``prog: error: …`` and return 2,
+    a missing compute backend returns 3."""
     prog = parser.prog
 
     def error(message):  # argparse would print the whole usage; keep it to one line
@@ -28,7 +67,7 @@ def run_cli(parser, fn, argv=None) -> int:
 
     patch(parser)
     try:
-        args = parser.parse_args(argv)
+        args = parser.parse_args(join_negative_values(parser, sys.argv[1:] if argv is None else argv))
     except _ArgError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
@@ -36,12 +75,12 @@ def run_cli(parser, fn, argv=None) -> int:
     logging.getLogger("distributed").setLevel(logging.WARNING)
     try:
         return int(fn(args) or 0)
-    except (SrbfError, FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as e:
+    except (SrbfError, BackendError, FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as e:
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
         if isinstance(e, OSError) and e.filename:
             msg = f"{e.filename}: {e.strerror}"
         print(f"{prog}: error: {msg}", file=sys.stderr)
-        return 2
+        return 3 if isinstance(e, BackendError) else 2
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
@@ -53,19 +92,47 @@ def run_cli(parser, fn, argv=None) -> int:
         return 1
 
 
-def parse_wh(s: str, name: str = "--size"):
-    """``'WxH'`` → ``(W, H)`` positive integers."""
-    import re
+def int_in(name: str, lo: int, hi: int):
+    """An argparse type: an integer in ``lo..hi``."""
 
-    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", str(s))
-    if not m or int(m.group(1)) < 1 or int(m.group(2)) < 1:
-        raise SrbfError(f"{name} must be WIDTHxHEIGHT, got {s!r}")
-    return int(m.group(1)), int(m.group(2))
+    def parse(s):
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{name} must be in {lo}..{hi}, got {v}")
+        return v
+
+    return parse
 
 
-def parse_grid(s: str, name: str = "--grid"):
-    """``'TxP'`` → ``(n_theta, n_phi)``."""
+def positive_float(s) -> float:
+    """An argparse type: a positive finite number."""
     try:
-        return parse_wh(s, name)
-    except SrbfError:
-        raise SrbfError(f"{name} must be N_THETAxN_PHI, got {s!r}") from None
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {s!r}") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {s!r}")
+    return v
+
+
+class _NoBar:
+    def update(self, n=1):
+        pass
+
+    def close(self):
+        pass
+
+    def set_postfix_str(self, s):
+        pass
+
+
+def progress_bar(total, desc, unit: str = "img"):
+    """A tqdm bar on stderr, or a silent stand-in where tqdm (an extra) is not installed."""
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return _NoBar()
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True, disable=None)

@@ -12,7 +12,7 @@ import glob
 import os
 import re
 
-from ._errors import SrbfError
+from ._errors import BackendError, SrbfError
 
 __all__ = ["find_libllvm", "configure_llvm", "load_mitsuba", "load_drjit"]
 
@@ -102,22 +102,24 @@ def load_drjit(backend: str = "auto"):
 
     Raises
     ------
-    SrbfError
+    BackendError
         If the requested backend is unavailable (with the package to install).
+    SrbfError
+        If ``backend`` is not one of the names.
     """
     configure_llvm()
     import drjit as dr
 
+    if backend not in ("auto", "llvm", "cuda"):
+        raise SrbfError(f"backend must be 'auto', 'llvm' or 'cuda', not {backend!r}")
     if backend == "auto":
         backend = "llvm" if _llvm_available() else ("cuda" if _cuda_available() else "")
         if not backend:
-            raise SrbfError(_INSTALL_HINT)
+            raise BackendError(_INSTALL_HINT)
     if backend == "llvm" and not _llvm_available():
-        raise SrbfError(_INSTALL_HINT)
+        raise BackendError(_INSTALL_HINT)
     if backend == "cuda" and not _cuda_available():
-        raise SrbfError("the CUDA backend is not available on this machine (no NVIDIA GPU/driver found)")
-    if backend not in ("llvm", "cuda"):
-        raise SrbfError(f"backend must be 'auto', 'llvm' or 'cuda', not {backend!r}")
+        raise BackendError("the CUDA backend is not available on this machine (no NVIDIA GPU/driver found)")
     return dr, backend
 
 
@@ -133,7 +135,9 @@ def load_mitsuba(variant: str | None = None):
     Raises
     ------
     SrbfError
-        If the variant cannot be used here (e.g. LLVM missing).
+        If the variant is not one Mitsuba has.
+    BackendError
+        If the variant cannot be used on this machine (e.g. LLVM or the GPU missing).
     """
     configure_llvm()
     variant = variant or os.environ.get("SRBF_VARIANT") or "llvm_ad_rgb"
@@ -142,9 +146,9 @@ def load_mitsuba(variant: str | None = None):
     if variant not in mi.variants():
         raise SrbfError(f"Mitsuba variant {variant!r} is not available; choose one of {', '.join(mi.variants())}")
     if variant.startswith("llvm") and not _llvm_available():
-        raise SrbfError(_INSTALL_HINT)
+        raise BackendError(_INSTALL_HINT)
     if variant.startswith("cuda") and not _cuda_available():
-        raise SrbfError(f"Mitsuba variant {variant!r} needs an NVIDIA GPU, and none was found")
+        raise BackendError(f"Mitsuba variant {variant!r} needs an NVIDIA GPU, and none was found")
     if mi.variant() != variant:
         mi.set_variant(variant)
     return mi

@@ -1,10 +1,10 @@
 """Exception types of the srbf library."""
 
-__all__ = ["SrbfError", "FormatError", "DatasetError"]
+__all__ = ["SrbfError", "FormatError", "DatasetError", "BackendError"]
 
 
 class SrbfError(ValueError):
-    """Bad input or an unusable environment; the message is one line for the user."""
+    """Bad input; the message is one line for the user (the CLIs exit with status 2)."""
 
 
 class DatasetError(SrbfError):
@@ -13,3 +13,8 @@ class DatasetError(SrbfError):
 
 class FormatError(SrbfError):
     """A ``.srbf`` file is truncated, corrupt or of an unsupported version."""
+
+
+class BackendError(RuntimeError):
+    """A compute backend (drjit's LLVM or CUDA, a Mitsuba variant) is not usable on this
+    machine: an environment fault, not bad input (the CLIs exit with status 3)."""

@@ -1,8 +1,10 @@
 """Bases for per-pixel spherical functions: SRBF, real spherical harmonics, PCA.
 
-Every basis has the same interface::
+Every basis follows the :class:`Basis` protocol::
 
+    Basis.kind                   class constant: 'srbf', 'sh' or 'pca'
     basis.k                      number of functions (relighting maps)
+    basis.frame                  lighting frame
     basis.evaluate(dirs)         (M, 3) unit directions -> (M, k) float32 values
     basis.to_dict() / basis_from_dict(d)   what the .srbf header stores
 
@@ -13,13 +15,29 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
 from ._errors import SrbfError
 from .sphere import Frame, check_unit, hammersley, mean_nearest_spread
 
-__all__ = ["SRBFBasis", "SHBasis", "PCABasis", "basis_from_dict", "sh_index", "interpolate_directions"]
+__all__ = ["Basis", "SRBFBasis", "SHBasis", "PCABasis", "basis_from_dict", "sh_index", "interpolate_directions"]
+
+
+@runtime_checkable
+class Basis(Protocol):
+    """What the fit, the codec and the relighting kernels need of a basis."""
+
+    kind: ClassVar[str]
+    frame: Frame
+
+    @property
+    def k(self) -> int: ...
+
+    def evaluate(self, dirs) -> np.ndarray: ...
+
+    def to_dict(self) -> dict: ...
 
 
 def _frame_dict(f: Frame) -> dict:
@@ -42,8 +60,8 @@ class SRBFBasis:
     centres: np.ndarray
     spread: float
     frame: Frame = field(default_factory=Frame)
-    kind: str = "srbf"
     recipe: dict | None = None  # how the centres were generated (lets a file store 4 numbers instead of k×3)
+    kind: ClassVar[str] = "srbf"
 
     def __post_init__(self):
         self.centres = check_unit(np.asarray(self.centres, np.float64).reshape(-1, 3), "SRBF centre")
@@ -102,7 +120,7 @@ class SHBasis:
 
     lmax: int
     frame: Frame = field(default_factory=Frame)
-    kind: str = "sh"
+    kind: ClassVar[str] = "sh"
 
     def __post_init__(self):
         if int(self.lmax) < 0 or int(self.lmax) > 40:
@@ -190,7 +208,7 @@ class PCABasis:
     sample_dirs: np.ndarray
     values: np.ndarray
     frame: Frame = field(default_factory=Frame)
-    kind: str = "pca"
+    kind: ClassVar[str] = "pca"
 
     def __post_init__(self):
         self.sample_dirs = np.asarray(self.sample_dirs, np.float64).reshape(-1, 3)

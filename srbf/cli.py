@@ -6,52 +6,38 @@ import json
 import os
 import sys
 
-from ._cliutil import run_cli
+from . import bench
+from ._checks import parse_intensity, parse_spot, parse_vec3, unit_vector
+from ._cliutil import int_in, positive_float, progress_bar, run_cli
 from ._errors import SrbfError
-
-
-def _bar(total, desc):
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit="img", file=sys.stderr, dynamic_ncols=True, disable=None)
-
-
-def _k(s):
-    try:
-        v = int(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--k must be an integer, got {s!r}") from None
-    if not 1 <= v <= 1024:
-        raise argparse.ArgumentTypeError(f"--k must be in 1..1024, got {v}")
-    return v
-
-
-def _pos_float(s):
-    try:
-        v = float(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {s!r}") from None
-    if not (v > 0 and v < float("inf")):
-        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {s!r}")
-    return v
+from ._version import __version__
+from .codec import decode, encode, header_directions, read_header
+from .codec.container import CODEC_NAMES
+from .colour import write_png_srgb
+from .dataset import DatasetWriter, read_dataset
+from .evaluation import evaluate_file, iter_reconstruct
+from .exr import write_rgb
+from .relight import FALLOFFS, Relighter
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="srbf", description="SRBF compression and relighting of light-stack datasets.")
     p.add_argument("-v", "--verbose", action="store_true")
+    p.add_argument("--version", action="version", version=f"srbf {__version__}")
+    k = int_in("--k", 1, 1024)
     sub = p.add_subparsers(dest="cmd", required=True)
 
     e = sub.add_parser("encode", help="fit a dataset and write a .srbf file")
     e.add_argument("dataset")
     e.add_argument("-o", "--output", required=True)
     e.add_argument("--basis", default="srbf", choices=["srbf", "sh", "pca"])
-    e.add_argument("--k", type=_k, default=25)
+    e.add_argument("--k", type=k, default=25)
     e.add_argument("--fit", default="constrained", choices=["constrained", "unconstrained", "ridge"])
     e.add_argument("--spread-scale", default="1",
                    help="SRBF spread as a multiple of the paper's (mean nearest-centre distance), 0.1..4, "
                         "or 'auto' (chosen by hold-out on a pixel sample; default 1)")
     g = e.add_mutually_exclusive_group()
-    g.add_argument("--bpp", type=_pos_float, default=None, help="target overall bit rate (default 0.05)")
+    g.add_argument("--bpp", type=positive_float, default=None, help="target overall bit rate (default 0.05)")
     g.add_argument("--raw", action="store_true", help="store float32 maps: the first level only")
     e.add_argument("--half", action="store_true", help="with --raw: float16 maps")
     e.add_argument("--allocation", default="equal", choices=["equal", "variance"], help="rate per map (paper: equal)")
@@ -70,11 +56,11 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("relight", help="relight from a .srbf file under a directional, point or spot light")
     r.add_argument("file")
     lg = r.add_mutually_exclusive_group(required=True)
-    lg.add_argument("--direction", help="X,Y,Z unit vector towards the light")
+    lg.add_argument("--direction", help="X,Y,Z vector towards the light (normalized to unit length)")
     lg.add_argument("--point", help="X,Y,Z position of a point light")
     lg.add_argument("--spot", help="PX,PY,PZ:TX,TY,TZ:CUTOFF_DEG[:BEAM_DEG] (Mitsuba spot)")
     r.add_argument("--intensity", default="1", help="radiant intensity I (W/sr), or R,G,B (point and spot)")
-    r.add_argument("--falloff", default="inverse_square", choices=["inverse_square", "inverse"])
+    r.add_argument("--falloff", default="inverse_square", choices=list(FALLOFFS))
     r.add_argument("--positions", help="dataset whose aov.exr gives per-pixel positions and coverage")
     r.add_argument("--backend", default="auto", choices=["auto", "llvm", "cuda"])
     r.add_argument("--exposure", type=float, default=0.0, help="PNG only: exposure in stops before the sRGB curve")
@@ -84,44 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("file")
     i.add_argument("--json", action="store_true")
 
-    b = sub.add_parser("bench", help="benchmarks behind the README's tables")
-    bs = b.add_subparsers(dest="bench", required=True)
-    bf = bs.add_parser("fit", help="constrained-fit throughput and memory; Figure 18 with a dataset")
-    bf.add_argument("dataset", nargs="?")
-    bf.add_argument("--size", default="512x512")
-    bf.add_argument("--grid", default="30x40")
-    bf.add_argument("--k", type=_k, default=25)
-    bf.add_argument("--figure18", action="store_true", help="also PSNR vs k for SRBF/SH/PCA (needs a dataset)")
-    bf.add_argument("--plot", help="PNG path for the Figure 18 plot")
-    bf.add_argument("--json", action="store_true")
-    br = bs.add_parser("rd", help="rate-distortion: Figure 21 (all codecs, default) or Figure 20 (constraint x allocation)")
-    br.add_argument("dataset")
-    br.add_argument("--figure", type=int, default=21, choices=[20, 21])
-    br.add_argument("--bpps", type=_pos_float, nargs="+", help="target bit rates")
-    br.add_argument("--k", type=_k, nargs="+", default=[25],
-                    help="maps (Figure 21: several k sweep SRBF/SH/PCA at each and match each rate with its best k)")
-    br.add_argument("--methods", nargs="+", help="subset of methods (Figure 21)")
-    br.add_argument("--plot", help="PNG path for the plot")
-    br.add_argument("--json", action="store_true")
-    bl = bs.add_parser("relight", help="frames per second of the relighting kernels against the bandwidth bound")
-    bl.add_argument("--size", default="1024x256")
-    bl.add_argument("--ks", type=_k, nargs="+")
-    bl.add_argument("--dtypes", nargs="+", default=["float32", "float16"], choices=["float32", "float16"])
-    bl.add_argument("--modes", nargs="+", choices=["poly", "table", "table+cull", "exact"], help="SRBF evaluation modes (default poly)")
-    bl.add_argument("--light", default="point", choices=["point", "directional"])
-    bl.add_argument("--frames", type=int, default=30)
-    bl.add_argument("--repeats", type=int, default=3, help="timings per configuration; the best is reported")
-    bl.add_argument("--steps", action="store_true", help="what each step of the SRBF kernel gains (k from --ks, default 25)")
-    bl.add_argument("--json", action="store_true")
-    bo = bs.add_parser("loo", help="leave-one-out prediction PSNR per basis (for captured data)")
-    bo.add_argument("dataset")
-    bo.add_argument("--k", type=_k, default=25)
-    bo.add_argument("--stride", type=int, default=1, help="hold out every N-th light")
-    bo.add_argument("--json", action="store_true")
-    bd = bs.add_parser("decode", help="time decoding all maps and one map (default: synthetic 25 maps of 512x512 at 0.05 bpp)")
-    bd.add_argument("file", nargs="?")
-    bd.add_argument("--bpp", type=_pos_float, default=0.05)
-    bd.add_argument("--json", action="store_true")
+    bench.add_parser(sub)
     return p
 
 
@@ -133,13 +82,10 @@ def _spread_arg(v: str) -> float:
 
 
 def _cmd_encode(a):
-    from .codec import encode
-    from .dataset import read_dataset
-
     ds = read_dataset(a.dataset)
     if a.half and not a.raw:
         raise SrbfError("--half only applies with --raw")
-    bar = _bar(ds.n_lights, "fit")
+    bar = progress_bar(ds.n_lights, "fit")
     try:
         r = encode(ds, a.output, basis=a.basis, k=a.k, fit_method=a.fit, bpp=a.bpp if a.bpp is not None else 0.05,
                    raw=a.raw, raw_dtype="float16" if a.half else "float32", allocation=a.allocation, progress=bar.update,
@@ -147,19 +93,14 @@ def _cmd_encode(a):
                    spread_scale=a.spread_scale if a.spread_scale == "auto" else _spread_arg(a.spread_scale))
     finally:
         bar.close()
-    r.pop("fit_result", None)
-    sp = f", spread {r['spread']:.4f} rad ({r['spread_scale']:g}x the paper's)" if r.get("spread") else ""
-    print(f"{a.output}: {r['file_bytes']} bytes, {r['bpp']:.4f} bpp, {r['basis']} k={r['k']} ({r['fit']}){sp}", file=sys.stderr)
+    sp = f", spread {r.spread:.4f} rad ({r.spread_scale:g}x the paper's)" if r.spread else ""
+    print(f"{a.output}: {r.file_bytes} bytes, {r.bpp:.4f} bpp, {r.basis} k={r.k} ({r.fit_method}){sp}", file=sys.stderr)
     if a.json:
-        print(json.dumps(r, default=float))
+        print(json.dumps(r.to_dict(), default=float))
     return 0
 
 
 def _cmd_decode(a):
-    from .codec import decode
-    from .dataset import DatasetWriter
-    from .evaluation import reconstruct
-
     dec = decode(a.file)
     dirs = dec.directions
     H, W = dec.maps.shape[1:3]
@@ -172,8 +113,8 @@ def _cmd_decode(a):
         "provenance": {"tool": "srbf decode", "file": os.path.abspath(a.file)},
     }
     w = DatasetWriter(a.output, man)
-    bar = _bar(len(dirs), "decode")
-    for b0, imgs in reconstruct(dec, dirs):
+    bar = progress_bar(len(dirs), "decode")
+    for b0, imgs in iter_reconstruct(dec, dirs):
         for j, img in enumerate(imgs):
             w.write_image(b0 + j, img)
             bar.update(1)
@@ -183,13 +124,10 @@ def _cmd_decode(a):
 
 
 def _cmd_eval(a):
-    from .dataset import read_dataset
-    from .evaluation import eval_file
-
     ds = read_dataset(a.dataset)
-    bar = _bar(ds.n_lights, "eval")
+    bar = progress_bar(ds.n_lights, "eval")
     try:
-        r = eval_file(a.file, ds, progress=bar.update)
+        r = evaluate_file(a.file, ds, progress=bar.update)
     finally:
         bar.close()
     if a.json:
@@ -202,39 +140,16 @@ def _cmd_eval(a):
     return 0
 
 
-def _vec(s, name):
-    try:
-        v = [float(x) for x in s.split(",")]
-    except ValueError:
-        v = []
-    if len(v) != 3:
-        raise SrbfError(f"{name} must be X,Y,Z, got {s!r}")
-    return v
-
-
 def _cmd_relight(a):
-    import numpy as np
-
-    from .codec import decode
-    from .relight import Relighter
-
     out = a.output
     ext = os.path.splitext(out)[1].lower()
     if ext not in (".exr", ".png"):
         raise SrbfError(f"-o must end in .exr or .png, got {out!r}")
-    try:
-        inten = [float(x) for x in a.intensity.split(",")]
-        inten = inten[0] if len(inten) == 1 else inten
-        if isinstance(inten, list) and len(inten) != 3:
-            raise ValueError
-    except ValueError:
-        raise SrbfError(f"--intensity must be I or R,G,B, got {a.intensity!r}") from None
+    inten = parse_intensity(a.intensity)
     dec = decode(a.file)
     H, W = dec.maps.shape[1:3]
     pos = cov = None
     if a.positions:
-        from .dataset import read_dataset
-
         ds = read_dataset(a.positions)
         if (ds.width, ds.height) != (W, H):
             raise SrbfError(f"--positions {a.positions} is {ds.width}x{ds.height}, the file is {W}x{H}")
@@ -243,37 +158,23 @@ def _cmd_relight(a):
             pos = ds.positions()
     if (a.point or a.spot) and pos is None:
         raise SrbfError("point and spot lights need --positions DATASET (a dataset with aov.exr)")
-    rl = Relighter(dec, positions=pos, coverage=cov, backend=a.backend)
+    rl = Relighter.from_decoded(dec, positions=pos, coverage=cov, backend=a.backend)
     if a.direction:
-        img = rl.directional(_vec(a.direction, "--direction"))
+        img = rl.directional(unit_vector(parse_vec3(a.direction, "--direction"), "--direction", normalize=True))
     elif a.point:
-        img = rl.point(_vec(a.point, "--point"), inten, a.falloff)
+        img = rl.point(parse_vec3(a.point, "--point"), inten, a.falloff)
     else:
-        parts = a.spot.split(":")
-        if len(parts) not in (3, 4):
-            raise SrbfError(f"--spot must be POSITION:TARGET:CUTOFF[:BEAM], got {a.spot!r}")
-        try:
-            cut = float(parts[2])
-            beam = float(parts[3]) if len(parts) == 4 else None
-        except ValueError:
-            raise SrbfError(f"--spot angles must be numbers, got {a.spot!r}") from None
-        img = rl.spot(_vec(parts[0], "--spot position"), _vec(parts[1], "--spot target"), cut, beam, inten, a.falloff)
+        sp = parse_spot(a.spot)
+        img = rl.spot(sp["position"], sp["target"], sp["cutoff_angle"], sp["beam_width"], inten, a.falloff)
     if ext == ".exr":
-        from .exr import write_rgb
-
         write_rgb(out, img)
     else:
-        from .imageio import write_png_srgb
-
         write_png_srgb(out, img, exposure=a.exposure)
     print(f"{out}: {W}x{H} relit in {rl.last_seconds * 1000:.1f} ms ({rl.backend})", file=sys.stderr)
     return 0
 
 
 def _cmd_info(a):
-    from .codec import header_directions
-    from .container import CODEC_NAMES, read_header
-
     info = read_header(a.file)
     h = dict(info.header)
     if a.json:
@@ -295,8 +196,6 @@ def _cmd_info(a):
 
 
 def _cmd_bench(a):
-    from . import bench
-
     return bench.main(a)
 
 

@@ -1,4 +1,6 @@
-"""Quality of a ``.srbf`` file against a dataset (``srbf eval``)."""
+"""Quality of relighting maps and files: reconstruction of the reference images, the
+PSNR of a ``.srbf`` file against its dataset (``srbf eval``), ground truth under point
+and spot lights, and leave-one-out prediction."""
 from __future__ import annotations
 
 import time
@@ -7,43 +9,85 @@ import numpy as np
 
 from ._errors import SrbfError
 from .codec import Decoded, decode
-from .dataset import read_dataset
-from .metrics import PSNRAccumulator, bits_per_pixel
+from .dataset import Dataset, read_dataset
+from .fitting import FitResult, fit
+from .metrics import PSNRAccumulator, bits_per_pixel, psnr, psnr_hdr
+from .quadrature import voronoi_weights
+from ._checks import check_unit
+from .relight import Relighter, control_image
 
-__all__ = ["eval_file", "reconstruct"]
-
-
-def reconstruct(dec: Decoded, directions, batch: int = 32):
-    """Yield ``(start, images (b, H, W, 3) float32)`` reconstructed at ``directions`` in batches."""
-    B = dec.basis.evaluate(directions)  # (M, k)
-    k = dec.k
-    if len(dec.indices) != k:
-        raise SrbfError("reconstruction needs all k maps")
-    flat = dec.maps.reshape(k, -1)
-    H, W = dec.maps.shape[1:3]
-    for b0 in range(0, len(B), batch):
-        yield b0, (B[b0 : b0 + batch] @ flat).reshape(-1, H, W, 3)
+__all__ = ["reconstruct", "iter_reconstruct", "score_file", "evaluate_file", "eval_groundtruth", "leave_one_out"]
 
 
-def eval_file(path, dataset, progress=None, groundtruth: bool = True) -> dict:
-    """PSNR (clamped and HDR, DESIGN §2) of the reconstructed reference images, and the bit rate."""
-    ds = read_dataset(dataset) if isinstance(dataset, (str, bytes)) or hasattr(dataset, "__fspath__") else dataset
-    t0 = time.perf_counter()
+def _maps_and_basis(source, basis):
+    if isinstance(source, (Decoded, FitResult)):
+        if isinstance(source, Decoded) and not source.complete:
+            raise SrbfError("reconstruction needs all k maps: decode the file without indices")
+        maps, basis = source.maps, basis or source.basis
+    elif basis is None:
+        raise SrbfError("reconstruct needs the basis of the maps")
+    else:
+        maps = source
+    maps = np.asarray(maps, np.float32)
+    if maps.ndim != 4 or maps.shape[-1] != 3 or maps.shape[0] != basis.k:
+        raise SrbfError(f"maps must have shape ({basis.k}, H, W, 3) for this basis, got {maps.shape}")
+    return maps, basis
+
+
+def reconstruct(source, directions, basis=None, tile: int = 1 << 16) -> np.ndarray:
+    """The images ``(M, H, W, 3)`` float32 at ``directions (M, 3)`` (paper eq. 7).
+
+    ``source`` is maps ``(k, H, W, 3)`` with their ``basis``, a :class:`~srbf.FitResult`
+    or a :class:`~srbf.Decoded` (all maps)."""
+    maps, basis = _maps_and_basis(source, basis)
+    B = basis.evaluate(check_unit(directions, "light direction"))  # (M, k)
+    k, H, W, _ = maps.shape
+    flat = maps.reshape(k, -1)
+    out = np.empty((B.shape[0], flat.shape[1]), np.float32)
+    for c0 in range(0, flat.shape[1], tile):
+        out[:, c0 : c0 + tile] = B @ flat[:, c0 : c0 + tile]
+    return out.reshape(-1, H, W, 3)
+
+
+def iter_reconstruct(source, directions, basis=None, batch: int = 32):
+    """Yield ``(start, images (b, H, W, 3) float32)``: :func:`reconstruct` in batches of
+    ``batch`` directions, so memory stays at one batch."""
+    maps, basis = _maps_and_basis(source, basis)
+    for b0 in range(0, len(directions), batch):
+        yield b0, reconstruct(maps, directions[b0 : b0 + batch], basis)
+
+
+def score_file(path, dataset: Dataset, images=None, progress=None) -> tuple[Decoded, PSNRAccumulator]:
+    """Decode ``path`` and accumulate the PSNR of every reconstructed reference image
+    against the dataset's (from ``images (M, H, W, 3)`` when given, else read one by one).
+
+    The one decode-and-score loop behind ``srbf eval``, the rate–distortion benchmarks
+    and the demo."""
     dec = decode(path)
-    t1 = time.perf_counter()
     H, W = dec.maps.shape[1:3]
-    if (W, H) != (ds.width, ds.height):
-        raise SrbfError(f"{path} is {W}x{H} but dataset {ds.path} is {ds.width}x{ds.height}")
+    if (W, H) != (dataset.width, dataset.height):
+        raise SrbfError(f"{path} is {W}x{H} but dataset {dataset.path} is {dataset.width}x{dataset.height}")
     acc = PSNRAccumulator()
-    t_rec = 0.0
-    ta = time.perf_counter()
-    for b0, imgs in reconstruct(dec, ds.directions):
-        t_rec += time.perf_counter() - ta
-        for j in range(len(imgs)):
-            acc.add(imgs[j], ds.load_image(b0 + j))
+    for b0, rec in iter_reconstruct(dec, dataset.directions):
+        for j in range(len(rec)):
+            acc.add(rec[j], dataset.load_image(b0 + j) if images is None else images[b0 + j])
             if progress:
                 progress(1)
-        ta = time.perf_counter()
+    return dec, acc
+
+
+def evaluate_file(path, dataset, progress=None, groundtruth: bool = True) -> dict:
+    """Quality and size of a ``.srbf`` file against a dataset (``srbf eval``).
+
+    Returns a dict with ``psnr_db`` (clamped, DESIGN §2), ``psnr_hdr_db``, ``bpp``,
+    ``file_bytes``, ``k``, ``basis``, ``n_lights``, ``width``, ``height`` and, where the
+    dataset has ground truth, ``groundtruth`` (one row per light, see :func:`eval_groundtruth`).
+    """
+    ds = dataset if isinstance(dataset, Dataset) else read_dataset(dataset)
+    t0 = time.perf_counter()
+    dec, acc = score_file(path, ds, progress=progress)
+    t1 = time.perf_counter()
+    H, W = dec.maps.shape[1:3]
     n_ref = int(dec.header.get("source", {}).get("n_lights", ds.n_lights))
     out = {
         "file": str(path),
@@ -60,13 +104,39 @@ def eval_file(path, dataset, progress=None, groundtruth: bool = True) -> dict:
         "n_lights": ds.n_lights,
         "width": W,
         "height": H,
-        "seconds_decode": t1 - t0,
-        "seconds_reconstruct": t_rec,
+        "seconds_decode": dec.seconds,
+        "seconds_reconstruct": t1 - t0 - dec.seconds,
     }
     if groundtruth and ds.groundtruth():
-        from .relight import eval_groundtruth
-
         out["groundtruth"] = eval_groundtruth(dec, ds)
+    return out
+
+
+def eval_groundtruth(dec, ds, with_control: bool = True) -> list:
+    """PSNR of each ground-truth light relit from ``dec`` (and of the control image) against Mitsuba."""
+    gts = ds.groundtruth()
+    if not gts:
+        return []
+    if not ds.has_geometry:
+        raise SrbfError(f"{ds.path}: ground truth needs per-pixel positions (aov.exr)")
+    rl = Relighter.from_decoded(dec, positions=ds.positions(), coverage=ds.coverage())
+    imgs = ds.load_images() if with_control else None
+    out = []
+    for i, g in enumerate(gts):
+        ref = ds.load_groundtruth(g)
+        if g["type"] == "point":
+            img = rl.point(g["position"], g.get("intensity", 1.0), g.get("falloff", "inverse_square"))
+        elif g["type"] == "spot":
+            img = rl.spot(g["position"], g["target"], g["cutoff_angle"], g["beam_width"], g.get("intensity", 1.0))
+        else:
+            continue
+        row = {"light": i, "type": g["type"], "image": g["image"], "psnr_db": psnr(img, ref), "psnr_hdr_db": psnr_hdr(img, ref),
+               "mean_ratio": float(img.mean() / max(ref.mean(), 1e-30))}
+        if with_control:
+            ctl = control_image(ds, g, imgs)
+            row["control_psnr_db"] = psnr(ctl, ref)
+            row["control_mean_ratio"] = float(ctl.mean() / max(ref.mean(), 1e-30))
+        out.append(row)
     return out
 
 
@@ -78,12 +148,6 @@ def leave_one_out(ds, basis: str = "srbf", k: int = 25, stride: int = 1, method:
 
     Returns ``{"basis", "k", "psnr_db", "psnr_hdr_db", "n_held_out"}``.
     """
-    import numpy as np
-
-    from .fit import evaluate, fit
-    from .metrics import PSNRAccumulator
-    from .quadrature import voronoi_weights
-
     imgs = ds.load_images()
     M = len(imgs)
     acc = PSNRAccumulator()
@@ -93,7 +157,7 @@ def leave_one_out(ds, basis: str = "srbf", k: int = 25, stride: int = 1, method:
         w = voronoi_weights(ds.directions[keep], ds.frame.pole)
         kk = min(k, len(keep)) if basis == "pca" else k
         r = fit(imgs[keep], ds.directions[keep], basis=basis, k=kk, method=method, weights=w, frame=ds.frame)
-        acc.add(evaluate(r.maps, r.basis, ds.directions[i : i + 1])[0], imgs[i])
+        acc.add(reconstruct(r, ds.directions[i : i + 1])[0], imgs[i])
         if progress:
             progress(1)
     return {"basis": basis, "k": k, "method": "pca" if basis == "pca" else method, "psnr_db": acc.psnr(), "psnr_hdr_db": acc.psnr_hdr(), "n_held_out": len(held)}

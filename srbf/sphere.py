@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._checks import check_unit
 from ._errors import SrbfError
 
 __all__ = [
@@ -24,24 +25,6 @@ __all__ = [
     "mean_nearest_spread",
     "check_unit",
 ]
-
-
-def check_unit(v, name: str = "direction", tol: float = 1e-3) -> np.ndarray:
-    """Validate ``(..., 3)`` unit vectors: finite and of length 1 within ``tol``.
-
-    Returns them as float64 renormalized.
-    """
-    a = np.asarray(v, dtype=np.float64)
-    if a.shape[-1:] != (3,):
-        raise SrbfError(f"{name} must have 3 components, got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise SrbfError(f"{name} contains NaN or Inf")
-    n = np.linalg.norm(a, axis=-1)
-    bad = np.abs(n - 1.0) > tol
-    if np.any(bad):
-        i = int(np.flatnonzero(bad.ravel())[0])
-        raise SrbfError(f"{name} #{i} is not a unit vector (length {n.ravel()[i]:.6g})")
-    return a / n[..., None]
 
 
 def default_azimuth_axis(pole) -> np.ndarray:

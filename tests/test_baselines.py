@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 import srbf
-from srbf.baselines import _interp, figure21, paper_order, run_method, srgb_decode, srgb_encode
+from srbf.bench.baselines import paper_order
+from srbf.bench.rd import figure21, interp_at, run_method
+from srbf.colour import srgb8_to_linear, to_srgb8
 from srbf.metrics import bits_per_pixel
 
 from .conftest import run_module
@@ -20,7 +22,7 @@ def ds(small_dataset):
 
 def test_srgb_round_trip_is_exact_on_8_bit_values():
     u = np.arange(256, dtype=np.uint8)
-    assert np.array_equal(srgb_encode(srgb_decode(u)), u)
+    assert np.array_equal(to_srgb8(srgb8_to_linear(u)), u)
 
 
 def test_jpeg_point_is_what_pillow_writes(ds):
@@ -33,10 +35,10 @@ def test_jpeg_point_is_what_pillow_writes(ds):
     total, se = 0, 0.0
     for im in imgs:
         b = io.BytesIO()
-        Image.fromarray(srgb_encode(im)).save(b, format="JPEG", quality=int(pt["param"]), optimize=True, subsampling=2)
+        Image.fromarray(to_srgb8(im)).save(b, format="JPEG", quality=int(pt["param"]), optimize=True, subsampling=2)
         total += b.tell()
         b.seek(0)
-        dec = srgb_decode(np.asarray(Image.open(b).convert("RGB")))
+        dec = srgb8_to_linear(np.asarray(Image.open(b).convert("RGB")))
         se += float(np.sum((np.clip(dec, 0, 1) - np.clip(im, 0, 1)) ** 2, dtype=np.float64))
     assert pt["file_bytes"] == total
     assert pt["bpp"] == bits_per_pixel(total, len(imgs), ds.width, ds.height)
@@ -68,11 +70,11 @@ def test_bench_rd_json_reports_every_method(ds, small_dataset):
 
 
 def test_several_k_match_each_rate_with_its_best_k(ds):
-    res = figure21(ds, bpps=(0.5, 2.0), k=[4, 16], methods=["srbf"], progress=False)
+    res = figure21(ds, bpps=(0.5, 2.0), k=[4, 16], methods=["srbf"], show_progress=False)
     pts = res["methods"]["srbf"]
     assert {q["k"] for q in pts} == {4, 16} and res["k"] == [4, 16]
     for row, rk in zip(res["matched"], res["matched_k"]):
-        per_k = {kk: _interp([q for q in pts if q["k"] == kk], row["bpp"]) for kk in (4, 16)}
+        per_k = {kk: interp_at([q for q in pts if q["k"] == kk], row["bpp"]) for kk in (4, 16)}
         per_k = {kk: v for kk, v in per_k.items() if v is not None}
         assert per_k, row
         assert rk["srbf"] == max(per_k, key=per_k.get) and row["srbf"] == max(per_k.values())

@@ -9,9 +9,11 @@ from hypothesis import strategies as st
 
 import srbf
 from srbf import FormatError
-from srbf.codec import decode, encode
-from srbf.container import MAGIC, read_header
-from srbf.wavelet import decode_planes, default_levels, encode_planes, estimate_bytes, fwd97, inv97, subbands
+from srbf.codec import decode, encode, parallel, ratecontrol
+from srbf.codec.container import read_header
+from srbf.codec.entropy import decode_planes, encode_planes, estimate_bytes
+from srbf.codec.quantize import dequantize, quantize
+from srbf.codec.transform import default_levels, fwd97, inv97, subband_gains
 
 from .conftest import run_module
 
@@ -44,8 +46,6 @@ def test_lifting_codes_better_than_pywt_periodization():
     bior4.4 'periodization' for the same error on a map-like image (non-periodic borders)."""
     import pywt
 
-    import srbf.wavelet as wv
-
     H = W = 128
     yy, xx = np.mgrid[0:H, 0:W] / H
     img = (np.sin(2.5 * xx + 1) * np.cos(1.7 * yy) + 0.8 * xx - 0.5 * yy).astype(np.float32)
@@ -72,13 +72,13 @@ def test_lifting_codes_better_than_pywt_periodization():
 
     ours = fwd97(img[None], L)
     theirs, cs = mallat_pywt(img)
-    g = wv.subband_gains(H, W, L)
+    g = subband_gains(H, W, L)
     for step in (0.02, 0.05):
         st = np.array([step])
         b_ours = estimate_bytes(ours, st, L)[0]
         b_pywt = estimate_bytes(theirs[None], st, L)[0]
-        e_ours = np.mean((inv97(wv._dequantize(wv._quantize(ours, st, g, L), st, g, L), L)[0] - img) ** 2)
-        e_pywt = np.mean((inv_pywt(wv._dequantize(wv._quantize(theirs[None], st, g, L), st, g, L)[0], cs) - img) ** 2)
+        e_ours = np.mean((inv97(dequantize(quantize(ours, st, g, L), st, g, L), L)[0] - img) ** 2)
+        e_pywt = np.mean((inv_pywt(dequantize(quantize(theirs[None], st, g, L), st, g, L)[0], cs) - img) ** 2)
         assert b_ours < 0.9 * b_pywt and e_ours < 1.2 * e_pywt, (step, b_ours, b_pywt, e_ours, e_pywt)
 
 
@@ -108,10 +108,8 @@ def test_entropy_coder_roundtrip_and_estimate():
     assert np.all(np.abs(np.array([len(x) for x in pay]) - est) <= 8)
     rec = decode_planes(pay, 64, 48, L)
     # decoded coefficients are exactly the dequantized ones: error bounded by the step
-    from srbf.wavelet import _dequantize, _quantize, subband_gains
-
     g = subband_gains(64, 48, L)
-    np.testing.assert_allclose(rec, _dequantize(_quantize(c, steps, g, L), steps, g, L), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(rec, dequantize(quantize(c, steps, g, L), steps, g, L), rtol=1e-6, atol=1e-7)
     err = [np.sqrt(np.mean((inv97(rec, L)[i] - p[i]) ** 2)) for i in range(3)]
     assert err[0] > err[1] > err[2]
     assert len(pay[0]) < len(pay[1]) < len(pay[2])
@@ -156,7 +154,7 @@ def test_rate_control_hits_target(coded):
     size = os.path.getsize(wav)
     target = 0.5 * ds.n_lights * ds.width * ds.height / 8
     assert abs(size - target) <= 0.03 * target
-    assert info["file_bytes"] == size
+    assert info.file_bytes == size
 
 
 def test_same_data_elsewhere_codes_to_the_same_bytes(coded, tmp_path):
@@ -177,7 +175,7 @@ def test_raw_roundtrip_and_random_access(coded, monkeypatch):
     d = decode(raw)
     np.testing.assert_array_equal(d.maps, fitted.maps)
     # one map alone: only its three chunks are read
-    import srbf.container as ct
+    import srbf.codec.container as ct
 
     seen = []
     orig = ct.read_chunks
@@ -187,8 +185,8 @@ def test_raw_roundtrip_and_random_access(coded, monkeypatch):
         seen.extend(wanted)
         return orig(info, wanted)
 
-    monkeypatch.setattr("srbf.codec.read_chunks", spy)
-    one = decode(wav, maps=[4])
+    monkeypatch.setattr("srbf.codec.api.read_chunks", spy)
+    one = decode(wav, indices=[4])
     assert seen == [(4, 0), (4, 1), (4, 2)]
     full = decode(wav)
     np.testing.assert_array_equal(one.maps[0], full.maps[4])
@@ -196,10 +194,8 @@ def test_raw_roundtrip_and_random_access(coded, monkeypatch):
 
 def test_decoding_in_worker_processes_equals_in_process(coded, monkeypatch):
     ds, fitted, raw, wav, info = coded
-    import srbf.wavelet as wv
-
     seq = decode(wav).maps
-    monkeypatch.setattr(wv, "_PROCESS_MIN_PIXELS", 0)
+    monkeypatch.setattr(parallel, "PROCESS_MIN_PIXELS", 0)
     par = decode(wav).maps
     np.testing.assert_array_equal(par, seq)
 
@@ -207,20 +203,18 @@ def test_decoding_in_worker_processes_equals_in_process(coded, monkeypatch):
 def test_rate_search_in_worker_processes_codes_the_same_bytes(coded, tmp_path, monkeypatch):
     """The rate search's cost walks shared out over processes give the serial file byte for byte."""
     ds, fitted, raw, wav, info = coded
-    import srbf.wavelet as wv
-
-    if not wv._fork_ok():
+    if not parallel.fork_ok():
         pytest.skip("no fork start method")
     used = []
-    orig_enter = wv._Estimator.__enter__
+    orig_enter = ratecontrol.Estimator.__enter__
 
     def spy(self):
         out = orig_enter(self)
         used.append(self.pool is not None)
         return out
 
-    monkeypatch.setattr(wv._Estimator, "__enter__", spy)
-    monkeypatch.setattr(wv, "_PROCESS_MIN_PIXELS", 0)
+    monkeypatch.setattr(ratecontrol.Estimator, "__enter__", spy)
+    monkeypatch.setattr(parallel, "PROCESS_MIN_PIXELS", 0)
     monkeypatch.setattr(os, "cpu_count", lambda: 3)  # also on a one-core machine: three workers
     out = tmp_path / "par.srbf"
     encode(ds, out, bpp=0.5, fitted=fitted)
@@ -229,15 +223,13 @@ def test_rate_search_in_worker_processes_codes_the_same_bytes(coded, tmp_path, m
 
 
 def test_estimator_splits_any_subset_exactly():
-    from srbf.wavelet import _Estimator, _fork_ok
-
-    if not _fork_ok():
+    if not parallel.fork_ok():
         pytest.skip("no fork start method")
     p = _smooth_planes(n=7, seed=3)
     L = default_levels(64, 48)
     c = fwd97(p, L)
     steps = np.geomspace(0.3, 0.003, 7)
-    with _Estimator(c, L, processes=3) as est:
+    with ratecontrol.Estimator(c, L, processes=3) as est:
         assert est.pool is not None
         np.testing.assert_array_equal(est(steps), estimate_bytes(c, steps, L))
         idx = np.array([5, 1, 6])
@@ -307,8 +299,9 @@ def test_mutated_files_decode_or_raise_format_error(coded, tmp_path_factory, kin
         d = decode(p)
     except FormatError:
         return
-    # decoding succeeded: then it must be the same data (a mutation that changed nothing)
-    assert np.all(np.isfinite(d.maps))
+    # decoding succeeded: every byte that matters is covered by a checksum, so it must be
+    # exactly the original data (the mutation hit what a reader may ignore, e.g. the minor version)
+    np.testing.assert_array_equal(d.maps, decode(src).maps)
 
 
 @pytest.mark.parametrize(
@@ -331,6 +324,7 @@ def test_each_damage_is_named(coded, tmp_path, mutate, needle):
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) <= 2 and "Traceback" not in r.stderr
 
 
+@pytest.mark.slow
 def test_rate_and_quality_on_an_unseen_scene(tmp_path, test_scene):
     """--bpp 0.05 and 0.1 land within 3 % of the target; PSNR within 1.5 / 0.8 dB of the raw first level."""
     from pipeline import render_dataset
@@ -339,10 +333,10 @@ def test_rate_and_quality_on_an_unseen_scene(tmp_path, test_scene):
     ds = srbf.read_dataset(tmp_path / "d")
     fitted = srbf.fit(ds, k=25)
     encode(ds, tmp_path / "raw.srbf", raw=True, fitted=fitted)
-    raw = srbf.eval_file(tmp_path / "raw.srbf", ds)["psnr_db"]
+    raw = srbf.evaluate_file(tmp_path / "raw.srbf", ds)["psnr_db"]
     for bpp, slack in ((0.05, 1.5), (0.1, 0.8)):
         encode(ds, tmp_path / "c.srbf", bpp=bpp, fitted=fitted)
-        e = srbf.eval_file(tmp_path / "c.srbf", ds)
+        e = srbf.evaluate_file(tmp_path / "c.srbf", ds)
         assert abs(e["bpp"] - bpp) <= 0.03 * bpp, e
         assert e["psnr_db"] >= raw - slack, (bpp, e["psnr_db"], raw)
 
@@ -377,12 +371,10 @@ def test_spread_scale_travels_in_the_file(coded, tmp_path):
     assert d.basis.spread == pytest.approx(f8.basis.spread, rel=1e-12)
     np.testing.assert_array_equal(d.maps, f8.maps)
     # the reconstruction from the file is the fit's own (wrong spread => different images)
-    np.testing.assert_allclose(srbf.evaluate(d.maps, d.basis, ds.directions), srbf.evaluate(f8.maps, f8.basis, ds.directions), atol=1e-6)
+    np.testing.assert_allclose(srbf.reconstruct(d, ds.directions), srbf.reconstruct(f8, ds.directions), atol=1e-6)
     assert d.header["basis"]["recipe"]["spread_scale"] == 0.8
     # the relighting kernels (polynomial lobes fitted to the stored spread) agree with it
-    from srbf.relight import relight_directional
-
     L = ds.directions[5]
-    img = relight_directional(d.maps, d.basis, L)
-    ref = srbf.evaluate(f8.maps, f8.basis, L[None])[0]
+    img = srbf.relight_directional(d, direction=L)
+    ref = srbf.reconstruct(f8, L[None])[0]
     np.testing.assert_allclose(img, ref, atol=2e-4 * max(1.0, float(np.abs(ref).max())))

@@ -4,7 +4,8 @@ import pytest
 
 from srbf import SrbfError
 from srbf.bases import PCABasis, SHBasis, SRBFBasis, interpolate_directions
-from srbf.fit import evaluate, fit, solve_constrained
+from srbf import reconstruct
+from srbf.fitting import fit, solve_constrained
 from srbf.quadrature import grid_weights, voronoi_weights
 from srbf.sphere import Frame, grid_directions, hammersley
 
@@ -55,11 +56,11 @@ def test_exact_recovery_unconstrained(kind):
     d, _, _ = grid_directions(12, 16)
     b = SRBFBasis.hammersley(25) if kind == "srbf" else SHBasis.with_k(25)
     w_true = rng.normal(size=(25, 6, 5, 3)).astype(np.float32)
-    imgs = evaluate(w_true, b, d)
+    imgs = reconstruct(w_true, d, b)
     r = fit(imgs, d, basis=b, method="unconstrained", weights=grid_weights(12, 16))
     scale = np.abs(w_true).max()
     np.testing.assert_allclose(r.maps, w_true, atol=2e-3 * scale if kind == "srbf" else 1e-4 * scale)
-    np.testing.assert_allclose(evaluate(r, None, d), imgs, atol=1e-4 * np.abs(imgs).max())
+    np.testing.assert_allclose(reconstruct(r, d), imgs, atol=1e-4 * np.abs(imgs).max())
 
 
 def _rendered_like(M_t=10, M_p=12, H=6, W=7, seed=1):
@@ -89,7 +90,7 @@ def test_constrained_bound_and_minimal_lambda(solver):
     con = r.lam > 0
     assert con.mean() > 0.3  # the bound matters on this data
     # a lambda 2% smaller breaks the bound, wherever lambda > 0
-    from srbf.fit import _Problem
+    from srbf.fitting import _Problem
 
     prob = _Problem(r.basis, d, wq)
     X = imgs.reshape(len(d), -1).astype(np.float64)
@@ -160,13 +161,13 @@ def test_ridge_is_between():
 def test_pca_exact_at_full_rank_and_interpolates():
     imgs, d, wq = _rendered_like()
     r = fit(imgs, d, basis="pca", k=len(d))
-    np.testing.assert_allclose(evaluate(r, None, d), imgs, atol=1e-4)
+    np.testing.assert_allclose(reconstruct(r, d), imgs, atol=1e-4)
     idx, w = interpolate_directions(d, d[:5])
     np.testing.assert_array_equal(w.max(axis=1), 1.0)
     # a novel direction gets a convex combination of its neighbours
     q = d[:2].mean(axis=0)
     q /= np.linalg.norm(q)
-    img = evaluate(r, None, q[None])[0]
+    img = reconstruct(r, q[None], None)[0]
     lo, hi = imgs.min(axis=0) - 1e-5, imgs.max(axis=0) + 1e-5
     assert np.all((img >= lo) & (img <= hi))
 
@@ -196,7 +197,7 @@ def test_srbf_comparable_to_sh_on_unseen_rendered_scene(small_dataset):
     imgs = ds.load_images()
     s = fit(ds, basis="srbf", k=25, method="constrained")
     h = fit(ds, basis="sh", k=25, method="unconstrained")
-    ps, ph = psnr(evaluate(s, None, ds.directions), imgs), psnr(evaluate(h, None, ds.directions), imgs)
+    ps, ph = psnr(reconstruct(s, ds.directions, None), imgs), psnr(reconstruct(h, ds.directions, None), imgs)
     assert ps > ph - 1.0, (ps, ph)
 
 
@@ -204,23 +205,23 @@ def test_srbf_comparable_to_sh_on_unseen_rendered_scene(small_dataset):
 def test_auto_spread_finds_the_spread_of_the_data(true_scale):
     """Images made from SRBFs of a known spread: the hold-out search picks that spread,
     the paper's default does worse, and the choice travels with the basis."""
-    from srbf.fit import SPREAD_SCALES, make_basis
+    from srbf.fitting import SPREAD_SCALES, make_basis
 
     dirs, _, _ = grid_directions(12, 16)
     base = make_basis("srbf", 16, dirs, Frame())
     true = SRBFBasis(base.centres, base.spread * true_scale)
     rng = np.random.default_rng(4)
     w = rng.uniform(0.0, 0.3, size=(16, 5, 6, 3)).astype(np.float32)
-    imgs = evaluate(w, true, dirs)
+    imgs = reconstruct(w, dirs, true)
     r = fit(imgs, dirs, k=16, method="unconstrained", spread_scale="auto")
     assert true_scale in SPREAD_SCALES
     assert r.basis.spread == pytest.approx(base.spread * true_scale, rel=1e-9)
     assert r.basis.recipe["spread_scale"] == true_scale
     ss = r.info["spread_search"]["psnr_db"]
     assert max(ss, key=ss.get) == str(true_scale) and ss[str(true_scale)] > ss["1.0"] + 10
-    err_auto = np.abs(evaluate(r.maps, r.basis, dirs) - imgs).max()
+    err_auto = np.abs(reconstruct(r.maps, dirs, r.basis) - imgs).max()
     r1 = fit(imgs, dirs, k=16, method="unconstrained")
-    assert err_auto < 1e-3 < np.abs(evaluate(r1.maps, r1.basis, dirs) - imgs).max()
+    assert err_auto < 1e-3 < np.abs(reconstruct(r1.maps, dirs, r1.basis) - imgs).max()
 
 
 def test_spread_scale_arguments():

@@ -17,9 +17,7 @@ import pytest
 
 import srbf
 from srbf.bases import SHBasis, SRBFBasis
-from srbf.codec import _basis_header, YUV_MATRIX
-from srbf.container import write_file
-from srbf.wavelet import encode_maps_to_rate
+from srbf.sphere import grid_directions
 
 HERE = os.path.join(os.path.dirname(__file__), "fixtures", "golden")
 REGEN = os.environ.get("SRBF_REGENERATE_FIXTURES") == "1"
@@ -27,25 +25,15 @@ with open(os.path.join(HERE, "fixtures.json")) as _f:
     SPEC = json.load(_f)
 
 
-def _basis(kind):
-    return SRBFBasis.hammersley(9) if kind == "srbf" else SHBasis(2)
-
-
 def _write(entry, maps, path):
+    """Write a fixture through the public API: the golden files were written by the
+    encoder before the codec moved into packages, so the bytes pin that layout too."""
     kind = entry["file"].split("-")[0]
-    k, H, W, _ = maps.shape
-    lights = SPEC["lights"]
-    h = {"format": "srbf", "generator": "srbf 0.1.0", "k": k, "width": W, "height": H, "basis": _basis_header(_basis(kind)),
-         "frame": {"pole": [0.0, 0.0, 1.0], "azimuth_axis": [1.0, 0.0, 0.0]}, "lights": dict(lights),
-         "irradiance": [np.pi] * 3, "fit": dict(entry["fit"]), "source": {"dataset": "golden", "n_lights": lights["n"]}}
-    if "raw" in entry:
-        h["colour"] = {"space": "rgb"}
-        h["codec"] = {"name": "raw-" + entry["raw"]}
-        dt, code = ("<f4", 0) if entry["raw"] == "f32" else ("<f2", 1)
-        write_file(path, h, [(i, c, code, np.ascontiguousarray(maps[i, :, :, c], dtype=dt).tobytes()) for i in range(k) for c in range(3)])
-    else:
-        h["colour"] = {"space": "yuv", "matrix": YUV_MATRIX.tolist(), "split": [2, 1, 1]}
-        encode_maps_to_rate(maps, h, path, bpp=entry["bpp"], n_images=lights["n"], processes=1)
+    g = SPEC["lights"]["grid"]
+    raw = entry.get("raw")
+    srbf.encode_maps(maps, SRBFBasis.hammersley(9) if kind == "srbf" else SHBasis(2), grid_directions(g["n_theta"], g["n_phi"])[0], path,
+                     bpp=entry.get("bpp"), raw=raw is not None, raw_dtype="float16" if raw == "f16" else "float32",
+                     sampling={"grid": g}, irradiance=np.pi, fit_info=entry["fit"], source="golden", processes=1)
 
 
 @pytest.mark.parametrize("entry", SPEC["fixtures"], ids=[e["file"] for e in SPEC["fixtures"]])
@@ -71,7 +59,7 @@ def test_encoder_writes_the_golden_bytes_and_decoder_reads_the_golden_maps(entry
     assert dec.maps.dtype == np.float32 and dec.maps.shape == maps.shape
     assert np.array_equal(dec.maps, want), f"{entry['file']}: decoded maps differ from the golden ones"
     # and one map alone (random access) is the same as that map of the whole file
-    one = srbf.decode(golden, maps=[4]).maps[0]
+    one = srbf.decode(golden, indices=[4]).maps[0]
     assert np.array_equal(one, want[4])
 
 

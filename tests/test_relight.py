@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 import srbf
-from srbf.relight import Relighter, control_image, relight_reference, spot_profile
+from srbf.evaluation import eval_groundtruth
+from srbf.relight import Relighter, relight_reference, spot_profile
 
 
 def _has_cuda():
@@ -163,11 +164,9 @@ def test_point_light_matches_mitsuba_direct(tmp_path, test_scene):
     offds = srbf.read_dataset(tmp_path / "off")
     srbf.encode(ds, tmp_path / "raw.srbf", k=25, raw=True)
     dec = srbf.decode(tmp_path / "raw.srbf")
-    from srbf.relight import eval_groundtruth
-
     g = eval_groundtruth(dec, ds)[0]
     assert abs(g["mean_ratio"] - 1) < 0.02, g
-    rec = srbf.evaluate(dec.maps, dec.basis, offds.directions)
+    rec = srbf.reconstruct(dec, offds.directions)
     p_dir = srbf.psnr(rec, offds.load_images())
     assert g["psnr_db"] > p_dir - 1.0, (g, p_dir)
     assert g["control_psnr_db"] > 20
@@ -178,8 +177,9 @@ def test_bench_relight_json_and_steps():
     bandwidth and frame bytes, and --steps reports each gain against its predecessor."""
     import json
 
+    from srbf.bench.relight import STEPS
+
     from .conftest import run_module
-    from srbf.bench_relight import STEPS
 
     p = run_module("srbf", "bench", "relight", "--size", "64x32", "--ks", "9", "--frames", "2", "--repeats", "1", "--json")
     assert p.returncode == 0, p.stderr

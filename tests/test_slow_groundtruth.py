@@ -31,7 +31,7 @@ def test_ding_point_and_spot_against_mitsuba(tmp_path, max_depth):
     srbf.encode(ds, tmp_path / "raw.srbf", k=25, raw=True)
     srbf.encode(ds, tmp_path / "c.srbf", k=25, bpp=0.05)
     for f in ("raw.srbf", "c.srbf"):
-        r = srbf.eval_file(tmp_path / f, ds)
+        r = srbf.evaluate_file(tmp_path / f, ds)
         print(f"\nmax_depth={max_depth} {f}: reference images {r['psnr_db']:.2f} dB at {r['bpp']:.4f} bpp")
         for g in r["groundtruth"]:
             print(f"  {g['type']:5s} light {g['light']}: SRBF {g['psnr_db']:.2f} dB (mean ratio {g['mean_ratio']:.3f}), "

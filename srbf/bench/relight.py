@@ -16,21 +16,21 @@ of ``--repeats`` timings of ``--frames`` frames along a moving light path.
 """
 from __future__ import annotations
 
-import json
 import math
-import sys
 import time
 
 import numpy as np
 
-from .bench import _table
+from .._checks import parse_wh
+from .._env import load_drjit
+from ..bases import SHBasis, SRBFBasis
+from ..relight import Relighter
+from .report import progress, table
 
-__all__ = ["main", "measure_bandwidth", "bench_relight", "bench_steps", "STEPS"]
+__all__ = ["run_cli", "measure_bandwidth", "bench_relight", "bench_steps", "probe_loads", "STEPS"]
 
 
 def _backends():
-    from ._env import load_drjit
-
     out = []
     for b in ("llvm", "cuda"):
         try:
@@ -44,8 +44,6 @@ def _backends():
 def measure_bandwidth(backend: str, mb: float = 512, reps: int = 7) -> float:
     """Streaming bandwidth (GB/s, bytes read + written) of ``y = x * a`` in drjit, over a
     ``mb`` MiB array (``mb`` MiB read and ``mb`` MiB written per pass; best of ``reps``)."""
-    from ._env import load_drjit
-
     dr, _ = load_drjit(backend)
     m = dr.cuda if backend == "cuda" else dr.llvm
     n = max(1 << 16, int(mb * 2**20) // 4)
@@ -102,18 +100,13 @@ def _maps(k, W, H, seed=0):
 
 
 def bench_relight(width=1024, height=256, ks=(9, 16, 25, 36, 49), frames=30, backends=None, dtypes=("float32", "float16"),
-                  modes=("poly",), light="point", progress=True, repeats=3):
-    from tqdm import tqdm
-
-    from .bases import SHBasis, SRBFBasis
-    from .relight import Relighter
-
+                  modes=("poly",), light="point", show_progress=True, repeats=3):
     backends = backends or _backends()
     P, cov = _scene(width, height)
     results, bound, bw, bw_ws = [], {}, {}, {}
     jobs = [(b, k, basis, dt, mode) for b in backends for k in ks for basis in ("srbf", "sh") for dt in dtypes
             for mode in (modes if basis == "srbf" else ("exact",))]
-    bar = tqdm(total=len(jobs), desc="relight bench", file=sys.stderr, disable=None if progress else True)
+    bar = progress(len(jobs), "relight bench", show_progress)
     for b in backends:
         bw[b] = measure_bandwidth(b)
     for b, k, basis, dt, mode in jobs:
@@ -151,19 +144,15 @@ STEPS = [
 ]
 
 
-def bench_steps(width=1024, height=256, k=25, frames=30, backend=None, light="point", progress=True, repeats=3):
-    from tqdm import tqdm
-
-    from .bases import SHBasis, SRBFBasis
-    from .relight import Relighter
-
+def bench_steps(width=1024, height=256, k=25, frames=30, backend=None, light="point", show_progress=True, repeats=3):
     backend = backend or _backends()[0]
     P, cov = _scene(width, height)
     maps = _maps(k, width, height)
     nbytes = _frame_bytes(k, width, height, "float32")
     bw = measure_bandwidth(backend, mb=nbytes / 2 / 2**20)
     rows, prev = [], {}
-    for label, basis, opts, detour in tqdm(STEPS, desc="relight steps", file=sys.stderr, disable=None if progress else True):
+    bar = progress(len(STEPS), "relight steps", show_progress)
+    for label, basis, opts, detour in STEPS:
         bas = SRBFBasis.hammersley(k) if basis == "srbf" else SHBasis.with_k(k)
         rl = Relighter(maps, bas, positions=P, coverage=cov, backend=backend, **opts)
         fps = _fps(rl, light, frames, repeats)
@@ -172,6 +161,8 @@ def bench_steps(width=1024, height=256, k=25, frames=30, backend=None, light="po
         if not detour:
             prev[basis] = fps
         del rl
+        bar.update(1)
+    bar.close()
     return {"rows": rows, "bandwidth_gb_s": bw, "bound_fps": bw * 1e9 / nbytes, "width": width, "height": height, "k": k}
 
 
@@ -180,8 +171,6 @@ def probe_loads(n: int = 1024 * 256, planes: int = 75, backend=None, reps: int =
     loads, by gathers at ``arange`` indices (what skipping lobes per pixel needs), and with
     each read inside a symbolic ``if`` that is always / never taken (whether the backend
     skips a branch's memory)."""
-    from ._env import load_drjit
-
     dr, backend = load_drjit(backend or _backends()[0])
     m = dr.cuda if backend == "cuda" else dr.llvm
     rng = np.random.default_rng(1)
@@ -221,39 +210,37 @@ def probe_loads(n: int = 1024 * 256, planes: int = 75, backend=None, reps: int =
     return out
 
 
-def main(a) -> int:
-    from ._cliutil import parse_wh
-    from ._errors import SrbfError
+def print_steps(res) -> None:
+    k, W, H = res["k"], res["width"], res["height"]
+    print(f"SRBF kernel steps, {res['light']} light, {W}x{H}, k={k}, float32, {res['rows'][0]['backend']}; "
+          f"bandwidth at the frame's size {res['bandwidth_gb_s']:.1f} GB/s, bound {res['bound_fps']:.0f} fps")
+    rows = [{**r, "gain": "" if r["gain_over_previous"] is None else f"{100 * r['gain_over_previous']:+.0f} %"} for r in res["rows"]]
+    print(table(rows, ["step", "fps", "fraction_of_bound", "gain"], {"fps": "{:.0f}", "fraction_of_bound": "{:.2f}"}))
+    p = res["probe"]
+    print(f"\nreading {3 * k} planes of {W * H} floats in one kernel: {p['loads_ms']:.2f} ms by contiguous loads, "
+          f"{p['gathers_ms']:.2f} ms by gathers; inside a symbolic if: {p['if_taken_ms']:.2f} ms taken, "
+          f"{p['if_not_taken_ms']:.2f} ms never taken")
 
+
+def print_relight(res) -> None:
+    print(f"relighting, {res['light']} light, {res['width']}x{res['height']}; DRAM streaming bandwidth (512 MiB): "
+          + ", ".join(f"{b} {v:.1f} GB/s" for b, v in res["bandwidth_gb_s_by_backend"].items())
+          + "; bound_fps uses the bandwidth measured at each frame's size (bandwidth_gb_s)")
+    print(table(res["results"], ["backend", "basis", "mode", "k", "dtype", "fps", "bandwidth_gb_s", "bound_fps", "fraction_of_bound", "dram_bound_fps"],
+                {"fps": "{:.1f}", "bound_fps": "{:.1f}", "fraction_of_bound": "{:.2f}", "bandwidth_gb_s": "{:.1f}", "dram_bound_fps": "{:.1f}"}))
+
+
+def run_cli(a):
+    """``srbf bench relight``: ``(result, printer)``."""
     W, H = parse_wh(a.size)
-    if a.frames < 1 or a.repeats < 1:
-        raise SrbfError("--frames and --repeats must be at least 1")
     if a.steps:
         k = a.ks[0] if a.ks else 25
         res = bench_steps(W, H, k=k, frames=a.frames, light=a.light, repeats=a.repeats)
         res["probe"] = probe_loads(W * H, 3 * k, reps=a.repeats)
-        if a.json:
-            print(json.dumps(res))
-            return 0
-        print(f"SRBF kernel steps, {a.light} light, {W}x{H}, k={k}, float32, {res['rows'][0]['backend']}; "
-              f"bandwidth at the frame's size {res['bandwidth_gb_s']:.1f} GB/s, bound {res['bound_fps']:.0f} fps")
-        for r in res["rows"]:
-            r["gain"] = "" if r["gain_over_previous"] is None else f"{100 * r['gain_over_previous']:+.0f} %"
-        print(_table(res["rows"], ["step", "fps", "fraction_of_bound", "gain"], {"fps": "{:.0f}", "fraction_of_bound": "{:.2f}"}))
-        p = res["probe"]
-        print(f"\nreading {3 * k} planes of {W * H} floats in one kernel: {p['loads_ms']:.2f} ms by contiguous loads, "
-              f"{p['gathers_ms']:.2f} ms by gathers; inside a symbolic if: {p['if_taken_ms']:.2f} ms taken, "
-              f"{p['if_not_taken_ms']:.2f} ms never taken")
-        return 0
+        res["light"] = a.light
+        return res, print_steps
     ks = tuple(a.ks) if a.ks else (9, 16, 25, 36, 49)
     modes = tuple(a.modes) if a.modes else ("poly",)
     res = bench_relight(W, H, ks=ks, frames=a.frames, dtypes=tuple(a.dtypes), modes=modes, light=a.light, repeats=a.repeats)
-    if a.json:
-        print(json.dumps(res))
-        return 0
-    print(f"relighting, {a.light} light, {W}x{H}; DRAM streaming bandwidth (512 MiB): "
-          + ", ".join(f"{b} {v:.1f} GB/s" for b, v in res["bandwidth_gb_s_by_backend"].items())
-          + "; bound_fps uses the bandwidth measured at each frame's size (bandwidth_gb_s)")
-    print(_table(res["results"], ["backend", "basis", "mode", "k", "dtype", "fps", "bandwidth_gb_s", "bound_fps", "fraction_of_bound", "dram_bound_fps"],
-                 {"fps": "{:.1f}", "bound_fps": "{:.1f}", "fraction_of_bound": "{:.2f}", "bandwidth_gb_s": "{:.1f}", "dram_bound_fps": "{:.1f}"}))
-    return 0
+    res.update(light=a.light, width=W, height=H)
+    return res, print_relight

@@ -16,7 +16,7 @@ Layout (all integers little-endian)::
 
 A chunk's offset is the payload start plus the lengths before it, so
 :func:`read_chunks` seeks straight to the chunks it is asked for.  Only this module
-reads or writes the bytes of the file; every failure to parse raises
+reads or writes the bytes of the file (docs/bitstream.md §2–3 describes them); every failure to parse raises
 :class:`~srbf.FormatError` naming what is wrong.
 """
 from __future__ import annotations
@@ -27,10 +27,10 @@ import struct
 import zlib
 from dataclasses import dataclass
 
-from ._errors import FormatError
-from .exr import atomic_path
+from .._errors import FormatError
+from ..exr import atomic_path
 
-__all__ = ["MAGIC", "MAJOR", "MINOR", "Chunk", "SrbfFile", "write_file", "read_header", "read_chunks", "CODEC_NAMES"]
+__all__ = ["MAGIC", "MAJOR", "MINOR", "Chunk", "SrbfFile", "write_file", "file_size", "read_header", "read_chunks", "CODEC_NAMES"]
 
 MAGIC = b"\x89SRBF\r\n\x1a"
 MAJOR = 1
@@ -72,12 +72,23 @@ class SrbfFile:
         raise FormatError(f"{self.path}: no chunk for map {m} channel {c}")
 
 
+def _header_bytes(header: dict) -> bytes:
+    return zlib.compress(json.dumps(header, separators=(",", ":"), sort_keys=True).encode(), 9)
+
+
+def file_size(header: dict, payload_lengths) -> int:
+    """The size in bytes of the file :func:`write_file` would write for ``header`` and
+    chunks of these payload lengths (computed, nothing is written)."""
+    lengths = list(payload_lengths)
+    return _PRE.size + len(_header_bytes(header)) + 4 + _ENT.size * len(lengths) + 4 + sum(lengths)
+
+
 def write_file(path, header: dict, chunks) -> int:
     """Write ``header`` and ``chunks`` (iterable of ``(map, channel, codec, bytes)``) atomically.
 
     Returns the file size in bytes.
     """
-    hbytes = zlib.compress(json.dumps(header, separators=(",", ":"), sort_keys=True).encode(), 9)
+    hbytes = _header_bytes(header)
     chunks = list(chunks)
     table = struct.pack("<I", len(chunks))
     for m, c, codec, data in chunks:

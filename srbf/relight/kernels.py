@@ -1,25 +1,14 @@
-"""Relighting from the maps (paper §7), with drjit kernels on the CPU (LLVM) or GPU (CUDA).
+"""Relighting kernels in drjit, on the CPU (LLVM) or GPU (CUDA) (paper §7).
 
 A relit image is computed straight from the relighting maps, per pixel, without
-reconstructing any reference image:
-
-* directional light (eq. 24): ``Im = Σ_i G_i(L) W_i``, the k basis values computed once;
-* point light (eqs. 25–29): per pixel ``L = (S − V)/‖S − V‖`` from its world position V,
-  ``Im = A · Σ_i G_i(L) W_i`` with ``A = I/(d² E)`` (``falloff='inverse_square'``, physical
-  units of DESIGN §2) or ``A = I/(d E)`` (``'inverse'``, the paper's ``A_o/d``);
-* spot light: a point light times Mitsuba's ``spot`` profile — 1 inside ``beam_width``,
-  falling linearly in angle to 0 at ``cutoff_angle``.
-
+reconstructing any reference image, under the light models of :mod:`.reference`.
 The :class:`Relighter` holds the maps resident on the device between frames; light
 parameters enter the kernels as opaque values, so moving a light never recompiles.
-SRBF kernels evaluate ``exp(−acos(c)²/2Δ²)`` of ``c = L·C_i`` by default as ``p(c)^(2^m)``,
-a Chebyshev fit over ``[cos 5Δ, 1]`` raised to a power of two (the cheapest pair within
-4e-6 in float32), or with the paper's 1-D table (2048 entries, linear interpolation), optionally
-skipping the lobes further than ``cull`` spreads from a pixel's light vector (masked
-loads), or exactly.  SH kernels use drjit's ``sh_eval``.  Pixels without geometry
-(coverage 0) come out black.
-
-:func:`relight_reference` is the plain numpy version the tests compare against.
+SRBF kernels evaluate ``exp(−acos(c)²/2Δ²)`` of ``c = L·C_i`` by default as
+``p(c)^(2^m)`` (:mod:`.poly`), or with the paper's 1-D table (2048 entries, linear
+interpolation), optionally skipping the lobes further than ``cull`` spreads from a
+pixel's light vector (masked loads), or exactly.  SH kernels use drjit's ``sh_eval``.
+Pixels without geometry (coverage 0) come out black.
 """
 from __future__ import annotations
 
@@ -28,107 +17,25 @@ import time
 
 import numpy as np
 
-from ._errors import SrbfError
+from .._checks import unit_vector, vec3
+from .._env import load_drjit
+from .._errors import SrbfError
+from ..codec import Decoded
+from .poly import fit_lobe_polynomial
+from .reference import check_falloff, check_intensity, spot_axis
 
-__all__ = ["Relighter", "relight_reference", "relight_directional", "relight_point", "relight_spot", "spot_profile",
-           "control_image", "eval_groundtruth", "light_vectors"]
+__all__ = ["Relighter", "MODES", "relight_directional", "relight_point", "relight_spot"]
 
-FALLOFFS = ("inverse_square", "inverse")
 MODES = ("poly", "table", "table+cull", "exact")
 
 
-def _vec3(v, name):
-    a = np.asarray(v, dtype=np.float64).reshape(-1)
-    if a.shape != (3,) or not np.all(np.isfinite(a)):
-        raise SrbfError(f"{name} must be three finite numbers, got {v!r}")
-    return a
-
-
-def _unit(v, name):
-    a = _vec3(v, name)
-    n = np.linalg.norm(a)
-    if n < 1e-12:
-        raise SrbfError(f"{name} must not be the zero vector")
-    if abs(n - 1) > 1e-3:
-        raise SrbfError(f"{name} must be a unit vector (length {n:.6g})")
-    return a / n
-
-
-def _intensity(I):
-    a = np.broadcast_to(np.asarray(I, dtype=np.float64), (3,)).astype(np.float64)
-    if not np.all(np.isfinite(a)) or np.any(a < 0):
-        raise SrbfError(f"intensity must be finite and >= 0, got {I!r}")
-    return a
-
-
-def spot_profile(cos_theta, cutoff_angle: float, beam_width: float):
-    """Mitsuba's spot falloff of the angle from the spot axis (degrees in, numpy)."""
-    cut, beam = math.radians(cutoff_angle), math.radians(beam_width)
-    ang = np.arccos(np.clip(cos_theta, -1, 1))
-    inner = np.where(ang <= beam, 1.0, (cut - ang) / max(cut - beam, 1e-9))
-    return np.where(ang < cut, inner, 0.0)
-
-
-def light_vectors(positions, source):
-    """Per-pixel unit light vectors and distances ``(H, W, 3), (H, W)`` towards a point ``source``."""
-    v = np.asarray(source, np.float64)[None, None, :] - np.asarray(positions, np.float64)
-    d = np.linalg.norm(v, axis=-1)
-    return v / np.maximum(d, 1e-12)[..., None], d
-
-
-def _spot_frame(position, target):
-    z = _vec3(target, "spot target") - _vec3(position, "spot position")
-    n = np.linalg.norm(z)
-    if n < 1e-12:
-        raise SrbfError("spot target must differ from its position")
-    return z / n
-
-
-# -- numpy reference -----------------------------------------------------------------
-def relight_reference(maps, basis, positions=None, coverage=None, *, direction=None, point=None, spot=None,
-                      intensity=1.0, falloff="inverse_square", irradiance=math.pi, cull=None, tile: int = 1 << 14) -> np.ndarray:
-    """Plain numpy relighting (the tests' reference).  Exactly one of ``direction`` (unit
-    vector), ``point`` (position) or ``spot`` (dict: position, target, cutoff_angle,
-    beam_width) is given.  ``cull`` (SRBF only): lobes whose centre is more than
-    ``cull`` spreads from a pixel's L count as 0, as in :class:`Relighter`.
-    Returns ``(H, W, 3)`` float32."""
-    maps = np.asarray(maps, np.float32)
-    k, H, W, _ = maps.shape
-    E = np.broadcast_to(np.asarray(irradiance, np.float64), (3,))
-    cov = np.ones((H, W), np.float32) if coverage is None else np.asarray(coverage, np.float32)
-    flat = maps.reshape(k, -1, 3).astype(np.float64)
-    if direction is not None:
-        B = basis.evaluate(_unit(direction, "direction")[None])[0].astype(np.float64)
-        out = np.einsum("k,kpc->pc", B, flat).reshape(H, W, 3)
-        return np.where(cov[..., None] > 0, out, 0.0).astype(np.float32)
-    if falloff not in FALLOFFS:
-        raise SrbfError(f"falloff must be one of {', '.join(FALLOFFS)}, not {falloff!r}")
-    I = _intensity(intensity)
-    src = _vec3(point if point is not None else spot["position"], "light position")
-    L, d = light_vectors(positions, src)
-    att = (1.0 / np.maximum(d, 1e-12) ** (2 if falloff == "inverse_square" else 1))[..., None] * (I / E)[None, None, :]
-    if spot is not None:
-        ax = _spot_frame(spot["position"], spot["target"])
-        att = att * spot_profile(np.sum(-L * ax, axis=-1), spot["cutoff_angle"], spot["beam_width"])[..., None]
-    Lf = L.reshape(-1, 3)
-    out = np.empty((H * W, 3))
-    for a in range(0, H * W, tile):
-        B = basis.evaluate(Lf[a : a + tile]).astype(np.float64)
-        if cull is not None and getattr(basis, "kind", "") == "srbf":
-            B[Lf[a : a + tile] @ basis.centres.T <= np.cos(min(np.pi, cull * basis.spread))] = 0.0
-        out[a : a + tile] = np.einsum("pk,kpc->pc", B, flat[:, a : a + tile])
-    out = out.reshape(H, W, 3) * att
-    return np.where(cov[..., None] > 0, out, 0.0).astype(np.float32)
-
-
-# -- drjit kernels ---------------------------------------------------------------------
 class Relighter:
     """Relighting maps resident in drjit memory, with kernels for each light type.
 
     Parameters
     ----------
-    maps : ndarray (k, H, W, 3) float32, or srbf.Decoded
-    basis : SRBFBasis or SHBasis (or any basis for directional lights); from ``maps`` if Decoded
+    maps : ndarray, shape (k, H, W, 3), float32
+    basis : SRBFBasis or SHBasis (or any basis for directional lights)
     positions : ndarray (H, W, 3), optional
         World positions (needed for point and spot lights).
     coverage : ndarray (H, W), optional
@@ -137,7 +44,7 @@ class Relighter:
     dtype : {'float32', 'float16'}
         Storage of the maps on the device (arithmetic is float32).
     irradiance : float or (3,)
-        E of the reference images (DESIGN §2; default from a Decoded, else π).
+        E of the reference images (DESIGN §2; default π).
     mode : {'poly', 'table', 'table+cull', 'exact'}
         SRBF evaluation: polynomial (default, fastest on a CPU), the paper's 1-D table,
         the table with lobe culling, or exact ``exp``/``acos``.
@@ -153,13 +60,8 @@ class Relighter:
     def __init__(self, maps, basis=None, positions=None, coverage=None, backend="auto", dtype="float32", irradiance=None,
                  mode="poly", table_size: int = 2048, cull: float = 3.7, poly_tol: float = 4e-6, freeze: bool = True,
                  group: int = 16):
-        from ._env import load_drjit
-
-        if hasattr(maps, "maps") and hasattr(maps, "basis"):
-            basis = basis or maps.basis
-            if irradiance is None and hasattr(maps, "irradiance"):
-                irradiance = maps.irradiance
-            maps = maps.maps
+        if isinstance(maps, Decoded):
+            raise TypeError("Relighter takes maps and a basis; for a decoded file use Relighter.from_decoded(dec, ...)")
         maps = np.asarray(maps, np.float32)
         if maps.ndim != 4 or maps.shape[-1] != 3:
             raise SrbfError(f"maps must have shape (k, H, W, 3), got {maps.shape}")
@@ -211,7 +113,11 @@ class Relighter:
             self._state["table"] = mod.Float(tab)
             self._tsize = int(table_size)
             self._cos_cut = float(np.cos(min(np.pi, self.cull * self._spread)))
-            self._fit_poly(poly_tol)
+            self.poly = fit_lobe_polynomial(self._spread, poly_tol)
+            self._cheb = self.poly.coef
+            # t = L · (scale C) + offset: the change of variable folded into the dot product
+            self._cs = self._centres * self.poly.scale
+            self._poff = self.poly.offset
         elif self.kind == "sh":
             self._lmax = int(basis.lmax)
             fr = basis.frame
@@ -225,34 +131,18 @@ class Relighter:
         self._k_spot = wrap(lambda st, S, I, falloff, spot: self._point_body(st, S, I, falloff, spot))
         self.last_seconds = 0.0
 
-    def _fit_poly(self, tol):
-        """G(c) = p(t)^(2^m) with t = (c − c_min)·s − 1 mapping [cos 5Δ, 1] to [−1, 1]: the pair
-        (m, degree of p) with the fewest multiply-adds whose error stays within ``tol``
-        (G < 4e-6 below cos 5Δ).  Powers ``m > 0`` smooth the lobe, so p needs a lower degree."""
-        self._pmin = float(np.cos(min(np.pi, 5.0 * self._spread)))
-        cc = np.linspace(self._pmin, 1.0, 8192)
-        gg = np.exp(-np.arccos(cc) ** 2 / (2 * self._spread**2))
-        t = np.linspace(-1.0, 1.0, cc.size).astype(np.float32)  # cc in the mapped variable
-        best = None
-        for m_ in range(4):
-            h = gg ** (0.5**m_)
-            for deg in range(2, 21):
-                ch = np.polynomial.chebyshev.Chebyshev.fit(cc, h, deg)
-                coef = np.polynomial.chebyshev.cheb2poly(ch.coef)  # power series in t
-                p = np.full_like(t, np.float32(coef[-1]))
-                for a in coef[-2::-1]:  # evaluated in float32, as the kernel does
-                    p = p * t + np.float32(a)
-                if np.abs(p.astype(np.float64) ** (2**m_) - gg).max() <= tol:
-                    if best is None or deg + m_ < best[0] + best[1]:
-                        best = (deg, m_, coef)
-                    break
-        if best is None:
-            raise SrbfError(f"no polynomial of degree <= 20 reaches {tol:g} for spread {self._spread:g}; use mode='table' or 'exact'")
-        self.poly_degree, self.poly_power, self._cheb = best
-        scale = 2.0 / (1.0 - self._pmin)
-        # t = L · (scale C) + off: the change of variable folded into the dot product
-        self._cs = self._centres * scale
-        self._poff = -1.0 - self._pmin * scale
+    @classmethod
+    def from_decoded(cls, dec: Decoded, positions=None, coverage=None, **options) -> "Relighter":
+        """A Relighter for all maps of a decoded file, with its basis and irradiance.
+
+        ``options`` are the constructor's (backend, dtype, mode, ...); unknown ones raise
+        ``TypeError``."""
+        if not isinstance(dec, Decoded):
+            raise TypeError(f"from_decoded takes an srbf.Decoded, not {type(dec).__name__}")
+        if not dec.complete:
+            raise SrbfError("relighting needs all k maps: decode the file without indices")
+        options.setdefault("irradiance", dec.irradiance)
+        return cls(dec.maps, dec.basis, positions=positions, coverage=coverage, **options)
 
     # -- helpers ---------------------------------------------------------------------
     def _opaque3(self, v):
@@ -281,7 +171,7 @@ class Relighter:
             acc = m.Float(float(self._cheb[-1]))
             for a in self._cheb[-2::-1]:
                 acc = dr.fma(acc, t, float(a))
-            for _ in range(self.poly_power):
+            for _ in range(self.poly.power):
                 acc = acc * acc
             return acc, None
         cosang = dr.fma(Lw.x, float(C[0]), dr.fma(Lw.y, float(C[1]), Lw.z * float(C[2])))
@@ -374,18 +264,17 @@ class Relighter:
     def directional(self, direction, to_numpy=True):
         """Relit image ``(H, W, 3)`` float32 under a directional light of irradiance E from ``direction``."""
         dr, m = self.dr, self.m
-        L = _unit(direction, "direction")
+        L = unit_vector(direction, "direction")
         B = self.basis.evaluate(L[None])[0]
         return self._run(self._k_dir, [dr.opaque(m.Float, float(b)) for b in B], to_numpy=to_numpy)
 
     def _point_args(self, position, intensity, falloff):
         if not self._has_pos:
             raise SrbfError("point and spot lights need per-pixel positions (a dataset with aov.exr: --positions DATASET)")
-        if falloff not in FALLOFFS:
-            raise SrbfError(f"falloff must be one of {', '.join(FALLOFFS)}, not {falloff!r}")
+        check_falloff(falloff)
         dr, m = self.dr, self.m
-        S = self._opaque3(_vec3(position, "light position"))
-        I = _intensity(intensity) / self.E
+        S = self._opaque3(vec3(position, "light position"))
+        I = check_intensity(intensity) / self.E
         return S, [dr.opaque(m.Float, float(I[c])) for c in range(3)]
 
     def point(self, position, intensity=1.0, falloff="inverse_square", to_numpy=True):
@@ -401,74 +290,34 @@ class Relighter:
         dr, m = self.dr, self.m
         S, I = self._point_args(position, intensity, falloff)
         cut, beam = math.radians(cutoff_angle), math.radians(beam_width)
-        spot = (self._opaque3(_spot_frame(position, target)), dr.opaque(m.Float, cut), dr.opaque(m.Float, beam),
+        spot = (self._opaque3(spot_axis(position, target)), dr.opaque(m.Float, cut), dr.opaque(m.Float, beam),
                 dr.opaque(m.Float, 1.0 / max(cut - beam, 1e-9)))
         return self._run(self._k_spot, S, I, falloff, spot, to_numpy=to_numpy)
 
 
-def relight_directional(maps, basis, direction, **kw):
-    """One-shot directional relighting (see :class:`Relighter`)."""
-    return Relighter(maps, basis, **{k: v for k, v in kw.items() if k in ("coverage", "backend", "dtype", "irradiance")}).directional(direction)
+def _one_shot(source, basis, positions, coverage, options) -> Relighter:
+    if isinstance(source, Decoded):
+        if basis is not None:
+            raise TypeError("a decoded file carries its own basis; do not pass basis")
+        return Relighter.from_decoded(source, positions=positions, coverage=coverage, **options)
+    return Relighter(source, basis, positions=positions, coverage=coverage, **options)
 
 
-def relight_point(maps, basis=None, positions=None, position=None, intensity=1.0, falloff="inverse_square", **kw):
-    """One-shot point-light relighting (see :class:`Relighter`)."""
-    return Relighter(maps, basis, positions=positions, **kw).point(position, intensity, falloff)
+def relight_directional(source, basis=None, direction=None, *, coverage=None, **options) -> np.ndarray:
+    """One-shot directional relighting: ``(H, W, 3)`` float32.
+
+    ``source`` is an :class:`srbf.Decoded` or maps ``(k, H, W, 3)`` with their ``basis``;
+    ``options`` go to :class:`Relighter` (unknown ones raise ``TypeError``)."""
+    return _one_shot(source, basis, None, coverage, options).directional(direction)
 
 
-def relight_spot(maps, basis=None, positions=None, position=None, target=None, cutoff_angle=20.0, beam_width=None, intensity=1.0, **kw):
-    """One-shot spot-light relighting (see :class:`Relighter`)."""
-    return Relighter(maps, basis, positions=positions, **kw).spot(position, target, cutoff_angle, beam_width, intensity)
+def relight_point(source, basis=None, positions=None, position=None, intensity=1.0, falloff="inverse_square", *, coverage=None,
+                  **options) -> np.ndarray:
+    """One-shot point-light relighting: ``(H, W, 3)`` float32 (see :func:`relight_directional`)."""
+    return _one_shot(source, basis, positions, coverage, options).point(position, intensity, falloff)
 
 
-# -- validation against ground truth --------------------------------------------------
-def control_image(ds, light: dict, images=None, n: int = 4) -> np.ndarray:
-    """The paper's control image (eq. 4): per pixel, the nearest reference images at that
-    pixel's own light vector, interpolated (inverse-distance weights), times the light's
-    attenuation.  ``light`` is a ground-truth entry (point or spot)."""
-    from .bases import interpolate_directions
-
-    imgs = ds.load_images() if images is None else images
-    P = ds.positions()
-    L, d = light_vectors(P, light["position"])
-    idx, w = interpolate_directions(ds.directions, L.reshape(-1, 3), n=n)
-    M, H, W, _ = imgs.shape
-    flat = imgs.reshape(M, H * W, 3)
-    pix = np.arange(H * W)[:, None]
-    out = np.einsum("pn,pnc->pc", w, flat[idx, pix]).reshape(H, W, 3)
-    I = _intensity(light.get("intensity", 1.0))
-    att = (I / ds.irradiance)[None, None, :] / np.maximum(d, 1e-12)[..., None] ** 2
-    if light["type"] == "spot":
-        ax = _spot_frame(light["position"], light["target"])
-        att = att * spot_profile(np.sum(-L * ax, axis=-1), light["cutoff_angle"], light["beam_width"])[..., None]
-    return np.where(ds.coverage()[..., None] > 0, out * att, 0.0).astype(np.float32)
-
-
-def eval_groundtruth(dec, ds, with_control: bool = True) -> list:
-    """PSNR of each ground-truth light relit from ``dec`` (and of the control image) against Mitsuba."""
-    from .metrics import psnr, psnr_hdr
-
-    gts = ds.groundtruth()
-    if not gts:
-        return []
-    if not ds.has_geometry:
-        raise SrbfError(f"{ds.path}: ground truth needs per-pixel positions (aov.exr)")
-    rl = Relighter(dec, positions=ds.positions(), coverage=ds.coverage())
-    imgs = ds.load_images() if with_control else None
-    out = []
-    for i, g in enumerate(gts):
-        ref = ds.load_groundtruth(g)
-        if g["type"] == "point":
-            img = rl.point(g["position"], g.get("intensity", 1.0), g.get("falloff", "inverse_square"))
-        elif g["type"] == "spot":
-            img = rl.spot(g["position"], g["target"], g["cutoff_angle"], g["beam_width"], g.get("intensity", 1.0))
-        else:
-            continue
-        row = {"light": i, "type": g["type"], "image": g["image"], "psnr_db": psnr(img, ref), "psnr_hdr_db": psnr_hdr(img, ref),
-               "mean_ratio": float(img.mean() / max(ref.mean(), 1e-30))}
-        if with_control:
-            ctl = control_image(ds, g, imgs)
-            row["control_psnr_db"] = psnr(ctl, ref)
-            row["control_mean_ratio"] = float(ctl.mean() / max(ref.mean(), 1e-30))
-        out.append(row)
-    return out
+def relight_spot(source, basis=None, positions=None, position=None, target=None, cutoff_angle=20.0, beam_width=None, intensity=1.0,
+                 falloff="inverse_square", *, coverage=None, **options) -> np.ndarray:
+    """One-shot spot-light relighting: ``(H, W, 3)`` float32 (see :func:`relight_directional`)."""
+    return _one_shot(source, basis, positions, coverage, options).spot(position, target, cutoff_angle, beam_width, intensity, falloff)

@@ -38,11 +38,12 @@ import numpy as np
 from ._errors import SrbfError
 from .bases import PCABasis, SHBasis, SRBFBasis
 from .quadrature import dataset_weights, voronoi_weights
-from .sphere import Frame, check_unit
+from ._checks import check_unit
+from .sphere import Frame
 
 log = logging.getLogger("srbf")
 
-__all__ = ["FitResult", "fit", "evaluate", "make_basis", "solve_constrained", "centre_cap"]
+__all__ = ["FitResult", "fit", "make_basis", "solve_constrained", "centre_cap"]
 
 METHODS = ("constrained", "unconstrained", "ridge")
 BASES = ("srbf", "sh", "pca")
@@ -452,28 +453,8 @@ def _search_spread(data, directions, k, frame, method, tol, solver, n_pixels: in
     for s in SPREAD_SCALES:
         b = base.scaled(s)
         r = fit(Xt, directions[tr], basis=b, method=method, weights=wt, frame=frame, tol=tol, solver=solver)
-        pred = np.clip(evaluate(r.maps, b, directions[held]), 0.0, 1.0)[:, 0]
+        pred = np.clip((b.evaluate(directions[held]) @ r.maps.reshape(r.k, -1)).reshape(Xh.shape), 0.0, 1.0)
         mse = float(np.mean((pred - Xh) ** 2))
         scores[s] = 10.0 * np.log10(1.0 / max(mse, 1e-20))
     best = max(scores, key=lambda s: (round(scores[s], 6), -abs(s - 1.0)))
     return float(best), {"held_out": int(held.sum()), "pixels": int(sel.size), "psnr_db": {str(s): v for s, v in scores.items()}}
-
-
-def evaluate(maps, basis, directions, tile: int = 1 << 16) -> np.ndarray:
-    """Reconstruct images ``(M, H, W, 3)`` float32 from maps ``(k, H, W, 3)`` at ``directions (M, 3)``.
-
-    ``maps`` may also be a :class:`FitResult` (then ``basis`` may be None).
-    """
-    if isinstance(maps, FitResult):
-        basis = basis or maps.basis
-        maps = maps.maps
-    maps = np.asarray(maps, np.float32)
-    if maps.ndim != 4 or maps.shape[-1] != 3 or maps.shape[0] != basis.k:
-        raise SrbfError(f"maps must have shape ({basis.k}, H, W, 3), got {maps.shape}")
-    B = basis.evaluate(check_unit(directions, "light direction"))  # (M, k)
-    k, H, W, _ = maps.shape
-    flat = maps.reshape(k, -1)
-    out = np.empty((B.shape[0], flat.shape[1]), np.float32)
-    for c0 in range(0, flat.shape[1], tile):
-        out[:, c0 : c0 + tile] = B @ flat[:, c0 : c0 + tile]
-    return out.reshape(-1, H, W, 3)

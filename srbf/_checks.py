@@ -1,0 +1,118 @@
+"""Validation shared by the library and both command lines: 3-vectors, unit vectors,
+``W×H`` pairs.  Every failure is a :class:`~srbf.SrbfError` with one line naming the
+argument."""
+from __future__ import annotations
+
+import logging
+import re
+
+import numpy as np
+
+from ._errors import SrbfError
+
+__all__ = ["vec3", "unit_vector", "check_unit", "parse_vec3", "parse_wh", "parse_intensity", "parse_spot"]
+
+log = logging.getLogger("srbf")
+
+#: how far from length 1 a direction may be and still count as a unit vector
+UNIT_TOL = 1e-3
+
+
+def vec3(v, name: str) -> np.ndarray:
+    """Three finite numbers as a float64 array ``(3,)``."""
+    try:
+        a = np.asarray(v, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise SrbfError(f"{name} must be three finite numbers, got {v!r}") from None
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise SrbfError(f"{name} must be three finite numbers, got {v!r}")
+    return a
+
+
+def unit_vector(v, name: str, normalize: bool = False) -> np.ndarray:
+    """A non-zero 3-vector as a unit vector.
+
+    ``normalize=False`` (library default): its length must be 1 within ``UNIT_TOL``.
+    ``normalize=True`` (what a person types on a command line): any non-zero length is
+    scaled to 1, with a logged note when it was far from 1.
+    """
+    a = vec3(v, name)
+    n = float(np.linalg.norm(a))
+    if n < 1e-12:
+        raise SrbfError(f"{name} must not be the zero vector")
+    if abs(n - 1.0) > UNIT_TOL:
+        if not normalize:
+            raise SrbfError(f"{name} must be a unit vector (length {n:.6g})")
+        log.info("note: %s has length %.6g; normalized to a unit vector", name, n)
+    return a / n
+
+
+def check_unit(v, name: str = "direction", tol: float = UNIT_TOL) -> np.ndarray:
+    """Validate ``(..., 3)`` unit vectors: finite and of length 1 within ``tol``.
+
+    Returns them as float64, renormalized.
+    """
+    a = np.asarray(v, dtype=np.float64)
+    if a.shape[-1:] != (3,):
+        raise SrbfError(f"{name} must have 3 components, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise SrbfError(f"{name} contains NaN or Inf")
+    n = np.linalg.norm(a, axis=-1)
+    bad = np.abs(n - 1.0) > tol
+    if np.any(bad):
+        i = int(np.flatnonzero(bad.ravel())[0])
+        what = "the zero vector" if n.ravel()[i] < 1e-12 else f"not a unit vector (length {n.ravel()[i]:.6g})"
+        raise SrbfError(f"{name} #{i} is {what}")
+    return a / n[..., None]
+
+
+def parse_vec3(s, name: str) -> np.ndarray:
+    """``'X,Y,Z'`` (spaces allowed) → float64 array ``(3,)`` of finite numbers."""
+    try:
+        v = np.array([float(x) for x in str(s).replace(" ", "").split(",")], dtype=np.float64)
+    except ValueError:
+        v = np.zeros(0)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise SrbfError(f"{name} must be three finite numbers X,Y,Z, got {s!r}")
+    return v
+
+
+_WH = re.compile(r"\s*(\d+)\s*[xX×]\s*(\d+)\s*")
+
+
+def parse_wh(s, name: str = "--size", what: str = "WIDTHxHEIGHT", limit: int = 16384) -> tuple[int, int]:
+    """``'WxH'`` (``x``, ``X`` or ``×``) → two integers in ``1..limit``."""
+    m = _WH.fullmatch(str(s))
+    if not m or not (1 <= int(m.group(1)) <= limit and 1 <= int(m.group(2)) <= limit):
+        raise SrbfError(f"{name} must be {what} with integers in 1..{limit} (e.g. 64x48), got {s!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+def parse_intensity(s, name: str = "--intensity"):
+    """``'I'`` or ``'R,G,B'`` → a float or a list of three floats."""
+    try:
+        v = [float(x) for x in str(s).split(",")]
+    except ValueError:
+        v = []
+    if len(v) not in (1, 3):
+        raise SrbfError(f"{name} must be I or R,G,B, got {s!r}")
+    return v[0] if len(v) == 1 else v
+
+
+def parse_spot(s: str) -> dict:
+    """``'PX,PY,PZ:TX,TY,TZ:CUTOFF[:BEAM]'`` → spot description (angles in degrees)."""
+    parts = str(s).split(":")
+    if len(parts) not in (3, 4):
+        raise SrbfError(f"--spot must be POSITION:TARGET:CUTOFF_DEG[:BEAM_WIDTH_DEG], got {s!r}")
+    pos = parse_vec3(parts[0], "--spot position")
+    tgt = parse_vec3(parts[1], "--spot target")
+    try:
+        cutoff = float(parts[2])
+        beam = float(parts[3]) if len(parts) == 4 else cutoff * 0.75
+    except ValueError:
+        raise SrbfError(f"--spot angles must be numbers, got {s!r}") from None
+    if not (0 < cutoff <= 90) or not (0 < beam <= cutoff):
+        raise SrbfError(f"--spot needs 0 < beam_width <= cutoff <= 90 degrees, got cutoff {cutoff}, beam {beam}")
+    if np.linalg.norm(tgt - pos) < 1e-9:
+        raise SrbfError("--spot target must differ from its position")
+    return {"type": "spot", "position": pos.tolist(), "target": tgt.tolist(), "cutoff_angle": cutoff, "beam_width": beam}

@@ -1,0 +1,84 @@
+"""``srbf bench {fit,rd,relight,loo,decode}``: the measurements behind the README's tables.
+
+Every figure printed is measured in the run that prints it.  Tables go to stdout (or
+JSON with ``--json``); progress and logs to stderr.  The benchmarks need the
+``srbf[bench]`` extra (PyAV, Pillow, matplotlib, psutil, tqdm); each subcommand's
+module is imported when it runs, so the core command line works without the extra.
+
+Modules: :mod:`.report` (tables, memory, plots), :mod:`.fit`, :mod:`.rd` with
+:mod:`.baselines` (one class per codec), :mod:`.relight`, :mod:`.decode`, :mod:`.loo`.
+"""
+from __future__ import annotations
+
+import importlib
+import json
+
+from .._cliutil import int_in, positive_float
+
+__all__ = ["add_parser", "main"]
+
+
+def add_parser(sub) -> None:
+    """Add the ``bench`` subcommand and its benchmarks to an argparse subparsers object."""
+    b = sub.add_parser("bench", help="benchmarks behind the README's tables")
+    bs = b.add_subparsers(dest="bench", required=True)
+    k = int_in("--k", 1, 1024)
+    bf = bs.add_parser("fit", help="constrained-fit throughput and memory; Figure 18 with a dataset")
+    bf.add_argument("dataset", nargs="?")
+    bf.add_argument("--size", default="512x512")
+    bf.add_argument("--grid", default="30x40")
+    bf.add_argument("--k", type=k, default=25)
+    bf.add_argument("--figure18", action="store_true", help="also PSNR vs k for SRBF/SH/PCA (needs a dataset)")
+    bf.add_argument("--plot", help="PNG path for the Figure 18 plot")
+    bf.add_argument("--json", action="store_true")
+    br = bs.add_parser("rd", help="rate-distortion: Figure 21 (all codecs, default) or Figure 20 (constraint x allocation)")
+    br.add_argument("dataset")
+    br.add_argument("--figure", type=int, default=21, choices=[20, 21])
+    br.add_argument("--bpps", type=positive_float, nargs="+", help="target bit rates")
+    br.add_argument("--k", type=k, nargs="+", default=[25],
+                    help="maps (Figure 21: several k sweep SRBF/SH/PCA at each and match each rate with its best k)")
+    br.add_argument("--methods", nargs="+", help="subset of methods (Figure 21)")
+    br.add_argument("--plot", help="PNG path for the plot")
+    br.add_argument("--json", action="store_true")
+    bl = bs.add_parser("relight", help="frames per second of the relighting kernels against the bandwidth bound")
+    bl.add_argument("--size", default="1024x256")
+    bl.add_argument("--ks", type=k, nargs="+")
+    bl.add_argument("--dtypes", nargs="+", default=["float32", "float16"], choices=["float32", "float16"])
+    bl.add_argument("--modes", nargs="+", choices=["poly", "table", "table+cull", "exact"], help="SRBF evaluation modes (default poly)")
+    bl.add_argument("--light", default="point", choices=["point", "directional"])
+    bl.add_argument("--frames", type=int_in("--frames", 1, 100000), default=30)
+    bl.add_argument("--repeats", type=int_in("--repeats", 1, 1000), default=3, help="timings per configuration; the best is reported")
+    bl.add_argument("--steps", action="store_true", help="what each step of the SRBF kernel gains (k from --ks, default 25)")
+    bl.add_argument("--json", action="store_true")
+    bo = bs.add_parser("loo", help="leave-one-out prediction PSNR per basis (for captured data)")
+    bo.add_argument("dataset")
+    bo.add_argument("--k", type=k, default=25)
+    bo.add_argument("--stride", type=int_in("--stride", 1, 100000), default=1, help="hold out every N-th light")
+    bo.add_argument("--json", action="store_true")
+    bd = bs.add_parser("decode", help="time decoding all maps and one map (default: synthetic 25 maps of 512x512 at 0.05 bpp)")
+    bd.add_argument("file", nargs="?")
+    bd.add_argument("--bpp", type=positive_float, default=0.05)
+    bd.add_argument("--json", action="store_true")
+
+
+def _run(a):
+    """``(result, printer)`` of the benchmark ``a.bench``."""
+    mod = importlib.import_module(f".{a.bench}", __name__)  # imported on use: the [bench] extra
+    if a.bench == "fit":
+        return mod.bench_fit(a.dataset, a.size, a.grid, a.k, a.figure18, a.plot), mod.print_fit
+    if a.bench == "rd":
+        return mod.run_cli(a)
+    if a.bench == "relight":
+        return mod.run_cli(a)
+    if a.bench == "loo":
+        return mod.bench_loo(a.dataset, a.k, a.stride), mod.print_loo
+    return mod.bench_decode(a.file, a.bpp), mod.print_decode
+
+
+def main(a) -> int:
+    res, printer = _run(a)
+    if a.json:
+        print(json.dumps(res))
+    else:
+        printer(res)
+    return 0

@@ -1,0 +1,18 @@
+"""The second level and the file: relighting maps ⇄ ``.srbf`` (docs/bitstream.md).
+
+Stages, each behind a narrow contract (only :mod:`.container` writes bytes):
+
+* :mod:`.transform` — the 2-D CDF 9/7 lifting wavelet;
+* :mod:`.quantize` — dead-zone scalar quantization;
+* :mod:`.models`, :mod:`.entropy` — context models and the coding walk over constriction's range coder;
+* :mod:`.ratecontrol` — quantizer steps that meet a target file size;
+* :mod:`.wavelet` — the ``wavelet-v1`` map codec built from those;
+* :mod:`.header`, :mod:`.container` — the JSON header and the chunked file;
+* :mod:`.api` — :func:`encode_maps`, :func:`encode`, :func:`decode`.
+"""
+from .api import Decoded, EncodeResult, decode, encode, encode_maps
+from .container import read_header
+from .header import header_directions
+from .wavelet import YUV_MATRIX
+
+__all__ = ["encode", "encode_maps", "decode", "Decoded", "EncodeResult", "read_header", "header_directions", "YUV_MATRIX"]

@@ -1,0 +1,299 @@
+"""Encode relighting maps into a ``.srbf`` file and decode them (fit → code → container).
+
+:func:`encode_maps` takes maps that are already fitted (numpy in) and writes them either
+as raw floats or coded with the wavelet map codec at a target overall bit rate;
+:func:`encode` fits a dataset first.  :func:`decode` returns the maps and basis,
+reading only the chunks of the maps asked for.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .._errors import FormatError, SrbfError
+from ..bases import Basis
+from ..dataset import Dataset
+from ..fitting import FitResult, fit
+from ..metrics import bits_per_pixel
+from ..sphere import Frame
+from . import wavelet
+from .container import file_size, read_chunks, read_header, write_file
+from .header import build_header, check_header, header_directions, header_irradiance, lights_header
+
+__all__ = ["encode", "encode_maps", "decode", "Decoded", "EncodeResult"]
+
+_RAW = {"float32": ("raw-f32", 0, "<f4"), "float16": ("raw-f16", 1, "<f2")}
+
+
+@dataclass(frozen=True)
+class EncodeResult:
+    """What :func:`encode` / :func:`encode_maps` wrote.
+
+    Attributes
+    ----------
+    path : str
+    file_bytes : int
+        Size of the file written.
+    bpp : float
+        Bit rate (DESIGN §2): ``file_bytes × 8 / (n_lights × width × height)``.
+    k : int
+    basis : str
+        ``'srbf'``, ``'sh'`` or ``'pca'``.
+    fit_method : str or None
+    spread, spread_scale : float or None
+        SRBF only: Δ in radians and its multiple of the paper's spread.
+    spread_search : dict or None
+        ``spread_scale='auto'``: the hold-out scores.
+    seconds_fit, seconds_code : float
+    rate_control : dict
+        Rounds, steps and overhead of the wavelet rate control (empty for raw files).
+    fit_result : FitResult or None
+        The fit, from :func:`encode` (not part of :meth:`to_dict`).
+    """
+
+    path: str
+    file_bytes: int
+    bpp: float
+    k: int
+    basis: str
+    fit_method: str | None = None
+    spread: float | None = None
+    spread_scale: float | None = None
+    spread_search: dict | None = None
+    seconds_fit: float = 0.0
+    seconds_code: float = 0.0
+    rate_control: dict = field(default_factory=dict)
+    fit_result: FitResult | None = field(default=None, repr=False, compare=False)
+
+    def to_dict(self) -> dict:
+        """JSON-ready fields (what ``srbf encode --json`` prints)."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "fit_result"}
+        d["fit"] = d.pop("fit_method")
+        return d
+
+
+def _spread_fields(basis):
+    if basis.kind != "srbf":
+        return None, None
+    return basis.spread, (basis.recipe or {}).get("spread_scale", 1.0)
+
+
+def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, raw: bool = False, raw_dtype: str = "float32",
+                sampling: dict | None = None, frame: Frame | None = None, irradiance=math.pi, fit_info: dict | None = None,
+                source: str | None = None, allocation: str = "equal", split=(2, 1, 1), levels: int | None = None,
+                chroma_floor: bool = True, processes: int | None = None) -> EncodeResult:
+    """Write relighting maps as a ``.srbf`` file (atomically).
+
+    Parameters
+    ----------
+    maps : ndarray, shape (k, H, W, 3), float32
+    basis : SRBFBasis, SHBasis or PCABasis
+        The k functions the maps weight.
+    lights : ndarray, shape (M, 3)
+        Unit directions of the M reference images (their count sets the bit rate).
+    path : output path
+    bpp : float
+        Target overall bit rate (DESIGN §2; the real file's bytes, header included).
+    raw : bool
+        Store the maps as floats (``raw_dtype`` 'float32' or 'float16') instead of coding them.
+    sampling : dict, optional
+        ``{"grid": {"n_theta", "n_phi", "hemisphere"}}`` or ``{"hammersley": {"n", "hemisphere"}}``:
+        stored instead of the directions when it regenerates them.
+    frame : Frame, optional
+        The lighting frame (default: the basis's).
+    irradiance : float or (3,)
+        E of the reference images (DESIGN §2).
+    fit_info : dict, optional
+        ``method``, ``tol``, ``rho`` of the fit, recorded in the header.
+    source : str, optional
+        Name of the source dataset, recorded in the header.
+    allocation : {'equal', 'variance'}
+        Rate per map: equal (paper) or the variance-based optimal allocation.
+    split : (3,) numbers
+        Y:U:V byte split (the paper's 2:1:1).
+    chroma_floor : bool
+        Never quantize U/V more finely than Y (their unused share goes to Y).
+    processes : int, optional
+        Worker processes of the rate search (the bytes do not depend on it).
+
+    Returns
+    -------
+    EncodeResult
+    """
+    t0 = time.perf_counter()
+    maps = np.asarray(maps, np.float32)
+    if maps.ndim != 4 or maps.shape[-1] != 3 or maps.shape[0] != basis.k:
+        raise SrbfError(f"maps must have shape ({basis.k}, H, W, 3) for this basis, got {maps.shape}")
+    if not np.all(np.isfinite(maps)):
+        raise SrbfError("maps contain NaN or Inf")
+    if raw_dtype not in _RAW:
+        raise SrbfError(f"raw dtype must be float32 or float16, not {raw_dtype!r}")
+    if not raw and (bpp is None or not (np.isfinite(bpp) and 0 < bpp <= 64)):
+        raise SrbfError(f"--bpp must be in (0, 64], got {bpp}")
+    k, H, W, _ = maps.shape
+    dirs = np.asarray(lights, np.float64).reshape(-1, 3)
+    M = len(dirs)
+    frame = frame or basis.frame
+    header = build_header(k, H, W, basis, lights_header(dirs, frame, sampling), frame, irradiance, fit_info=fit_info,
+                          source=source, n_lights=M)
+    if raw:
+        name, code, dt = _RAW[raw_dtype]
+        header["colour"] = {"space": "rgb"}
+        header["codec"] = {"name": name}
+        chunks = [(i, c, code, np.ascontiguousarray(maps[i, :, :, c], dtype=dt).tobytes()) for i in range(k) for c in range(3)]
+        rc = {}
+    else:
+        header["colour"] = {"space": "yuv", "matrix": wavelet.YUV_MATRIX.tolist(), "split": list(split)}
+        header["codec"] = wavelet.codec_header(H, W, bpp=bpp, levels=levels, allocation=allocation, split=split, chroma_floor=chroma_floor)
+        overhead = file_size(header, [0] * (3 * k))
+        target = bpp * M * W * H / 8.0
+        if target - overhead < 3 * k * 8:
+            raise SrbfError(f"--bpp {bpp} is too low for this file: its header and chunk table alone take {overhead} bytes "
+                            f"({bits_per_pixel(overhead, M, W, H):.4f} bpp)")
+        payloads, rc = wavelet.encode_maps_to_rate(maps, header["codec"], wavelet.YUV_MATRIX, target_bytes=target, overhead=overhead,
+                                                   processes=processes)
+        chunks = [(i // 3, i % 3, 2, p) for i, p in enumerate(payloads)]
+        rc["seconds"] = time.perf_counter() - t0
+    nbytes = write_file(path, header, chunks)
+    spread, scale = _spread_fields(basis)
+    return EncodeResult(path=str(path), file_bytes=nbytes, bpp=bits_per_pixel(nbytes, M, W, H), k=k, basis=basis.kind,
+                        fit_method=(fit_info or {}).get("method"), spread=spread, spread_scale=scale,
+                        seconds_code=time.perf_counter() - t0, rate_control=rc)
+
+
+def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str = "constrained", bpp: float | None = 0.05,
+           raw: bool = False, raw_dtype: str = "float32", allocation: str = "equal", yuv_split=(2, 1, 1), levels: int | None = None,
+           fitted: FitResult | None = None, progress=None, chroma_floor: bool = True, spread_scale: float = 1.0) -> EncodeResult:
+    """Fit a dataset (:func:`srbf.fit`) and write it as a ``.srbf`` file (:func:`encode_maps`).
+
+    Parameters
+    ----------
+    data : srbf.Dataset
+    path : path of the output file (written atomically)
+    basis : {'srbf', 'sh', 'pca'}
+    k : int
+    fit_method : {'constrained', 'unconstrained', 'ridge'}
+    bpp, raw, raw_dtype, allocation, levels, chroma_floor
+        As in :func:`encode_maps` (``yuv_split`` is its ``split``).
+    fitted : FitResult, optional
+        Reuse a fit instead of fitting again.
+    progress : callable, optional
+        Called with 1 per image read by the fit.
+    spread_scale : float or 'auto'
+        SRBF: the spread as a multiple of the paper's (see :func:`srbf.fit`).
+
+    Returns
+    -------
+    EncodeResult
+        With ``fit_result`` set.
+    """
+    t0 = time.perf_counter()
+    if not isinstance(data, Dataset):
+        raise SrbfError("encode needs a dataset (srbf.read_dataset); use srbf.encode_maps for maps already fitted")
+    if not raw and (bpp is None or not (np.isfinite(bpp) and 0 < bpp <= 64)):
+        raise SrbfError(f"--bpp must be in (0, 64], got {bpp}")
+    res = fitted or fit(data, basis=basis, k=k, method=fit_method, progress=progress, spread_scale=spread_scale)
+    t1 = time.perf_counter()
+    m = data.manifest
+    sampling = {s: m[s] for s in ("grid", "hammersley") if m.get("sampling") == s and m.get(s)}
+    out = encode_maps(res.maps, res.basis, data.directions, path, bpp=bpp, raw=raw, raw_dtype=raw_dtype, sampling=sampling,
+                      frame=data.frame, irradiance=data.irradiance, fit_info=res.info,
+                      # the dataset's name, not its path: the same data coded anywhere gives the same bytes
+                      source=os.path.basename(os.path.normpath(str(data.path))),
+                      allocation=allocation, split=yuv_split, levels=levels, chroma_floor=chroma_floor)
+    return dataclasses.replace(out, seconds_fit=t1 - t0, spread_search=res.info.get("spread_search"), fit_result=res)
+
+
+@dataclass
+class Decoded:
+    """Maps and metadata read back from a ``.srbf`` file.
+
+    Attributes
+    ----------
+    maps : ndarray, shape (len(indices), H, W, 3), float32
+        RGB relighting maps, in the order of ``indices``.
+    indices : list of int
+        Which of the file's k maps ``maps`` holds.
+    basis : basis object (all k functions)
+    header : dict
+    file_bytes : int
+    seconds : float
+        Time to decode.
+    """
+
+    maps: np.ndarray
+    indices: list
+    basis: Basis
+    header: dict
+    file_bytes: int
+    seconds: float = 0.0
+
+    @property
+    def k(self) -> int:
+        return self.basis.k
+
+    @property
+    def complete(self) -> bool:
+        """Whether all k maps were decoded, in order."""
+        return list(self.indices) == list(range(self.k))
+
+    @property
+    def directions(self) -> np.ndarray:
+        """The reference light directions ``(M, 3)`` of the encoded dataset."""
+        return header_directions(self.header)
+
+    @property
+    def irradiance(self) -> np.ndarray:
+        return header_irradiance(self.header)
+
+
+def decode(path, indices=None) -> Decoded:
+    """Read the relighting maps (all, or only those at ``indices``) and the basis from a ``.srbf`` file.
+
+    Parameters
+    ----------
+    path : path of a ``.srbf`` file
+    indices : iterable of int, optional
+        Maps to decode (default: all k); only their chunks are read.
+
+    Returns
+    -------
+    Decoded
+        ``maps`` of shape ``(len(indices), H, W, 3)`` float32.
+
+    Raises
+    ------
+    FormatError
+        Missing, truncated or corrupt file, unknown major version, bad checksum.
+    """
+    t0 = time.perf_counter()
+    info = read_header(path)
+    h = info.header
+    k, H, W, basis, codec_name = check_header(h, info.path)
+    idx = list(range(k)) if indices is None else [int(i) for i in indices]
+    for i in idx:
+        if not (0 <= i < k):
+            raise SrbfError(f"map index {i} out of range 0..{k - 1}")
+    data = read_chunks(info, [(i, c) for i in idx for c in range(3)])
+    if codec_name in ("raw-f32", "raw-f16"):
+        dt = "<f4" if codec_name == "raw-f32" else "<f2"
+        n = H * W * np.dtype(dt).itemsize
+        out = np.empty((len(idx), H, W, 3), np.float32)
+        for j, i in enumerate(idx):
+            for c in range(3):
+                b = data[(i, c)]
+                if len(b) != n:
+                    raise FormatError(f"{info.path}: map {i} channel {c} has {len(b)} bytes, expected {n}")
+                out[j, :, :, c] = np.frombuffer(b, dtype=dt).reshape(H, W)
+    elif codec_name == wavelet.NAME:
+        out = wavelet.decode_maps(data, idx, h, info.path)
+    else:
+        raise FormatError(f"{info.path}: unknown map codec {codec_name!r} (this decoder reads raw-f32, raw-f16 and {wavelet.NAME})")
+    if not np.all(np.isfinite(out)):
+        raise FormatError(f"{info.path}: decoded maps contain NaN or Inf (corrupt file)")
+    return Decoded(out, idx, basis, h, info.file_bytes, time.perf_counter() - t0)

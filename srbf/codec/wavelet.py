@@ -1,0 +1,132 @@
+"""The wavelet map codec ``wavelet-v1`` (paper §6; docs/bitstream.md): relighting maps to
+chunk payloads and back.
+
+Each map's three channels are turned into YUV (the header's colour matrix) and each
+channel plane is transformed (:mod:`.transform`), quantized (:mod:`.quantize`) and
+entropy coded (:mod:`.entropy`) on its own, so a chunk of the file is one (map,
+channel) and can be decoded alone.  :func:`encode_maps_to_rate` meets a target size
+with :mod:`.ratecontrol`; nothing here writes files (that is :mod:`.container`'s job).
+"""
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from .._errors import FormatError, SrbfError
+from .entropy import decode_planes
+from .parallel import map_rows_in_processes, worker_count
+from .quantize import RECON
+from .ratecontrol import allocation_shares, code_to_rate
+from .transform import default_levels, fwd97, inv97
+
+__all__ = ["NAME", "VERSION", "VERSIONS_READ", "YUV_MATRIX", "codec_header", "encode_maps_to_rate", "decode_maps"]
+
+NAME = "wavelet-v1"
+#: the bitstream version this encoder writes (``codec.version`` in the header); it moves
+#: whenever the coded bytes change
+VERSION = 1
+#: the versions this decoder reads
+VERSIONS_READ = (1,)
+
+#: RGB → YUV (BT.601 analogue, exactly invertible): rows Y, U, V.
+YUV_MATRIX = np.array(
+    [[0.299, 0.587, 0.114], [-0.14713, -0.28886, 0.436], [0.615, -0.51499, -0.10001]], dtype=np.float64
+)
+
+
+def to_yuv(maps, matrix):
+    """``(k, H, W, 3)`` RGB maps → ``(k, 3, H, W)`` float32 planes."""
+    return np.einsum("ij,khwj->kihw", np.asarray(matrix, np.float32), maps.astype(np.float32))
+
+
+def from_yuv(planes, matrix):
+    """``(k, 3, H, W)`` planes → ``(k, H, W, 3)`` RGB maps."""
+    inv = np.linalg.inv(np.asarray(matrix, np.float64)).astype(np.float32)
+    return np.einsum("ij,kjhw->khwi", inv, planes)
+
+
+def codec_header(height: int, width: int, *, bpp: float, levels: int | None = None, allocation: str = "equal",
+                 split=(2, 1, 1), chroma_floor: bool = True) -> dict:
+    """The header's ``codec`` object for these maps and options (levels chosen if None)."""
+    L = default_levels(height, width) if levels is None else int(levels)
+    if not (1 <= L <= 12):
+        raise SrbfError(f"wavelet levels must be in 1..12, got {levels}")
+    if allocation not in ("equal", "variance"):
+        raise SrbfError(f"allocation must be 'equal' or 'variance', not {allocation!r}")
+    return {"name": NAME, "version": VERSION, "wavelet": "cdf97-lifting-symmetric", "levels": L,
+            "quantizer": "deadzone", "recon_offset": RECON, "entropy": "range-coder (constriction), backward-adaptive context classes",
+            "allocation": allocation, "target_bpp": bpp, "split": list(split), "chroma_floor": bool(chroma_floor)}
+
+
+def encode_maps_to_rate(maps, codec: dict, matrix, *, target_bytes: float, overhead: int, processes: int | None = None,
+                        max_rounds: int = 4, tol: float = 0.01):
+    """Code ``maps (k, H, W, 3)`` so that the payloads plus ``overhead`` bytes (header and
+    chunk table) come within ``tol`` of ``target_bytes``.
+
+    Bytes are split Y:U:V by ``codec['split']`` (the paper's 2:1:1) and equally between
+    maps (or by ``allocation='variance'``).  With ``chroma_floor`` a chroma channel is
+    never quantized more finely than its map's luma: on the near-grey maps of most
+    scenes a strict 2:1:1 split spends half the bytes on chroma at steps 5–10× finer
+    than luma; those bytes go to luma instead.  The rate search runs in ``processes``
+    forked workers (default: one per core for large inputs); the bytes are the same
+    whatever the count.
+
+    Returns ``(payloads, info)``: ``3k`` chunk payloads (map-major, Y U V) and the
+    rate-control record.
+    """
+    k, H, W, _ = maps.shape
+    L = int(codec["levels"])
+    planes = to_yuv(maps, matrix)  # (k, 3, H, W)
+    coef = fwd97(planes.reshape(k * 3, H, W), L)
+    payload = target_bytes - overhead
+    share = allocation_shares(planes, codec["split"], k, codec["allocation"]).reshape(-1)
+    chunks, steps, rounds = code_to_rate(coef, L, share, payload, chroma_floor=codec["chroma_floor"], processes=processes,
+                                         max_rounds=max_rounds, tol=tol, overhead=overhead)
+    info = {"levels": L, "rounds": rounds, "steps": steps.tolist(), "overhead_bytes": overhead, "target_bytes": target_bytes}
+    return chunks, info
+
+
+def _check_params(header, path):
+    try:
+        codec = header["codec"]
+        version = codec.get("version", 1)
+        if version not in VERSIONS_READ:
+            raise FormatError(f"{path}: wavelet codec version {version!r} is not supported "
+                              f"(this decoder reads version {', '.join(map(str, VERSIONS_READ))} of {NAME})")
+        L = int(codec["levels"])
+        matrix = np.asarray(header["colour"]["matrix"], np.float64)
+        if not (1 <= L <= 12) or matrix.shape != (3, 3) or abs(np.linalg.det(matrix)) < 1e-9:
+            raise ValueError("bad codec parameters")
+    except FormatError:
+        raise
+    except Exception as e:
+        raise FormatError(f"{path}: wavelet codec parameters in the header are invalid ({e})") from None
+    return L, matrix
+
+
+def _decode_one_map(pl3, H, W, L, matrix) -> np.ndarray:
+    coef = decode_planes(pl3, H, W, L)
+    return from_yuv(inv97(coef, L).reshape(1, 3, H, W), matrix)[0].astype(np.float32)
+
+
+def decode_maps(data: dict, idx, header, path) -> np.ndarray:
+    """RGB maps ``(len(idx), H, W, 3)`` float32 from wavelet chunks ``{(map, channel): bytes}``."""
+    H, W = int(header["height"]), int(header["width"])
+    L, matrix = _check_params(header, path)
+    n = len(idx)
+    out = np.empty((n, H, W, 3), np.float32)
+    payloads = [[data[(i, c)] for c in range(3)] for i in idx]
+    nproc = worker_count(n, H * W * n)
+    one = functools.partial(_decode_one_map, H=H, W=W, L=L, matrix=matrix)
+    try:
+        if nproc > 1:
+            map_rows_in_processes(one, payloads, out, nproc)
+        else:
+            for j in range(n):
+                out[j] = one(payloads[j])
+    except FormatError as e:
+        raise FormatError(f"{path}: {e}") from None
+    except Exception as e:  # garbage that passed the checksum cannot happen by accident; never crash
+        raise FormatError(f"{path}: wavelet data does not decode ({type(e).__name__})") from None
+    return out
