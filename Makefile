@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.srbf-installed
 PYTEST_ARGS ?=
 
-.PHONY: setup llvm demo demo-verify test test-slow bench clean
+.PHONY: setup llvm demo demo-verify lint test test-slow test-gpu bench clean
 
 setup: llvm $(STAMP)
 
@@ -16,7 +16,7 @@ llvm:
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[dev]'
+	$(PY) -m pip install -q -e '.[all,dev]'
 	@touch $@
 
 demo: setup
@@ -26,11 +26,18 @@ demo: setup
 demo-verify: setup
 	$(PY) -m pipeline.demo --verify
 
-test: setup
+lint: setup
+	$(VENV)/bin/ruff check srbf pipeline tests tools
+
+test: lint
 	$(PY) -m pytest -q -m "not slow and not gpu" $(PYTEST_ARGS)
 
 test-slow: setup
 	$(PY) -m pytest -q -m "slow" $(PYTEST_ARGS)
+
+# the CUDA tests (they skip where no GPU is present)
+test-gpu: setup
+	$(PY) -m pytest -q -m "gpu" $(PYTEST_ARGS)
 
 bench: setup
 	$(VENV)/bin/srbf bench fit

@@ -3,14 +3,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import sys
 
 from srbf._checks import parse_intensity, parse_spot, parse_vec3
 from srbf._cliutil import run_cli
 from srbf._errors import SrbfError
 
+from . import importers
+from .groundtruth import render_groundtruth
 from .lights import parse_size
+from .render import render_dataset
 
 
 def _defines(items):
@@ -68,8 +70,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _main(args) -> int:
     if args.cmd == "render":
-        from .render import render_dataset
-
         pole = parse_vec3(args.pole, "--pole") if args.pole else None
         if args.spp is not None and not (1 <= args.spp <= 1 << 20):
             raise SrbfError(f"--spp must be in 1..1048576, got {args.spp}")
@@ -82,16 +82,12 @@ def _main(args) -> int:
         print(f"dataset: {res['path']} ({res['n_lights']} lights; rendered {res['rendered']}, kept {res['kept']}; "
               f"{res['seconds_per_light']:.3f} s per light)", file=sys.stderr)
     elif args.cmd == "groundtruth":
-        from .groundtruth import render_groundtruth
-
         pts = [parse_vec3(p, "--point") for p in args.point]
         spots = [parse_spot(s) for s in args.spot]
         new = render_groundtruth(args.scene, args.dataset, pts, spots, intensity=parse_intensity(args.intensity), variant=args.variant)
         res = {"dataset": args.dataset, "rendered": new}
         print(f"groundtruth: {len(new)} new image(s) in {args.dataset}/groundtruth", file=sys.stderr)
     else:
-        from . import importers
-
         if args.kind == "diligent":
             res = importers.import_diligent(args.src, args.output)
         elif args.kind == "uwpsm":

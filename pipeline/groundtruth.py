@@ -8,7 +8,6 @@ falling linearly in angle to 0 at ``cutoff_angle`` (degrees).
 """
 from __future__ import annotations
 
-import json
 import os
 import sys
 

@@ -6,18 +6,17 @@ Meshes are binary little-endian PLY with per-vertex normals; units are metres, Z
 from __future__ import annotations
 
 import os
-import struct
 import sys
 
 import numpy as np
+
+from srbf.exr import atomic_path
 
 __all__ = ["write_ply", "lathe", "tube", "hip_roof", "build_all"]
 
 
 def write_ply(path, verts, faces, normals=None) -> None:
     """Write triangles ``faces (F,3) int`` over ``verts (V,3)`` (optional normals) as binary PLY."""
-    from srbf.exr import atomic_path
-
     v = np.asarray(verts, np.float32)
     f = np.asarray(faces, np.int32)
     hdr = ["ply", "format binary_little_endian 1.0", f"element vertex {len(v)}", "property float x", "property float y", "property float z"]

@@ -165,7 +165,7 @@ def render_dataset(
         },
     }
     th, ph = frame.to_angles(dirs)
-    for i, (d, t, p) in enumerate(zip(dirs, th, ph)):
+    for d, t, p in zip(dirs, th, ph):
         manifest["lights"].append({"direction": [float(x) for x in d], "theta": float(t), "phi": float(p)})
     writer = DatasetWriter(out, manifest)
 

@@ -78,7 +78,7 @@ class SRBFBasis:
         c, _, _ = hammersley(int(k), hemisphere, frame, theta_max=theta_max)
         return cls(c, mean_nearest_spread(c), frame, recipe={"hammersley": int(k), "hemisphere": hemisphere, "theta_max": theta_max})
 
-    def scaled(self, factor: float) -> "SRBFBasis":
+    def scaled(self, factor: float) -> SRBFBasis:
         """The same centres with the spread multiplied by ``factor`` (in [0.1, 4]); the
         factor joins the recipe so a file can regenerate this basis."""
         f = float(factor)

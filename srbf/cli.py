@@ -11,7 +11,7 @@ from ._checks import parse_intensity, parse_spot, parse_vec3, unit_vector
 from ._cliutil import int_in, positive_float, progress_bar, run_cli
 from ._errors import SrbfError
 from ._version import __version__
-from .codec import decode, encode, header_directions, read_header
+from .codec import decode, encode, read_header
 from .codec.container import CODEC_NAMES
 from .colour import write_png_srgb
 from .dataset import DatasetWriter, read_dataset

@@ -7,13 +7,13 @@ import time
 
 import numpy as np
 
+from ._checks import check_unit
 from ._errors import SrbfError
 from .codec import Decoded, decode
 from .dataset import Dataset, read_dataset
 from .fitting import FitResult, fit
 from .metrics import PSNRAccumulator, bits_per_pixel, psnr, psnr_hdr
 from .quadrature import voronoi_weights
-from ._checks import check_unit
 from .relight import Relighter, control_image
 
 __all__ = ["reconstruct", "iter_reconstruct", "score_file", "evaluate_file", "eval_groundtruth", "leave_one_out"]

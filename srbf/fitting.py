@@ -35,10 +35,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._checks import check_unit
 from ._errors import SrbfError
 from .bases import PCABasis, SHBasis, SRBFBasis
 from .quadrature import dataset_weights, voronoi_weights
-from ._checks import check_unit
 from .sphere import Frame
 
 log = logging.getLogger("srbf")

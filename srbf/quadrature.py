@@ -14,7 +14,6 @@ from __future__ import annotations
 import numpy as np
 
 from ._errors import SrbfError
-from .sphere import Frame
 
 __all__ = ["grid_weights", "voronoi_weights", "dataset_weights"]
 

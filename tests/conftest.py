@@ -5,11 +5,11 @@ import textwrap
 import numpy as np
 import pytest
 
+import srbf  # noqa: F401  (sets DRJIT_LIBLLVM_PATH before anything imports drjit)
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SHARED = os.path.join(os.path.dirname(ROOT), "shared")
 SCENES = os.path.join(ROOT, "scenes")
-
-import srbf  # noqa: E402  (sets DRJIT_LIBLLVM_PATH)
 
 
 def run_module(module, *args, cwd=None, timeout=600):
@@ -63,3 +63,53 @@ def shared_path(*parts):
     if not os.path.exists(p):
         pytest.skip(f"{p} not present (../shared beside the checkout)")
     return p
+
+
+def sphere_on_plane(W=64, H=64, n_theta=30, n_phi=40):
+    """An analytic scene without Mitsuba: a sphere on a plane seen from above, Lambert +
+    Blinn-Phong on the sphere, the sphere's cast shadow on the plane.
+
+    Returns ``images (M, H, W, 3) float32, directions (M, 3), positions, normals (H, W, 3)``.
+    """
+    from srbf.sphere import grid_directions
+
+    d, _, _ = grid_directions(n_theta, n_phi)
+    ys, xs = np.mgrid[0:H, 0:W]
+    u = (xs + 0.5) / W * 2.5 - 1.25
+    v = (ys + 0.5) / H * 2.0 - 1.0
+    r = 0.55
+    rr = u**2 + v**2
+    inside = rr < r * r
+    z = np.sqrt(np.maximum(r * r - rr, 0))
+    P = np.stack([u, v, np.where(inside, z, 0.0)], -1)
+    N = np.where(inside[..., None], np.stack([u, v, z], -1) / r, np.array([0, 0, 1.0]))
+    alb = np.stack([0.55 + 0.25 * np.sin(3 * u), 0.45 + 0.2 * np.cos(2 * v), 0.35 + 0.1 * u * v], -1)
+    alb = np.where(inside[..., None], np.array([0.7, 0.35, 0.2]), alb)
+    imgs = np.empty((len(d), H, W, 3), np.float32)
+    for i, L in enumerate(d):
+        h = L + np.array([0, 0, 1.0])
+        h /= np.linalg.norm(h)
+        spec = np.where(inside, np.maximum(N @ h, 0) ** 30 * 0.6, 0.0)
+        b = P @ L
+        c = np.sum(P * P, -1) - r * r
+        disc = b * b - c
+        shadow = (~inside) & (disc > 0) & (-b - np.sqrt(np.maximum(disc, 0)) > 0)
+        imgs[i] = ((np.maximum(N @ L, 0)[..., None] * alb + spec[..., None]) * (~shadow)[..., None]).astype(np.float32)
+    return imgs, d, P.astype(np.float32), N.astype(np.float32)
+
+
+@pytest.fixture(scope="session")
+def analytic_dataset(tmp_path_factory):
+    """:func:`sphere_on_plane` at 64x64 under the paper's 30x40 grid, written as a dataset
+    (with aov.exr), for examples that need the paper's light count (e.g. 0.05 bpp)."""
+    from srbf import DatasetWriter
+
+    imgs, d, P, N = sphere_on_plane()
+    out = tmp_path_factory.mktemp("analytic") / "sphere"
+    w = DatasetWriter(out, {"width": 64, "height": 64, "pole": [0, 0, 1], "azimuth_axis": [1, 0, 0], "irradiance": float(np.pi),
+                            "sampling": "grid", "grid": {"n_theta": 30, "n_phi": 40, "hemisphere": "upper"},
+                            "lights": [{"direction": x.tolist()} for x in d]})
+    for i, im in enumerate(imgs):
+        w.write_image(i, im)
+    w.write_aov(P, N, np.ones((64, 64), np.float32))
+    return str(out)

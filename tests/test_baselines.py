@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import srbf
-from srbf.bench.baselines import paper_order
+from srbf.bench.baselines import METHODS, paper_order
 from srbf.bench.rd import figure21, interp_at, run_method
 from srbf.colour import srgb8_to_linear, to_srgb8
 from srbf.metrics import bits_per_pixel
@@ -52,11 +52,15 @@ def test_video_frames_follow_the_papers_order(ds):
     assert key == sorted(key) and sorted(o) == list(range(ds.n_lights))
 
 
-def test_bench_rd_json_reports_every_method(ds, small_dataset):
-    p = run_module("srbf", "bench", "rd", small_dataset, "--json", "--bpps", "0.5", "1.5", timeout=900)
+@pytest.mark.parametrize("methods", [
+    ["srbf", "jpeg2000", "h264"],  # one of ours, one per-image codec, one video codec
+    pytest.param(list(METHODS), marks=pytest.mark.slow),
+], ids=["three", "all"])
+def test_bench_rd_json_reports_every_method(ds, small_dataset, methods):
+    p = run_module("srbf", "bench", "rd", small_dataset, "--json", "--bpps", "0.5", "1.5", "--methods", *methods, timeout=900)
     assert p.returncode == 0, p.stderr
     res = json.loads(p.stdout)
-    assert set(res["methods"]) == {"srbf", "sh", "pca", "jpeg", "jpeg2000", "mpeg2", "h264", "hevc"}
+    assert set(res["methods"]) == set(methods)
     for m, pts in res["methods"].items():
         ok = [q for q in pts if "bpp" in q]
         assert ok, f"{m}: no point"

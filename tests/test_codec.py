@@ -65,7 +65,7 @@ def test_lifting_codes_better_than_pywt_periodization():
 
     def inv_pywt(c, cs):
         lst = [c[: cs[0].shape[0], : cs[0].shape[1]]]
-        for (cH, cV, cD) in cs[1:]:
+        for (cH, _cV, _cD) in cs[1:]:
             h, w = cH.shape
             lst.append((c[h : 2 * h, :w], c[:h, w : 2 * w], c[h : 2 * h, w : 2 * w]))
         return pywt.waverec2(lst, "bior4.4", mode="periodization")

@@ -2,9 +2,8 @@
 import numpy as np
 import pytest
 
-from srbf import SrbfError
-from srbf.bases import PCABasis, SHBasis, SRBFBasis, interpolate_directions
-from srbf import reconstruct
+from srbf import SrbfError, reconstruct
+from srbf.bases import SHBasis, SRBFBasis, interpolate_directions
 from srbf.fitting import fit, solve_constrained
 from srbf.quadrature import grid_weights, voronoi_weights
 from srbf.sphere import Frame, grid_directions, hammersley

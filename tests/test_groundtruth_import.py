@@ -1,16 +1,18 @@
 import json
 import os
+import shutil
 
 import numpy as np
-import pytest
 
 from srbf import read_dataset
 
 from .conftest import run_module, shared_path
 
 
-def test_point_light_units_match_directional(small_dataset, test_scene):
+def test_point_light_units_match_directional(small_dataset, test_scene, tmp_path):
     """A point light of intensity I = E d^2 far away along L reproduces the directional image."""
+    # ground truth is written into the dataset: into a copy, since the session's dataset is shared
+    small_dataset = str(shutil.copytree(small_dataset, tmp_path / "ds"))
     ds = read_dataset(small_dataset)
     i = 20
     L = ds.directions[i]
@@ -43,6 +45,7 @@ def test_point_light_units_match_directional(small_dataset, test_scene):
 
 
 def test_groundtruth_bad_input(small_dataset, test_scene, tmp_path):
+    small_dataset = str(shutil.copytree(small_dataset, tmp_path / "ds"))
     r = run_module("pipeline", "groundtruth", test_scene, small_dataset, "--point", "1,2")
     assert r.returncode == 2 and "--point" in r.stderr
     r = run_module("pipeline", "groundtruth", test_scene, small_dataset, "--spot", "0,0,3:0,0,0:120")

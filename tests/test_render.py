@@ -1,5 +1,4 @@
 """The render pipeline against independent Mitsuba renders, resume, fan-out, bad input."""
-import json
 import os
 import signal
 import subprocess
@@ -12,7 +11,7 @@ import pytest
 from srbf import read_dataset
 from srbf.exr import read_rgb
 
-from .conftest import ROOT, TEST_SCENE, run_module
+from .conftest import ROOT, run_module
 
 
 def _independent_render(scene_path, L, size, spp, seed, irradiance=np.pi):

@@ -35,7 +35,7 @@ def test_bundled_scenes_render_small(tmp_path):
     from srbf import read_dataset
 
     for name, size in (("attic", (64, 16)), ("ding", (32, 32)), ("forbid", (64, 16)), ("glossy_ding", (32, 32))):
-        r = render_dataset(os.path.join(ROOT, "scenes", f"{name}.xml"), tmp_path / name, grid="1x2", size=size, spp=2, progress=False)
+        render_dataset(os.path.join(ROOT, "scenes", f"{name}.xml"), tmp_path / name, grid="1x2", size=size, spp=2, progress=False)
         ds = read_dataset(tmp_path / name)
         imgs = ds.load_images()
         assert imgs.shape == (2, size[1], size[0], 3) and imgs.mean() > 0.01, name

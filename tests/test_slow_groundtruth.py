@@ -5,7 +5,6 @@ Run with ``make test-slow`` (or ``pytest -m slow -s`` to see the figures).
 import math
 import os
 
-import numpy as np
 import pytest
 
 import srbf

@@ -190,7 +190,7 @@ def walk(q, sink, ll_means, levels, contexts: bool = True, out=None, steps=None,
 
     done = {}
     blk_stats = np.zeros((N, 4, 2))  # block-flag counts per plane and context (parent?, sibling?)
-    for bi, (name, j, rs, cs) in enumerate(bands[1:]):
+    for name, j, rs, cs in bands[1:]:
         bh, bw = rs.stop - rs.start, cs.stop - cs.start
         if bh == 0 or bw == 0:
             continue

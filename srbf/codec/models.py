@@ -9,7 +9,7 @@ been coded, mixed with the prior of the class's mean context activity.
 from __future__ import annotations
 
 import math
-from functools import lru_cache
+from functools import cache, lru_cache
 
 import numpy as np
 
@@ -31,7 +31,7 @@ def classes(act: np.ndarray) -> np.ndarray:
     return c
 
 
-@lru_cache(maxsize=None)
+@cache
 def _class_centres():
     ratio = (_CLS_HI / _CLS_LO) ** (1.0 / (NCLASS - 2))
     c = np.empty(NCLASS)
@@ -73,6 +73,6 @@ def _prior_mean(a):
     return 0.02 + 0.8 * np.asarray(a)
 
 
-@lru_cache(maxsize=None)
+@cache
 def class_priors():
     return np.stack([geo_cat_probs(model_key(_prior_mean(c))) for c in _class_centres()])

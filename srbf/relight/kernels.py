@@ -132,7 +132,7 @@ class Relighter:
         self.last_seconds = 0.0
 
     @classmethod
-    def from_decoded(cls, dec: Decoded, positions=None, coverage=None, **options) -> "Relighter":
+    def from_decoded(cls, dec: Decoded, positions=None, coverage=None, **options) -> Relighter:
         """A Relighter for all maps of a decoded file, with its basis and irradiance.
 
         ``options`` are the constructor's (backend, dtype, mode, ...); unknown ones raise
@@ -235,7 +235,7 @@ class Relighter:
         return [dr.select(st["mask"], rgb[c] if att is None else rgb[c] * att[c], 0.0) for c in range(3)]
 
     def _point_body(self, st, S, I, falloff, spot):
-        dr, m = self.dr, self.m
+        dr = self.dr
         v = S - st["pos"]
         d2 = dr.squared_norm(v)
         inv_d = dr.rsqrt(dr.maximum(d2, 1e-24))
