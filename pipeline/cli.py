@@ -2,11 +2,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
-from srbf._checks import parse_intensity, parse_spot, parse_vec3
-from srbf._cliutil import run_cli
+from srbf._checks import check_output, parse_intensity, parse_spot, parse_vec3
+from srbf._cliutil import int_in, print_json, run_cli
 from srbf._errors import SrbfError
 
 from . import importers
@@ -37,12 +36,12 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--grid", help="n_theta x n_phi, e.g. 30x40 (default: the scene's srbf_grid, else 30x40)")
     g.add_argument("--lights", help="hammersley:N or a file of unit directions")
     r.add_argument("--size", help="WIDTHxHEIGHT (overrides the scene's film)")
-    r.add_argument("--spp", type=int, help="samples per pixel (overrides the scene's sampler)")
+    r.add_argument("--spp", type=int_in("--spp", 1, 1 << 20), help="samples per pixel (overrides the scene's sampler)")
     r.add_argument("--hemisphere", default="upper", choices=["upper", "full"])
     w = r.add_mutually_exclusive_group()
-    w.add_argument("--workers", type=int, default=1, help="local worker processes")
+    w.add_argument("--workers", type=int_in("--workers", 1, 256), default=1, help="local worker processes")
     w.add_argument("--scheduler", help="address of a Dask distributed scheduler, e.g. tcp://127.0.0.1:8786")
-    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--seed", type=int_in("--seed", 0, 2**31 - 1), default=0, help="sampler seed (0..2^31-1)")
     r.add_argument("--pole", help="X,Y,Z up axis of the light sphere (default: the scene's srbf_pole, else the world axis nearest the camera's up)")
     r.add_argument("--variant", help="Mitsuba variant (default llvm_ad_rgb; SRBF_VARIANT overrides)")
     r.add_argument("--half", action="store_true", help="store images as half floats")
@@ -71,8 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _main(args) -> int:
     if args.cmd == "render":
         pole = parse_vec3(args.pole, "--pole") if args.pole else None
-        if args.spp is not None and not (1 <= args.spp <= 1 << 20):
-            raise SrbfError(f"--spp must be in 1..1048576, got {args.spp}")
+        check_output(args.output, [args.scene])
         res = render_dataset(
             args.scene, args.output, grid=args.grid, lights=args.lights,
             size=parse_size(args.size) if args.size else None, spp=args.spp, hemisphere=args.hemisphere,
@@ -88,6 +86,7 @@ def _main(args) -> int:
         res = {"dataset": args.dataset, "rendered": new}
         print(f"groundtruth: {len(new)} new image(s) in {args.dataset}/groundtruth", file=sys.stderr)
     else:
+        check_output(args.output, [args.src])
         if args.kind == "diligent":
             res = importers.import_diligent(args.src, args.output)
         elif args.kind == "uwpsm":
@@ -96,7 +95,7 @@ def _main(args) -> int:
             res = importers.import_lp(args.src, args.output, gamma=args.gamma)
         print(f"dataset: {res['path']} ({res['n_lights']} lights)", file=sys.stderr)
     if getattr(args, "json", False):
-        print(json.dumps(res, default=str))
+        print_json(res)
     return 0
 
 

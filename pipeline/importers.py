@@ -105,6 +105,8 @@ def _read_matrix(path: str, cols: int = 3, skip_first: bool = False) -> np.ndarr
         raise SrbfError(f"{path}: expected rows of {cols} numbers") from None
     if a.ndim != 2 or a.shape[1] != cols:
         raise SrbfError(f"{path}: expected rows of {cols} numbers")
+    if not np.all(np.isfinite(a)):
+        raise SrbfError(f"{path}: row {int(np.flatnonzero(~np.isfinite(a).all(axis=1))[0]) + 1} holds NaN or Inf")
     return a
 
 
@@ -128,7 +130,7 @@ def import_diligent(src, out, progress=True) -> dict:
         names = [f"{i + 1:03d}.png" for i in range(len(dirs))]
     if not (len(names) == len(dirs) == len(intens)):
         raise SrbfError(f"{src}: {len(names)} images, {len(dirs)} directions and {len(intens)} intensities do not match")
-    if np.any(intens <= 0):
+    if not np.all(intens > 0):
         raise SrbfError(f"{src}: light intensities must be positive")
     mask = _mask_from(os.path.join(src, "mask.png"))
     return _write(out, [os.path.join(src, n) for n in names], dirs, intens, mask, src, "linear", progress, {"capture": "diligent"})

@@ -3,16 +3,16 @@
 argument."""
 from __future__ import annotations
 
-import logging
+import math
+import os
 import re
 
 import numpy as np
 
 from ._errors import SrbfError
 
-__all__ = ["vec3", "unit_vector", "check_unit", "parse_vec3", "parse_wh", "parse_intensity", "parse_spot"]
-
-log = logging.getLogger("srbf")
+__all__ = ["vec3", "unit_vector", "check_unit", "parse_vec3", "parse_wh", "parse_intensity", "parse_spot", "check_output", "get_int",
+           "get_number", "get_vec3", "get_irradiance", "memory_budget"]
 
 #: how far from length 1 a direction may be and still count as a unit vector
 UNIT_TOL = 1e-3
@@ -34,16 +34,14 @@ def unit_vector(v, name: str, normalize: bool = False) -> np.ndarray:
 
     ``normalize=False`` (library default): its length must be 1 within ``UNIT_TOL``.
     ``normalize=True`` (what a person types on a command line): any non-zero length is
-    scaled to 1, with a logged note when it was far from 1.
+    scaled to 1.
     """
     a = vec3(v, name)
     n = float(np.linalg.norm(a))
     if n < 1e-12:
         raise SrbfError(f"{name} must not be the zero vector")
-    if abs(n - 1.0) > UNIT_TOL:
-        if not normalize:
-            raise SrbfError(f"{name} must be a unit vector (length {n:.6g})")
-        log.info("note: %s has length %.6g; normalized to a unit vector", name, n)
+    if abs(n - 1.0) > UNIT_TOL and not normalize:
+        raise SrbfError(f"{name} must be a unit vector (length {n:.6g})")
     return a / n
 
 
@@ -116,3 +114,90 @@ def parse_spot(s: str) -> dict:
     if np.linalg.norm(tgt - pos) < 1e-9:
         raise SrbfError("--spot target must differ from its position")
     return {"type": "spot", "position": pos.tolist(), "target": tgt.tolist(), "cutoff_angle": cutoff, "beam_width": beam}
+
+
+# -- outputs never overwrite inputs -----------------------------------------------------
+def _inside(path: str, root: str) -> bool:
+    return path == root or path.startswith(root.rstrip(os.sep) + os.sep)
+
+
+def check_output(output, inputs, name: str = "-o") -> None:
+    """Refuse an output path that is, or lies inside, any of ``inputs`` (files or
+    directories the command reads), or — for an output directory — that holds one of
+    them; paths are compared after resolving symlinks.  The one check every writer uses."""
+    out = os.path.realpath(os.fspath(output))
+    for inp in inputs:
+        if inp is None:
+            continue
+        src = os.path.realpath(os.fspath(inp))
+        if _inside(out, src):
+            raise SrbfError(f"{name} {output}: is or lies inside the input {inp}, which it would overwrite; choose another path")
+        if os.path.isdir(out) and _inside(src, out):
+            raise SrbfError(f"{name} {output}: holds the input {inp}, which writing there could overwrite; choose another path")
+
+
+# -- typed fields of manifests and headers ----------------------------------------------
+def get_int(d: dict, key: str, lo: int, hi: int, where: str, error=SrbfError, default=None) -> int:
+    """``d[key]`` as an integer in ``lo..hi`` (not a bool, not a float), or ``default`` when absent and given."""
+    if key not in d and default is not None:
+        return default
+    v = d.get(key)
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise error(f"{where}: field {key!r} must be an integer, got {v!r}")
+    if not lo <= v <= hi:
+        raise error(f"{where}: field {key!r} = {v} is out of range {lo}..{hi}")
+    return v
+
+
+def get_number(d: dict, key: str, lo: float, hi: float, where: str, error=SrbfError, default=None, open_lo: bool = False) -> float:
+    """``d[key]`` as a finite number in ``[lo, hi]`` (``(lo, hi]`` with ``open_lo``)."""
+    if key not in d and default is not None:
+        return default
+    v = d.get(key)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise error(f"{where}: field {key!r} must be a finite number, got {v!r}")
+    if not (lo < v if open_lo else lo <= v) or v > hi:
+        raise error(f"{where}: field {key!r} = {v} is out of range {'(' if open_lo else '['}{lo}, {hi}]")
+    return float(v)
+
+
+def get_vec3(d: dict, key: str, where: str, error=SrbfError, nonzero: bool = True, default=None) -> np.ndarray:
+    """``d[key]`` as three finite numbers (non-zero length with ``nonzero``)."""
+    if key not in d and default is not None:
+        return np.asarray(default, np.float64)
+    v = d.get(key)
+    if not isinstance(v, (list, tuple)) or len(v) != 3 or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+        raise error(f"{where}: field {key!r} must be three numbers, got {v!r}")
+    a = np.asarray(v, np.float64)
+    if not np.all(np.isfinite(a)) or (nonzero and np.linalg.norm(a) < 1e-12):
+        raise error(f"{where}: field {key!r} must be three finite numbers{' of non-zero length' if nonzero else ''}, got {v!r}")
+    return a
+
+
+def get_irradiance(d: dict, where: str, error=SrbfError) -> np.ndarray:
+    """``d['irradiance']``: one positive finite number or three (π when absent), as ``(3,)``."""
+    v = d.get("irradiance", math.pi)
+    vals = v if isinstance(v, (list, tuple)) else [v]
+    if len(vals) not in (1, 3) or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in vals):
+        raise error(f"{where}: field 'irradiance' must be a number or three (R, G, B), got {v!r}")
+    a = np.broadcast_to(np.asarray(vals, np.float64), (3,)).copy()
+    if not np.all(np.isfinite(a)) or np.any(a <= 0):
+        raise error(f"{where}: field 'irradiance' must be finite and > 0, got {v!r}")
+    return a
+
+
+def memory_budget() -> int:
+    """Bytes a decode may allocate: ``SRBF_MAX_DECODE_BYTES`` if set, else half the machine's memory."""
+    env = os.environ.get("SRBF_MAX_DECODE_BYTES")
+    if env:
+        try:
+            v = int(float(env))
+        except ValueError:
+            raise SrbfError(f"SRBF_MAX_DECODE_BYTES must be a number of bytes, got {env!r}") from None
+        if v <= 0:
+            raise SrbfError(f"SRBF_MAX_DECODE_BYTES must be positive, got {env!r}")
+        return v
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2)
+    except (ValueError, OSError, AttributeError):  # pragma: no cover
+        return 8 << 30

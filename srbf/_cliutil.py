@@ -4,14 +4,16 @@ minus sign, argument types and progress bars."""
 from __future__ import annotations
 
 import argparse
+import json
 import logging
+import math
 import os
 import re
 import sys
 
 from ._errors import BackendError, SrbfError
 
-__all__ = ["run_cli", "int_in", "positive_float", "progress_bar", "join_negative_values"]
+__all__ = ["run_cli", "int_in", "float_in", "positive_float", "progress_bar", "join_negative_values", "strict_json", "print_json"]
 
 
 class _ArgError(Exception):
@@ -105,6 +107,40 @@ def int_in(name: str, lo: int, hi: int):
         return v
 
     return parse
+
+
+def float_in(name: str, lo: float, hi: float):
+    """An argparse type: a finite number in ``[lo, hi]``."""
+
+    def parse(s):
+        try:
+            v = float(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {s!r}") from None
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise argparse.ArgumentTypeError(f"{name} must be a finite number in [{lo:g}, {hi:g}], got {s!r}")
+        return v
+
+    return parse
+
+
+def strict_json(obj):
+    """``obj`` with every non-finite float (NaN, ±Infinity) replaced by None, numpy scalars
+    and arrays made plain, so that ``json.dumps(..., allow_nan=False)`` writes strict JSON."""
+    if isinstance(obj, dict):
+        return {str(k): strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict_json(v) for v in obj]
+    if hasattr(obj, "tolist") and not isinstance(obj, (str, bytes)):
+        return strict_json(obj.tolist())
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    return obj
+
+
+def print_json(obj) -> None:
+    """Strict JSON on stdout (null where a figure is not finite)."""
+    print(json.dumps(strict_json(obj), allow_nan=False, default=str))
 
 
 def positive_float(s) -> float:

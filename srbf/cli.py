@@ -2,17 +2,19 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
+import numpy as np
+
 from . import bench
-from ._checks import parse_intensity, parse_spot, parse_vec3, unit_vector
-from ._cliutil import int_in, positive_float, progress_bar, run_cli
+from ._checks import check_output, parse_intensity, parse_spot, parse_vec3, unit_vector
+from ._cliutil import float_in, int_in, positive_float, print_json, progress_bar, run_cli
 from ._errors import SrbfError
 from ._version import __version__
 from .codec import decode, encode, read_header
 from .codec.container import CODEC_NAMES
+from .codec.header import check_header
 from .colour import write_png_srgb
 from .dataset import DatasetWriter, read_dataset
 from .evaluation import evaluate_file, iter_reconstruct
@@ -63,7 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--falloff", default="inverse_square", choices=list(FALLOFFS))
     r.add_argument("--positions", help="dataset whose aov.exr gives per-pixel positions and coverage")
     r.add_argument("--backend", default="auto", choices=["auto", "llvm", "cuda"])
-    r.add_argument("--exposure", type=float, default=0.0, help="PNG only: exposure in stops before the sRGB curve")
+    r.add_argument("--exposure", type=float_in("--exposure", -64, 64), default=0.0, help="PNG only: exposure in stops before the sRGB curve")
     r.add_argument("-o", "--output", required=True, help="OUT.exr (linear float) or OUT.png (tone-mapped sRGB)")
 
     i = sub.add_parser("info", help="print the header and chunk table")
@@ -83,6 +85,7 @@ def _spread_arg(v: str) -> float:
 
 def _cmd_encode(a):
     ds = read_dataset(a.dataset)
+    check_output(a.output, [a.dataset])
     if a.half and not a.raw:
         raise SrbfError("--half only applies with --raw")
     bar = progress_bar(ds.n_lights, "fit")
@@ -96,11 +99,12 @@ def _cmd_encode(a):
     sp = f", spread {r.spread:.4f} rad ({r.spread_scale:g}x the paper's)" if r.spread else ""
     print(f"{a.output}: {r.file_bytes} bytes, {r.bpp:.4f} bpp, {r.basis} k={r.k} ({r.fit_method}){sp}", file=sys.stderr)
     if a.json:
-        print(json.dumps(r.to_dict(), default=float))
+        print_json(r.to_dict())
     return 0
 
 
 def _cmd_decode(a):
+    check_output(a.output, [a.file])
     dec = decode(a.file)
     dirs = dec.directions
     H, W = dec.maps.shape[1:3]
@@ -131,7 +135,7 @@ def _cmd_eval(a):
     finally:
         bar.close()
     if a.json:
-        print(json.dumps(r))
+        print_json(r)
     else:
         print(f"PSNR {r['psnr_db']:.2f} dB (clamped), {r['psnr_hdr_db']:.2f} dB (HDR, peak {r['hdr_peak']:.3g}); "
               f"{r['bpp']:.4f} bpp ({r['file_bytes']} bytes); {r['basis']} k={r['k']} {r['codec']}")
@@ -145,7 +149,19 @@ def _cmd_relight(a):
     ext = os.path.splitext(out)[1].lower()
     if ext not in (".exr", ".png"):
         raise SrbfError(f"-o must end in .exr or .png, got {out!r}")
+    check_output(out, [a.file, a.positions])
     inten = parse_intensity(a.intensity)
+    # the light first: a mistake there should not wait for the decode
+    note = ""
+    if a.direction:
+        v = parse_vec3(a.direction, "--direction")
+        L = unit_vector(v, "--direction", normalize=True)
+        if abs(np.linalg.norm(v) - 1.0) > 1e-3:
+            note = f"; note: --direction had length {np.linalg.norm(v):.6g} and was normalized to ({L[0]:.4f}, {L[1]:.4f}, {L[2]:.4f})"
+    elif a.point:
+        S = parse_vec3(a.point, "--point")
+    else:
+        sp = parse_spot(a.spot)
     dec = decode(a.file)
     H, W = dec.maps.shape[1:3]
     pos = cov = None
@@ -160,28 +176,30 @@ def _cmd_relight(a):
         raise SrbfError("point and spot lights need --positions DATASET (a dataset with aov.exr)")
     rl = Relighter.from_decoded(dec, positions=pos, coverage=cov, backend=a.backend)
     if a.direction:
-        img = rl.directional(unit_vector(parse_vec3(a.direction, "--direction"), "--direction", normalize=True))
+        img = rl.directional(L)
     elif a.point:
-        img = rl.point(parse_vec3(a.point, "--point"), inten, a.falloff)
+        img = rl.point(S, inten, a.falloff)
     else:
-        sp = parse_spot(a.spot)
         img = rl.spot(sp["position"], sp["target"], sp["cutoff_angle"], sp["beam_width"], inten, a.falloff)
+    if not np.all(np.isfinite(img)):
+        raise SrbfError(f"{a.file}: the relit image is not finite (the file's maps, irradiance or --positions hold values out of range)")
     if ext == ".exr":
         write_rgb(out, img)
     else:
         write_png_srgb(out, img, exposure=a.exposure)
-    print(f"{out}: {W}x{H} relit in {rl.last_seconds * 1000:.1f} ms ({rl.backend})", file=sys.stderr)
+    print(f"{out}: {W}x{H} relit in {rl.last_seconds * 1000:.1f} ms ({rl.backend}){note}", file=sys.stderr)
     return 0
 
 
 def _cmd_info(a):
     info = read_header(a.file)
+    check_header(info)
     h = dict(info.header)
     if a.json:
         out = {"file": info.path, "version": f"{info.major}.{info.minor}", "file_bytes": info.file_bytes, "header_bytes": info.header_bytes,
                "header": h, "chunks": [{"map": c.map, "channel": c.channel, "codec": CODEC_NAMES[c.codec], "offset": c.offset, "length": c.length,
                                         "crc32": f"{c.crc32:08x}"} for c in info.chunks]}
-        print(json.dumps(out))
+        print_json(out)
         return 0
     b = h.get("basis", {})
     print(f"{info.path}: .srbf {info.major}.{info.minor}, {info.file_bytes} bytes (header {info.header_bytes})")

@@ -18,14 +18,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._errors import DatasetError
-from .exr import atomic_path, read_channels, read_rgb, write_channels, write_rgb
+from ._checks import get_int, get_irradiance, get_number, get_vec3, memory_budget
+from ._errors import DatasetError, SrbfError
+from .exr import atomic_path, read_channels, read_rgb, remove_stale_temporaries, write_channels, write_rgb
 from .sphere import Frame, check_unit
 
 __all__ = ["FORMAT", "VERSION", "Dataset", "read_dataset", "DatasetWriter", "write_json_atomic", "image_name"]
 
 FORMAT = "srbf-lightstack"
 VERSION = 1
+MAX_SIDE = 65536  # pixels per side a dataset may have
+MAX_LIGHTS = 1 << 20
+MAX_MANIFEST = 512 << 20  # bytes
 
 
 def image_name(i: int) -> str:
@@ -47,15 +51,17 @@ def _load_manifest(path: str) -> dict:
         raise DatasetError(f"{path}: dataset directory does not exist")
     if not os.path.isfile(mpath):
         raise DatasetError(f"{path}: not a dataset (no manifest.json)")
+    if os.path.getsize(mpath) > MAX_MANIFEST:
+        raise DatasetError(f"{mpath}: manifest of {os.path.getsize(mpath)} bytes is larger than this reader takes ({MAX_MANIFEST})")
     try:
         with open(mpath) as f:
             m = json.load(f)
-    except (OSError, ValueError) as e:
-        raise DatasetError(f"{mpath}: unreadable manifest ({e})") from None
+    except (OSError, ValueError, RecursionError) as e:
+        raise DatasetError(f"{mpath}: unreadable manifest ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
     if not isinstance(m, dict) or m.get("format") != FORMAT:
         raise DatasetError(f"{mpath}: format is {m.get('format') if isinstance(m, dict) else None!r}, expected {FORMAT!r}")
     v = m.get("version")
-    if not isinstance(v, (int, float)) or int(v) != VERSION:
+    if isinstance(v, bool) or v != VERSION:
         raise DatasetError(f"{mpath}: dataset version {v!r} is not supported (this reader knows version {VERSION})")
     for key in ("width", "height", "lights", "pole"):
         if key not in m:
@@ -90,22 +96,33 @@ class Dataset:
 
     def __post_init__(self):
         m = self.manifest
-        self.width, self.height = int(m["width"]), int(m["height"])
-        if self.width < 1 or self.height < 1:
-            raise DatasetError(f"{self.path}: bad image size {self.width}x{self.height}")
-        if not m["lights"]:
-            raise DatasetError(f"{self.path}: manifest lists no lights")
-        try:
-            dirs = np.array([l["direction"] for l in m["lights"]], dtype=np.float64)
-        except (KeyError, TypeError, ValueError):
-            raise DatasetError(f"{self.path}: every light needs a 3-vector 'direction'") from None
+        where = os.path.join(self.path, "manifest.json")
+        self.width = get_int(m, "width", 1, MAX_SIDE, where, DatasetError)
+        self.height = get_int(m, "height", 1, MAX_SIDE, where, DatasetError)
+        if self.width * self.height * 12 > memory_budget():
+            raise DatasetError(f"{where}: images of {self.width}x{self.height} exceed the memory budget (SRBF_MAX_DECODE_BYTES)")
+        lights = m["lights"]
+        if not isinstance(lights, list) or not lights:
+            raise DatasetError(f"{where}: field 'lights' must be a non-empty list")
+        if len(lights) > MAX_LIGHTS:
+            raise DatasetError(f"{where}: {len(lights)} lights is more than this reader takes ({MAX_LIGHTS})")
+        if not all(isinstance(x, dict) for x in lights):
+            raise DatasetError(f"{where}: every entry of 'lights' must be an object with a 'direction'")
+        dirs = np.stack([get_vec3(x, "direction", f"{where}: light #{i}", DatasetError, nonzero=False) for i, x in enumerate(lights)])
+        for i, x in enumerate(lights):
+            if not isinstance(x.get("image", ""), str):
+                raise DatasetError(f"{where}: light #{i}: field 'image' must be a file name")
         try:
             self.directions = check_unit(dirs, "light direction")
-        except Exception as e:
+        except SrbfError as e:
             raise DatasetError(f"{self.path}: {e}") from None
-        self.frame = Frame(m["pole"], m.get("azimuth_axis"))
-        irr = np.broadcast_to(np.asarray(m.get("irradiance", math.pi), dtype=np.float32), (3,)).copy()
-        self.irradiance = irr
+        pole = get_vec3(m, "pole", where, DatasetError)
+        az = get_vec3(m, "azimuth_axis", where, DatasetError) if m.get("azimuth_axis") is not None else None
+        try:
+            self.frame = Frame(pole, az)
+        except SrbfError as e:
+            raise DatasetError(f"{where}: {e}") from None
+        self.irradiance = get_irradiance(m, where, DatasetError).astype(np.float32)
 
     # -- reference images -------------------------------------------------------------
     @property
@@ -194,9 +211,25 @@ class Dataset:
         try:
             with open(p) as f:
                 g = json.load(f)
-        except (OSError, ValueError) as e:
+        except (OSError, ValueError, RecursionError) as e:
             raise DatasetError(f"{p}: unreadable ({e})") from None
-        return list(g.get("lights", []))
+        lights = g.get("lights", []) if isinstance(g, dict) else None
+        if not isinstance(lights, list):
+            raise DatasetError(f"{p}: field 'lights' must be a list")
+        for i, e in enumerate(lights):
+            where = f"{p}: light #{i}"
+            if not isinstance(e, dict) or e.get("type") not in ("point", "spot") or not isinstance(e.get("image"), str):
+                raise DatasetError(f"{where}: needs 'type' (point or spot) and 'image'")
+            get_vec3(e, "position", where, DatasetError, nonzero=False)
+            inten = e.get("intensity", 1.0)
+            vals = inten if isinstance(inten, list) else [inten]
+            if len(vals) not in (1, 3) or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x >= 0 for x in vals):
+                raise DatasetError(f"{where}: field 'intensity' must be one or three finite numbers >= 0, got {inten!r}")
+            if e["type"] == "spot":
+                get_vec3(e, "target", where, DatasetError, nonzero=False)
+                cut = get_number(e, "cutoff_angle", 0.0, 90.0, where, DatasetError, open_lo=True)
+                get_number(e, "beam_width", 0.0, cut, where, DatasetError, open_lo=True)
+        return list(lights)
 
     def load_groundtruth(self, entry: dict) -> np.ndarray:
         img = read_rgb(os.path.join(self.path, "groundtruth", entry["image"]))
@@ -254,15 +287,9 @@ class DatasetWriter:
         write_json_atomic(mpath, m)
 
     def _remove_stale_temporaries(self) -> None:
-        """Delete ``.tmp-*`` files a killed run left behind (never a finished file)."""
+        """Delete the temporaries a killed run left behind (never those of a live writer)."""
         for d in (self.path, os.path.join(self.path, "images"), os.path.join(self.path, "groundtruth")):
-            if os.path.isdir(d):
-                for name in os.listdir(d):
-                    if name.startswith(".tmp-"):
-                        try:
-                            os.unlink(os.path.join(d, name))
-                        except OSError:
-                            pass
+            remove_stale_temporaries(d)
 
     @classmethod
     def same_dataset(cls, a: dict, b: dict) -> bool:

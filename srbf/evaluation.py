@@ -87,6 +87,8 @@ def evaluate_file(path, dataset, progress=None, groundtruth: bool = True) -> dic
     t0 = time.perf_counter()
     dec, acc = score_file(path, ds, progress=progress)
     t1 = time.perf_counter()
+    if np.isnan(acc.psnr()) or np.isnan(acc.psnr_hdr()):
+        raise SrbfError(f"{path}: the reconstructed images are not finite against {ds.path}")
     H, W = dec.maps.shape[1:3]
     n_ref = int(dec.header.get("source", {}).get("n_lights", ds.n_lights))
     out = {

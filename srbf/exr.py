@@ -12,14 +12,58 @@ import numpy as np
 
 from ._errors import SrbfError
 
-__all__ = ["read_rgb", "write_rgb", "read_channels", "write_channels", "atomic_path"]
+__all__ = ["read_rgb", "write_rgb", "read_channels", "write_channels", "atomic_path", "remove_stale_temporaries"]
+
+
+_TMP = ".tmp-"
+
+
+def _owner(name: str):
+    """The pid in a temporary's name ``.tmp-<pid>-…`` (None for other names)."""
+    if not name.startswith(_TMP):
+        return None
+    head = name[len(_TMP):].split("-", 1)[0]
+    return int(head) if head.isdigit() else -1  # -1: an older, unowned temporary
+
+
+def _alive(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_temporaries(directory) -> int:
+    """Delete the temporaries in ``directory`` whose writing process is no longer running
+    (a killed run's leftovers); those of live processes are theirs.  Returns the count."""
+    n = 0
+    try:
+        names = os.listdir(directory)
+    except OSError:
+        return 0
+    for name in names:
+        pid = _owner(name)
+        if pid is not None and pid != os.getpid() and not _alive(pid):
+            try:
+                os.unlink(os.path.join(directory, name))
+                n += 1
+            except OSError:
+                pass
+    return n
 
 
 class atomic_path:
     """Context manager yielding a temporary path beside ``path``; renamed onto it on success.
 
-    An exception (or a killed process) leaves ``path`` untouched and removes the
-    temporary file, so readers never see a half-written file.
+    The temporary is named ``.tmp-<pid>-…`` in the output's directory, so it belongs to
+    the writing process: an exception removes it and leaves ``path`` untouched, and a
+    later writer in that directory removes those of processes that died (a ``kill -9``),
+    never those of a process still running.  Errors name ``path``, not the temporary.
     """
 
     def __init__(self, path, suffix: str | None = None):
@@ -28,9 +72,15 @@ class atomic_path:
         self.tmp = None
 
     def __enter__(self) -> str:
+        if os.path.isdir(self.path):
+            raise SrbfError(f"{self.path}: is a directory, not a file to write")
         d = os.path.dirname(os.path.abspath(self.path))
-        os.makedirs(d, exist_ok=True)
-        fd, self.tmp = tempfile.mkstemp(prefix=".tmp-" + os.path.basename(self.path) + "-", suffix=self.suffix, dir=d)
+        try:
+            os.makedirs(d, exist_ok=True)
+            remove_stale_temporaries(d)
+            fd, self.tmp = tempfile.mkstemp(prefix=f"{_TMP}{os.getpid()}-", suffix="-" + os.path.basename(self.path) + self.suffix, dir=d)
+        except OSError as e:
+            raise SrbfError(f"{self.path}: cannot write ({e.strerror or e})") from None
         os.close(fd)
         return self.tmp
 
@@ -38,14 +88,23 @@ class atomic_path:
         if exc_type is None:
             mask = os.umask(0)
             os.umask(mask)
-            os.chmod(self.tmp, 0o666 & ~mask)
-            os.replace(self.tmp, self.path)
-        else:
             try:
-                os.unlink(self.tmp)
-            except OSError:
-                pass
+                os.chmod(self.tmp, 0o666 & ~mask)
+                os.replace(self.tmp, self.path)
+                return False
+            except OSError as e:
+                self._discard()
+                raise SrbfError(f"{self.path}: cannot write ({e.strerror or e})") from None
+        self._discard()
+        if isinstance(exc, OSError) and not isinstance(exc, SrbfError):
+            raise SrbfError(f"{self.path}: cannot write ({exc.strerror or exc})") from None
         return False
+
+    def _discard(self):
+        try:
+            os.unlink(self.tmp)
+        except OSError:
+            pass
 
 
 def _openexr():

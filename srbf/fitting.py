@@ -108,6 +108,16 @@ def _check_images(images) -> np.ndarray:
     return a
 
 
+#: the largest |value| a reference image may hold: the fit sums squares in float32
+MAX_VALUE = 1e15
+
+
+def _check_range(X, what: str) -> None:
+    amax = float(np.abs(X).max()) if X.size else 0.0
+    if not amax <= MAX_VALUE:
+        raise SrbfError(f"{what}: values reach {amax:.3g}; the fit takes |value| <= {MAX_VALUE:g} (its squares are summed in float32)")
+
+
 def solve_constrained(z, s, n_o, tol: float = 1e-3, solver: str = "newton", max_iter: int = 200):
     """Smallest λ ≥ 0 with ``Σ z²/(s+λ)² ≤ n_o`` for each column of ``z``.
 
@@ -326,8 +336,9 @@ def fit(
         if basis.kind == "srbf":
             basis = basis.scaled(spread_scale)
     k = basis.k
-    if k > M and method == "unconstrained":
-        log.warning("k = %d basis functions from only %d lights: the unconstrained fit is underdetermined", k, M)
+    if k > M:
+        log.warning("k = %d basis functions from only %d lights: the fit is underdetermined%s", k, M,
+                    " (the unconstrained fit has no unique solution)" if method == "unconstrained" else "; the constraint decides the weights")
     prob = _Problem(basis, directions, weights)
     if method == "ridge" and ridge is None:
         ridge = 1e-3 * float(prob.s.max())
@@ -350,6 +361,7 @@ def fit(
                 if progress:
                     progress(1)
             nb = len(idx)
+            _check_range(buf[:nb], f"{data.path}: images {b0}..{b0 + nb - 1}")
             Ab = prob.A[b0 : b0 + nb]
             for c0 in range(0, P, tile * 4):
                 c1 = min(P, c0 + tile * 4)
@@ -361,6 +373,7 @@ def fit(
         X = images.reshape(M, P)
         if not np.all(np.isfinite(X)):
             raise SrbfError("images contain NaN or Inf")
+        _check_range(X, "images")
         pt = max(1, min(tile, 4096))  # narrow column tiles keep the squares in cache
         sq = np.empty((M, pt), np.float32)
         for c0 in range(0, P, pt):

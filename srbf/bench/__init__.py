@@ -11,9 +11,9 @@ Modules: :mod:`.report` (tables, memory, plots), :mod:`.fit`, :mod:`.rd` with
 from __future__ import annotations
 
 import importlib
-import json
 
-from .._cliutil import int_in, positive_float
+from .._checks import check_output
+from .._cliutil import int_in, positive_float, print_json
 
 __all__ = ["add_parser", "main"]
 
@@ -76,9 +76,11 @@ def _run(a):
 
 
 def main(a) -> int:
+    if getattr(a, "plot", None):
+        check_output(a.plot, [getattr(a, "dataset", None)], "--plot")
     res, printer = _run(a)
     if a.json:
-        print(json.dumps(res))
+        print_json(res)
     else:
         printer(res)
     return 0

@@ -143,6 +143,8 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
                           source=source, n_lights=M)
     if raw:
         name, code, dt = _RAW[raw_dtype]
+        if raw_dtype == "float16" and np.abs(maps).max() > np.finfo(np.float16).max:
+            raise SrbfError(f"the maps reach {np.abs(maps).max():.3g}, beyond float16 (65504): store them as float32 (without --half)")
         header["colour"] = {"space": "rgb"}
         header["codec"] = {"name": name}
         chunks = [(i, c, code, np.ascontiguousarray(maps[i, :, :, c], dtype=dt).tobytes()) for i in range(k) for c in range(3)]
@@ -274,7 +276,7 @@ def decode(path, indices=None) -> Decoded:
     t0 = time.perf_counter()
     info = read_header(path)
     h = info.header
-    k, H, W, basis, codec_name = check_header(h, info.path)
+    k, H, W, basis, codec_name = check_header(info)
     idx = list(range(k)) if indices is None else [int(i) for i in indices]
     for i in idx:
         if not (0 <= i < k):
@@ -286,14 +288,9 @@ def decode(path, indices=None) -> Decoded:
         out = np.empty((len(idx), H, W, 3), np.float32)
         for j, i in enumerate(idx):
             for c in range(3):
-                b = data[(i, c)]
-                if len(b) != n:
-                    raise FormatError(f"{info.path}: map {i} channel {c} has {len(b)} bytes, expected {n}")
-                out[j, :, :, c] = np.frombuffer(b, dtype=dt).reshape(H, W)
-    elif codec_name == wavelet.NAME:
-        out = wavelet.decode_maps(data, idx, h, info.path)
+                out[j, :, :, c] = np.frombuffer(data[(i, c)], dtype=dt, count=n // np.dtype(dt).itemsize).reshape(H, W)
     else:
-        raise FormatError(f"{info.path}: unknown map codec {codec_name!r} (this decoder reads raw-f32, raw-f16 and {wavelet.NAME})")
+        out = wavelet.decode_maps(data, idx, h, info.path)
     if not np.all(np.isfinite(out)):
         raise FormatError(f"{info.path}: decoded maps contain NaN or Inf (corrupt file)")
     return Decoded(out, idx, basis, h, info.file_bytes, time.perf_counter() - t0)

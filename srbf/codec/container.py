@@ -38,7 +38,8 @@ MINOR = 0
 _PRE = struct.Struct("<8sHHII")
 _ENT = struct.Struct("<HBBII")
 CODEC_NAMES = {0: "raw-f32", 1: "raw-f16", 2: "wavelet-v1"}
-MAX_HEADER = 64 << 20
+MAX_HEADER = 64 << 20  # compressed header bytes
+MAX_HEADER_JSON = 16 << 20  # the header's JSON once inflated
 
 
 @dataclass(frozen=True)
@@ -134,7 +135,13 @@ def read_header(path) -> SrbfFile:
         if zlib.crc32(hbytes) != hcrc:
             raise FormatError(f"{path}: header checksum mismatch (corrupt file)")
         try:
-            header = json.loads(zlib.decompress(hbytes).decode())
+            z = zlib.decompressobj()
+            raw = z.decompress(hbytes, MAX_HEADER_JSON)
+            if z.unconsumed_tail or not z.eof:
+                raise FormatError(f"{path}: header inflates beyond {MAX_HEADER_JSON >> 20} MiB (corrupt or hostile file)")
+            header = json.loads(raw.decode())
+        except FormatError:
+            raise
         except Exception:
             raise FormatError(f"{path}: header does not decode (corrupt file)") from None
         if not isinstance(header, dict):
@@ -157,6 +164,8 @@ def read_header(path) -> SrbfFile:
             off += length
         if off > size:
             raise FormatError(f"{path}: file is truncated ({size} bytes, the chunk table needs {off})")
+        if off < size:
+            raise FormatError(f"{path}: {size - off} bytes after the last chunk (corrupt file, or another file appended)")
     return SrbfFile(path, major, minor, header, chunks, size, _PRE.size + hlen)
 
 

@@ -396,6 +396,10 @@ def decode_planes(payloads, H, W, levels) -> np.ndarray:
         sink = _DecodeSink([words[i] for i in live])
         ol = np.zeros((live.size, H, W), np.float32) if live.size != N else out
         walk(None, sink, llm[live], levels, out=ol, steps=steps[live].astype(np.float32), gains=subband_gains(H, W, levels))
+        # a plane's stream must end where its walk ends: data left over means the header's
+        # size or levels are not those the plane was coded with
+        if not all(d.maybe_exhausted() for d in sink.dec):
+            raise FormatError("wavelet data does not match the header's map size or levels (header altered?)")
         if ol is not out:
             out[live] = ol
     return out

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 
+from .._checks import get_int, get_irradiance, get_number, get_vec3, memory_budget
 from .._errors import FormatError, SrbfError
 from .._version import GENERATOR
 from ..bases import basis_from_dict
@@ -114,22 +115,144 @@ def build_header(k: int, height: int, width: int, basis, lights: dict, frame: Fr
     }
 
 
-def check_header(h: dict, path: str):
-    """Parse what decoding needs from a header: ``(k, H, W, basis, codec name)``; any
-    missing, mistyped or impossible field is a :class:`FormatError` naming the file."""
+_RAW_ITEM = {"raw-f32": (0, 4), "raw-f16": (1, 2)}
+_CODEC_IDS = {"raw-f32": 0, "raw-f16": 1, "wavelet-v1": 2}
+MAX_K = 4096
+MAX_SIDE = 65536
+MAX_LIGHTS = 1 << 20
+
+
+def _obj(h: dict, key: str, where: str) -> dict:
+    v = h.get(key)
+    if not isinstance(v, dict):
+        raise FormatError(f"{where}: field {key!r} must be an object, got {type(v).__name__}")
+    return v
+
+
+def _b64_floats(d: dict, key: str, count: int, where: str) -> np.ndarray:
+    v = d.get(key)
+    if not isinstance(v, str) or len(v) > 4 * (4 * count + 2) // 3 + 4:
+        raise FormatError(f"{where}: field {key!r} must be base64 of {count} float32 values")
     try:
-        k, H, W = int(h["k"]), int(h["height"]), int(h["width"])
+        a = _unb64(v)
+    except ValueError:
+        raise FormatError(f"{where}: field {key!r} is not valid base64") from None
+    if a.size != count or not np.all(np.isfinite(a)):
+        raise FormatError(f"{where}: field {key!r} must hold {count} finite float32 values, holds {a.size}")
+    return a
+
+
+def _check_unit_rows(a: np.ndarray, where: str, what: str) -> None:
+    n = np.linalg.norm(a.reshape(-1, 3).astype(np.float64), axis=1)
+    if np.any(np.abs(n - 1.0) > 1e-3):
+        raise FormatError(f"{where}: {what} #{int(np.flatnonzero(np.abs(n - 1.0) > 1e-3)[0])} is not a unit vector")
+
+
+def _check_frame(d: dict, where: str) -> None:
+    get_vec3(d, "pole", where, FormatError)
+    if d.get("azimuth_axis") is not None:
+        get_vec3(d, "azimuth_axis", where, FormatError)
+
+
+def _check_lights(h: dict, where: str) -> int:
+    L = _obj(h, "lights", where)
+    w = f"{where} 'lights'"
+    n = get_int(L, "n", 1, MAX_LIGHTS, w, FormatError)
+    _check_frame(L, w)
+    kinds = [x for x in ("grid", "hammersley", "directions_f32") if x in L]
+    if len(kinds) != 1:
+        raise FormatError(f"{w}: needs exactly one of grid, hammersley, directions_f32")
+    if "grid" in L:
+        g = _obj(L, "grid", w)
+        nt, npf = get_int(g, "n_theta", 1, MAX_LIGHTS, w, FormatError), get_int(g, "n_phi", 1, MAX_LIGHTS, w, FormatError)
+        if nt * npf != n or g.get("hemisphere", "upper") not in ("upper", "full"):
+            raise FormatError(f"{w}: a {nt}x{npf} grid ({g.get('hemisphere')}) does not give its n = {n} lights")
+    elif "hammersley" in L:
+        g = _obj(L, "hammersley", w)
+        if get_int(g, "n", 1, MAX_LIGHTS, w, FormatError) != n or g.get("hemisphere", "upper") not in ("upper", "full"):
+            raise FormatError(f"{w}: the Hammersley set does not give its n = {n} lights")
+    else:
+        d = _b64_floats(L, "directions_f32", 3 * n, w)
+        _check_unit_rows(d, w, "light direction")
+    return n
+
+
+def _check_basis(h: dict, k: int, where: str) -> None:
+    b = _obj(h, "basis", where)
+    w = f"{where} 'basis'"
+    _check_frame(b, w)
+    kind = b.get("kind")
+    if kind == "srbf":
+        get_number(b, "spread", 0.0, math.pi, w, FormatError, open_lo=True)
+        if "recipe" in b:
+            r = _obj(b, "recipe", w)
+            if get_int(r, "hammersley", 2, MAX_K, f"{w} recipe", FormatError) != k or r.get("hemisphere", "upper") not in ("upper", "full"):
+                raise FormatError(f"{w}: the centres' recipe does not give k = {k} centres")
+            if r.get("theta_max") is not None:
+                get_number(r, "theta_max", 0.0, math.pi, f"{w} recipe", FormatError, open_lo=True)
+            get_number(r, "spread_scale", 0.1, 4.0, f"{w} recipe", FormatError, default=1.0)
+        else:
+            _check_unit_rows(_b64_floats(b, "centres_f32", 3 * k, w), w, "SRBF centre")
+    elif kind == "sh":
+        lmax = get_int(b, "lmax", 0, 63, w, FormatError)
+        if (lmax + 1) ** 2 != k:
+            raise FormatError(f"{w}: SH order {lmax} gives {(lmax + 1) ** 2} functions, not k = {k}")
+    elif kind == "pca":
+        s = b.get("sample_dirs_f32")
+        m = (len(s) * 3 // 4) // 12 if isinstance(s, str) else 0
+        if not 1 <= m <= MAX_LIGHTS:
+            raise FormatError(f"{w}: field 'sample_dirs_f32' must hold the PCA sample directions")
+        _check_unit_rows(_b64_floats(b, "sample_dirs_f32", 3 * m, w), w, "PCA sample direction")
+        _b64_floats(b, "values_f32", m * k, w)
+    else:
+        raise FormatError(f"{w}: unknown basis kind {kind!r} (this reader knows srbf, sh, pca)")
+
+
+def check_header(info) -> tuple:
+    """Validate a parsed file (:class:`~.container.SrbfFile`) before anything is allocated:
+    every field's type and range, the sizes' product against the memory budget
+    (:func:`srbf._checks.memory_budget`), and the chunk table against the header.
+
+    Returns ``(k, H, W, basis, codec name)``; any fault is a :class:`FormatError` naming
+    the file and the field."""
+    h, path = info.header, info.path
+    where = f"{path}: header"
+    k = get_int(h, "k", 1, MAX_K, where, FormatError)
+    W = get_int(h, "width", 1, MAX_SIDE, where, FormatError)
+    H = get_int(h, "height", 1, MAX_SIDE, where, FormatError)
+    budget = memory_budget()
+    need = 2 * k * H * W * 3 * 4  # the maps, and as much again while decoding
+    if need > budget:
+        raise FormatError(f"{path}: decoding {k} maps of {W}x{H} needs about {need / 2**30:.1f} GiB, more than the budget of "
+                          f"{budget / 2**30:.1f} GiB (set SRBF_MAX_DECODE_BYTES to change it)")
+    colour, codec = _obj(h, "colour", where), _obj(h, "codec", where)
+    space, name = colour.get("space"), codec.get("name")
+    if name not in _CODEC_IDS:
+        raise FormatError(f"{path}: unknown map codec {name!r} (this decoder reads {', '.join(_CODEC_IDS)})")
+    if space not in ("rgb", "yuv") or (space == "yuv") != (name == "wavelet-v1"):
+        raise FormatError(f"{where}: colour space {space!r} does not go with the codec {name!r}")
+    n = _check_lights(h, where)
+    if n * k * 8 > budget:
+        raise FormatError(f"{path}: {n} reference lights x {k} maps exceed the memory budget")
+    if "irradiance" in h:
+        get_irradiance(h, where, FormatError)
+    _check_basis(h, k, where)
+    try:
         basis = basis_from_header(h["basis"])
-        space = h["colour"]["space"]
-        codec_name = h["codec"]["name"]
-        header_directions(h)
-    except (KeyError, TypeError, ValueError, SrbfError) as e:
-        raise FormatError(f"{path}: header is incomplete or invalid ({e})") from None
-    if not (1 <= k <= 4096 and 1 <= H <= 65536 and 1 <= W <= 65536) or basis.k != k:
-        raise FormatError(f"{path}: header has impossible sizes (k={k}, {W}x{H})")
-    if space == "yuv" and codec_name != "wavelet-v1":
-        raise FormatError(f"{path}: colour space yuv is only defined for the wavelet codec")
-    return k, H, W, basis, codec_name
+    except SrbfError as e:
+        raise FormatError(f"{where}: {e}") from None
+    if basis.k != k:
+        raise FormatError(f"{where}: the basis has {basis.k} functions, not k = {k}")
+    ids = sorted((c.map, c.channel) for c in info.chunks)
+    if ids != [(m, c) for m in range(k) for c in range(3)]:
+        raise FormatError(f"{path}: the chunk table does not hold exactly the {3 * k} chunks of {k} maps (header altered?)")
+    for c in info.chunks:
+        if c.codec != _CODEC_IDS[name]:
+            raise FormatError(f"{path}: chunk ({c.map}, {c.channel}) uses codec {c.codec}, the header says {name}")
+        if name in _RAW_ITEM and c.length != H * W * _RAW_ITEM[name][1]:
+            raise FormatError(f"{path}: map {c.map} channel {c.channel} has {c.length} bytes, expected {H * W * _RAW_ITEM[name][1]} "
+                              f"for {W}x{H} (header altered?)")
+    return k, H, W, basis, name
 
 
 def header_irradiance(h: dict) -> np.ndarray:

@@ -28,6 +28,8 @@ NAME = "wavelet-v1"
 VERSION = 1
 #: the versions this decoder reads
 VERSIONS_READ = (1,)
+#: the largest coefficient the codec takes: its steps (up to 8x the largest) must stay finite in float32
+MAX_COEFFICIENT = 1e30
 
 #: RGB → YUV (BT.601 analogue, exactly invertible): rows Y, U, V.
 YUV_MATRIX = np.array(
@@ -79,6 +81,10 @@ def encode_maps_to_rate(maps, codec: dict, matrix, *, target_bytes: float, overh
     L = int(codec["levels"])
     planes = to_yuv(maps, matrix)  # (k, 3, H, W)
     coef = fwd97(planes.reshape(k * 3, H, W), L)
+    amax = float(np.abs(coef).max()) if coef.size else 0.0
+    if not (np.isfinite(amax) and amax <= MAX_COEFFICIENT):
+        raise SrbfError(f"the maps hold values whose wavelet coefficients reach {amax:.3g}, beyond what {NAME} can code "
+                        f"(|c| <= {MAX_COEFFICIENT:g}): rescale the reference images, or store the maps with --raw")
     payload = target_bytes - overhead
     share = allocation_shares(planes, codec["split"], k, codec["allocation"]).reshape(-1)
     chunks, steps, rounds = code_to_rate(coef, L, share, payload, chroma_floor=codec["chroma_floor"], processes=processes,

@@ -1,0 +1,362 @@
+"""Hostile and careless input: outputs never overwrite inputs, headers are bounded before
+use, nothing exits 0 with non-finite output, wrong types are named, temporaries belong to
+their writer.  Every command runs in a subprocess limited to 2 GiB of address space and
+30 s; it must exit 0, or exit 2 with one line and no traceback, and leave its inputs
+byte for byte as they were."""
+import copy
+import hashlib
+import json
+import os
+import resource
+import shutil
+import struct
+import subprocess
+import sys
+import zlib
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import srbf
+from srbf.codec.container import MAGIC, read_chunks, read_header, write_file
+from srbf.exr import remove_stale_temporaries
+
+from .conftest import ROOT, shared_path
+
+LIMIT = 2 << 30
+
+
+def _limit():
+    resource.setrlimit(resource.RLIMIT_AS, (LIMIT, LIMIT))
+
+
+def run(module, *args, timeout=30, env=None):
+    """``python -m module args`` under the memory and time limits."""
+    return subprocess.run([sys.executable, "-m", module, *map(str, args)], capture_output=True, text=True, cwd=ROOT, timeout=timeout,
+                          preexec_fn=_limit, env=env)
+
+
+def assert_refused(p, needle=None):
+    err = p.stderr.strip()
+    assert p.returncode == 2, (p.returncode, err[-2000:])
+    assert "Traceback" not in err and len(err.splitlines()) == 1, err[-2000:]
+    if needle:
+        assert needle in err, err
+
+
+def tree_digest(path) -> dict:
+    """``{relative path: sha256}`` of every file below ``path`` (or of the file itself)."""
+    path = os.fspath(path)
+    if os.path.isfile(path):
+        return {"": hashlib.sha256(open(path, "rb").read()).hexdigest()}
+    out = {}
+    for dp, _, fs in os.walk(path):
+        for f in fs:
+            q = os.path.join(dp, f)
+            out[os.path.relpath(q, path)] = hashlib.sha256(open(q, "rb").read()).hexdigest()
+    return out
+
+
+def temporaries(*dirs):
+    return [os.path.join(d, n) for d in dirs if os.path.isdir(d) for dp, _, fs in os.walk(d) for n in fs if n.startswith(".tmp-")]
+
+
+def craft(src, dst, edit=None, trailing=b""):
+    """A copy of the .srbf ``src`` with its header changed by ``edit(header)`` and every
+    checksum recomputed (what a careful forger would do)."""
+    info = read_header(src)
+    h = copy.deepcopy(info.header)
+    if edit:
+        edit(h)
+    data = read_chunks(info, [(c.map, c.channel) for c in info.chunks])
+    write_file(dst, h, [(c.map, c.channel, c.codec, data[(c.map, c.channel)]) for c in info.chunks])
+    if trailing:
+        with open(dst, "ab") as f:
+            f.write(trailing)
+    return dst
+
+
+def raw_file(dst, header_bytes: bytes, table=b"\0\0\0\0"):
+    """A .srbf from raw (already compressed) header bytes and a raw chunk table."""
+    with open(dst, "wb") as f:
+        f.write(MAGIC + struct.pack("<HHII", 1, 0, len(header_bytes), zlib.crc32(header_bytes)) + header_bytes)
+        f.write(table + struct.pack("<I", zlib.crc32(table)))
+    return dst
+
+
+@pytest.fixture(scope="module")
+def files(small_dataset, tmp_path_factory):
+    d = tmp_path_factory.mktemp("robust")
+    ds = srbf.read_dataset(small_dataset)
+    out = {"ds": small_dataset}
+    for name, kw in (("raw", dict(k=9, raw=True)), ("wav", dict(k=9, bpp=0.5)), ("pca", dict(basis="pca", k=4, raw=True)),
+                     ("list", dict(k=9, raw=True))):
+        src = ds
+        if name == "list":  # a dataset whose lights are stored as a list of directions
+            lst = d / "listds"
+            shutil.copytree(small_dataset, lst)
+            m = json.load(open(lst / "manifest.json"))
+            m["sampling"] = "list"
+            m.pop("grid", None)
+            json.dump(m, open(lst / "manifest.json", "w"))
+            src = srbf.read_dataset(lst)
+        srbf.encode(src, d / f"{name}.srbf", **kw)
+        out[name] = str(d / f"{name}.srbf")
+    return out
+
+
+# -- 1. inputs are sacred -------------------------------------------------------------
+def test_outputs_inside_the_inputs_are_refused(files, tmp_path):
+    ds = tmp_path / "ds"
+    shutil.copytree(files["ds"], ds)
+    os.symlink(ds, tmp_path / "link")
+    before = tree_digest(ds)
+    f = files["raw"]
+    fdig = tree_digest(f)
+    for args in (["encode", ds, "-o", ds / "manifest.json", "--k", "9", "--raw"],
+                 ["encode", ds, "-o", tmp_path / "link" / "images" / "0000.exr", "--k", "9", "--raw"],
+                 ["encode", ds, "-o", ds, "--k", "9", "--raw"],
+                 ["relight", f, "--point", "0,0,3", "--positions", ds, "-o", ds / "aov.exr"],
+                 ["relight", f, "--direction", "0,0,1", "-o", tmp_path / "link" / "aov.exr", "--positions", tmp_path / "link"],
+                 ["decode", f, "-o", os.path.dirname(f)],
+                 ["bench", "fit", ds, "--k", "4", "--plot", ds / "fig.png"]):
+        assert_refused(run("srbf", *args), "input")
+    assert_refused(run("pipeline", "import", "uwpsm", ds, "-o", ds / "x"), "input")
+    assert tree_digest(ds) == before and tree_digest(f) == fdig
+    assert not temporaries(ds)
+
+
+# -- 2./3. bounded before allocation -------------------------------------------------------
+@pytest.mark.parametrize("edit, needle", [
+    (lambda h: h.update(width=65536, height=65536), "budget"),
+    (lambda h: h["basis"]["recipe"].update(hammersley=100000), "recipe"),
+    (lambda h: h["lights"].update(grid={"n_theta": 100000, "n_phi": 100000, "hemisphere": "upper"}), "lights"),
+    (lambda h: (h["lights"].pop("grid"), h["lights"].update(hammersley={"n": 10**9, "hemisphere": "upper"}, n=10**9)), "lights"),
+    (lambda h: h.update(k=4096), "k = 4096"),
+    (lambda h: h.update(width=40), "header altered"),
+    (lambda h: h.update(width=h["height"], height=h["width"]), None),
+])
+def test_sizes_are_checked_before_anything_is_allocated(files, tmp_path, edit, needle):
+    bad = craft(files["wav"], tmp_path / "bad.srbf", edit)
+    # a size that is in range but not the one the planes were coded with shows only when decoding
+    decoding_only = needle in (None, "header altered")
+    for cmd in (["decode", bad, "-o", tmp_path / "out"], ["eval", bad, files["ds"]]) + (() if decoding_only else (["info", bad],)):
+        assert_refused(run("srbf", *cmd), needle)
+    assert not os.path.exists(tmp_path / "out") or not os.listdir(tmp_path / "out")
+
+
+def test_the_memory_budget_can_be_set(files, tmp_path):
+    env = dict(os.environ, SRBF_MAX_DECODE_BYTES="1000")
+    assert_refused(run("srbf", "decode", files["wav"], "-o", tmp_path / "o", env=env), "SRBF_MAX_DECODE_BYTES")
+
+
+def test_a_decompression_bomb_is_refused(tmp_path):
+    z = zlib.compressobj(9)
+    bomb = z.compress(b'{"pad": "') + b"".join(z.compress(b" " * (1 << 20)) for _ in range(256)) + z.compress(b'"}') + z.flush()
+    assert len(bomb) < 1 << 20  # a file under a megabyte whose header inflates to 256 MiB
+    p = raw_file(tmp_path / "bomb.srbf", bomb)
+    for cmd in ("info", "decode"):
+        assert_refused(run("srbf", cmd, p, *(["-o", tmp_path / "o"] if cmd == "decode" else [])), "inflates")
+
+
+def test_a_resized_raw_header_and_trailing_bytes_are_refused(files, tmp_path):
+    assert_refused(run("srbf", "decode", craft(files["raw"], tmp_path / "r.srbf", lambda h: h.update(height=h["height"] // 2)), "-o", tmp_path / "o"),
+                   "header altered")
+    assert_refused(run("srbf", "info", craft(files["raw"], tmp_path / "t.srbf", trailing=b"x" * 10)), "after the last chunk")
+
+
+# -- 4./5. finite or refused -----------------------------------------------------------------
+def _nan_b64(n):
+    import base64
+
+    a = np.full(n, np.nan, np.float32)
+    return base64.b64encode(a.tobytes()).decode()
+
+
+def test_non_finite_header_values_are_refused(files, tmp_path):
+    def pca_nan(h):
+        h["basis"]["values_f32"] = _nan_b64(len(srbf.decode(files["pca"]).basis.values.ravel()))
+
+    def dir_nan(h):
+        h["lights"]["directions_f32"] = _nan_b64(3 * h["lights"]["n"])
+
+    def dir_zero(h):
+        import base64
+
+        h["lights"]["directions_f32"] = base64.b64encode(np.zeros(3 * h["lights"]["n"], np.float32).tobytes()).decode()
+
+    for src, edit, needle in ((files["pca"], pca_nan, "values_f32"), (files["list"], dir_nan, "directions_f32"),
+                              (files["list"], dir_zero, "unit vector"), (files["raw"], lambda h: h.update(irradiance=[0, 1, 1]), "irradiance"),
+                              (files["raw"], lambda h: h.update(irradiance="x"), "irradiance"),
+                              (files["raw"], lambda h: h["basis"].update(spread=float("nan")), "spread")):
+        bad = craft(src, tmp_path / "bad.srbf", edit)
+        for cmd in (["decode", bad, "-o", tmp_path / "o"], ["relight", bad, "--direction", "0,0,1", "-o", tmp_path / "o.exr"],
+                    ["eval", bad, files["ds"], "--json"]):
+            p = run("srbf", *cmd)
+            assert_refused(p, needle)
+        assert not os.path.exists(tmp_path / "o.exr")
+
+
+def _dataset_copy(files, tmp_path, edit_manifest=None, edit_image=None):
+    ds = tmp_path / "ds"
+    shutil.copytree(files["ds"], ds)
+    if edit_manifest:
+        m = json.load(open(ds / "manifest.json"))
+        edit_manifest(m)
+        json.dump(m, open(ds / "manifest.json", "w"))
+    if edit_image:
+        img = srbf.read_rgb(ds / "images" / "0003.exr")
+        edit_image(img)
+        srbf.write_rgb(ds / "images" / "0003.exr", img)
+    return ds
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda m: m.update(irradiance=0), "irradiance"),
+    (lambda m: m.update(irradiance="pi"), "irradiance"),
+    (lambda m: m.update(irradiance=[1, 2, 3, 4]), "irradiance"),
+    (lambda m: m.update(width="wide"), "width"),
+    (lambda m: m.update(width=10**9), "width"),
+    (lambda m: m.update(pole="z"), "pole"),
+    (lambda m: m.update(lights=5), "lights"),
+    (lambda m: m["lights"][2].update(direction=[float("nan"), 0, 1]), "direction"),
+    (lambda m: m.update(version=float("inf")), "version"),
+])
+def test_manifest_fields_of_the_wrong_type_are_named(files, tmp_path, edit, needle):
+    ds = _dataset_copy(files, tmp_path, edit)
+    before = tree_digest(ds)
+    assert_refused(run("srbf", "encode", ds, "-o", tmp_path / "x.srbf", "--k", "9", "--raw"), needle)
+    assert_refused(run("srbf", "eval", files["raw"], ds), needle)
+    assert tree_digest(ds) == before and not os.path.exists(tmp_path / "x.srbf") and not temporaries(tmp_path)
+
+
+def test_the_encoder_never_writes_what_its_decoder_rejects(files, tmp_path):
+    ds = _dataset_copy(files, tmp_path, edit_image=lambda img: img.__setitem__((5, 7, 1), 3e38))
+    for extra in (["--bpp", "0.5"], ["--raw", "--half"]):
+        assert_refused(run("srbf", "encode", ds, "-o", tmp_path / "x.srbf", "--k", "9", *extra))
+        assert not os.path.exists(tmp_path / "x.srbf") and not temporaries(tmp_path)
+
+
+def test_diligent_intensities_must_be_finite(tmp_path):
+    src = shared_path("data", "real", "diligent", "ballPNG")
+    cap = tmp_path / "cap"
+    cap.mkdir()
+    for n in os.listdir(src):
+        os.symlink(os.path.join(src, n), cap / n)
+    os.unlink(cap / "light_intensities.txt")
+    rows = open(os.path.join(src, "light_intensities.txt")).read().splitlines()
+    rows[4] = "nan nan nan"
+    (cap / "light_intensities.txt").write_text("\n".join(rows) + "\n")
+    assert_refused(run("pipeline", "import", "diligent", cap, "-o", tmp_path / "out"), "NaN")
+    assert not os.path.exists(tmp_path / "out")
+
+
+def test_eval_json_is_strict(files):
+    p = run("srbf", "eval", files["raw"], files["ds"], "--json")
+    assert p.returncode == 0, p.stderr
+
+    def bad(c):
+        raise AssertionError(f"non-standard JSON constant {c}")
+
+    json.loads(p.stdout, parse_constant=bad)
+    from srbf._cliutil import strict_json
+
+    assert json.dumps(strict_json({"a": float("nan"), "b": [float("-inf"), np.float32(2.5)], "c": np.inf}), allow_nan=False) == \
+        '{"a": null, "b": [null, 2.5], "c": null}'
+
+
+# -- 6. numbers on the command line ------------------------------------------------------------
+def test_out_of_range_numbers(files, tmp_path, test_scene):
+    for e in ("1e9", "nan", "inf"):
+        assert_refused(run("srbf", "relight", files["raw"], "--direction", "0,0,1", "--exposure", e, "-o", tmp_path / "x.png"), "--exposure")
+    assert not os.path.exists(tmp_path / "x.png")
+    assert_refused(run("pipeline", "render", test_scene, "-o", tmp_path / "r", "--seed", "-1", "--grid", "2x2"), "--seed")
+    assert not os.path.exists(tmp_path / "r")
+
+
+# -- 7./8. temporaries --------------------------------------------------------------------------
+def test_writing_onto_a_directory_names_it_and_leaves_nothing(files, tmp_path):
+    d = tmp_path / "adir"
+    d.mkdir()
+    p = run("srbf", "encode", files["ds"], "-o", d, "--k", "9", "--raw")
+    assert_refused(p, str(d))
+    assert ".tmp-" not in p.stderr and not temporaries(tmp_path)
+
+
+def test_temporaries_belong_to_their_writer(tmp_path):
+    """A dead process's temporary is removed by the next writer; a live one's is kept."""
+    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True).stdout.strip()
+        (tmp_path / f".tmp-{dead}-abc-x.exr").write_bytes(b"partial")
+        (tmp_path / f".tmp-{live.pid}-def-y.exr").write_bytes(b"in flight")
+        srbf.write_rgb(tmp_path / "z.exr", np.zeros((2, 2, 3), np.float32))
+        left = sorted(os.listdir(tmp_path))
+        assert left == sorted([f".tmp-{live.pid}-def-y.exr", "z.exr"]), left
+        # a second render into a dataset being written keeps the first's in-flight files
+        w = srbf.DatasetWriter(tmp_path / "ds", {"width": 2, "height": 2, "pole": [0, 0, 1], "lights": [{"direction": [0, 0, 1]}]})
+        (tmp_path / "ds" / "images" / f".tmp-{live.pid}-ghi-0000.exr").write_bytes(b"in flight")
+        srbf.DatasetWriter(tmp_path / "ds", w.manifest)
+        assert os.path.exists(tmp_path / "ds" / "images" / f".tmp-{live.pid}-ghi-0000.exr")
+    finally:
+        live.kill()
+        live.wait()
+    assert remove_stale_temporaries(tmp_path) == 1 and remove_stale_temporaries(tmp_path / "ds" / "images") == 1
+
+
+# -- 9. -------------------------------------------------------------------------------------------
+def test_more_maps_than_lights_is_said(tmp_path, files):
+    ds = srbf.read_dataset(files["ds"])
+    p = run("srbf", "encode", files["ds"], "-o", tmp_path / "k.srbf", "--k", str(ds.n_lights + 1), "--raw")
+    assert p.returncode == 0 and "underdetermined" in p.stderr, p.stderr
+
+
+# -- property: random manifests and headers --------------------------------------------------------
+_values = st.one_of(st.none(), st.booleans(), st.integers(-2, 10**12), st.floats(allow_nan=True, allow_infinity=True),
+                    st.text(max_size=5), st.lists(st.floats(allow_nan=True), max_size=4), st.just([0, 0, 1]), st.just({}))
+_MANIFEST_KEYS = ("width", "height", "pole", "azimuth_axis", "irradiance", "lights", "version", "grid", "sampling")
+_HEADER_PATHS = (("k",), ("width",), ("height",), ("irradiance",), ("basis", "spread"), ("basis", "kind"), ("basis", "pole"),
+                 ("basis", "recipe", "hammersley"), ("basis", "recipe", "theta_max"), ("lights", "n"), ("lights", "grid", "n_theta"),
+                 ("lights", "pole"), ("colour", "space"), ("codec", "name"), ("codec", "levels"), ("codec", "version"), ("source", "n_lights"))
+
+
+def _outcome_ok(p, out_files=()):
+    if p.returncode == 0:
+        for f in out_files:
+            if os.path.isfile(f) and f.endswith(".exr"):
+                assert np.all(np.isfinite(srbf.read_rgb(f))), f
+        return
+    assert_refused(p)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(key=st.sampled_from(_MANIFEST_KEYS), value=_values)
+def test_random_manifest_fields(files, tmp_path_factory, key, value):
+    d = tmp_path_factory.mktemp("pm")
+    ds = d / "ds"
+    shutil.copytree(files["ds"], ds)
+    m = json.load(open(ds / "manifest.json"))
+    m[key] = value
+    json.dump(m, open(ds / "manifest.json", "w"))
+    before = tree_digest(ds)
+    _outcome_ok(run("srbf", "encode", ds, "-o", d / "x.srbf", "--k", "4", "--raw"))
+    assert tree_digest(ds) == before and not temporaries(d)
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(which=st.sampled_from(["raw", "wav"]), path=st.sampled_from(_HEADER_PATHS), value=_values)
+def test_random_header_fields(files, tmp_path_factory, which, path, value):
+    d = tmp_path_factory.mktemp("ph")
+
+    def edit(h):
+        node = h
+        for key in path[:-1]:
+            node = node.setdefault(key, {}) if isinstance(node.get(key, {}), dict) else {}
+        node[path[-1]] = value
+
+    bad = craft(files[which], d / "h.srbf", edit)
+    _outcome_ok(run("srbf", "decode", bad, "-o", d / "out"), [os.path.join(d, "out", "images", "0000.exr")])
+    _outcome_ok(run("srbf", "relight", bad, "--direction", "0.2,0.1,0.9", "-o", d / "r.exr"), [str(d / "r.exr")])
+    assert not temporaries(d)
