@@ -1,17 +1,19 @@
 # srbf — the README's commands.  Each target sets the machine up first (venv, pip
-# packages, Debian's libllvm19 for drjit's CPU backend) and then runs.
+# packages, Debian's libllvm19 for drjit's CPU backend and chromium for the viewer
+# tests) and then runs.
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.srbf-installed
 PYTEST_ARGS ?=
 
-.PHONY: setup llvm demo demo-verify lint test test-slow test-gpu bench clean
+.PHONY: setup debian demo demo-verify lint test test-slow test-gpu bench clean
 
-setup: llvm $(STAMP)
+# Debian packages: libllvm19 (drjit's CPU backend) and chromium (the viewer's browser tests)
+setup: debian $(STAMP)
 
-llvm:
-	@$(PYTHON) tools/ensure_llvm.py
+debian:
+	@$(PYTHON) tools/ensure_debian.py
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)

@@ -26,9 +26,11 @@ from srbf._cliutil import run_cli
 from srbf._errors import SrbfError
 from srbf.bench.rd import figure21
 from srbf.bench.report import progress, table
+from srbf.bench.viewer import screenshot
 from srbf.colour import to_srgb8
 from srbf.exr import atomic_path, read_channels, read_rgb, write_rgb
 from srbf.relight import Relighter, control_image
+from srbf.web import build_bundle, export_web_files, serve, u8_round_trip
 
 from .groundtruth import render_groundtruth
 from .lights import parse_size
@@ -166,6 +168,21 @@ def _main(args):
                      "mean_ratio": e["mean_ratio"], "ms": ms})
     stages.update(1)
 
+    # the browser viewer for the coded file, and a screenshot of it in headless Chromium
+    viewer = os.path.join(out, "viewer")
+    cmds.append(f"srbf export-web {f} -o {viewer} --positions {ds_path}")
+    web = build_bundle(dec, ds.positions(), ds.coverage(), title="ding.srbf")
+    sizes = {"f16": sum(export_web_files(web, viewer).values()),
+             "u8": sum(len(b) for b in build_bundle(dec, ds.positions(), ds.coverage(), maps="u8").values())}
+    u8_psnr = srbf.psnr(srbf.reconstruct(u8_round_trip(dec.maps), ds.directions, dec.basis), imgs)
+    g0 = next(g for g in gts if g["type"] == "point")
+    view_hash = f"#light=point:{','.join(f'{x:.4f}' for x in g0['position'])}&intensity={I:.4f}"
+    srv, url = serve(web)
+    try:
+        screenshot(url + view_hash, os.path.join(out, "viewer.png"), 1100, 640)
+    finally:
+        srv.shutdown()
+
     # 5. rate-distortion
     stages.set_postfix_str("rate-distortion")
     cmds.append(f"srbf bench rd {ds_path} --plot {os.path.join(out, 'rd.png')} --json > {os.path.join(out, 'rd.json')}")
@@ -206,6 +223,17 @@ def _main(args):
     for p in pics:
         lines += [f"![ground truth | control | SRBF | error]({p})", ""]
     lines += [
+        "## The browser viewer",
+        "",
+        f"`srbf export-web` wrote `viewer/` ({sizes['f16']} bytes with the maps as float16; {sizes['u8']} bytes with 8-bit "
+        f"PNG planes, `--maps u8`; the .srbf file itself is {ev['file_bytes']} bytes).  The u8 planes cost "
+        f"{ev['psnr_db'] - u8_psnr:.2f} dB on the reference images ({u8_psnr:.2f} against {ev['psnr_db']:.2f} dB).  Open it with "
+        f"`srbf view {os.path.relpath(f, ROOT)} --positions {os.path.relpath(ds_path, ROOT)}`, or serve the folder: "
+        f"`python -m http.server -d {os.path.relpath(viewer, ROOT)}` and open http://127.0.0.1:8000/index.html{view_hash}.  "
+        "Screenshot from headless Chromium (software WebGL):",
+        "",
+        "![the viewer](viewer.png)",
+        "",
         "## Rate–distortion (paper Figure 21)",
         "",
         "PSNR (dB, clamped) interpolated at matched rates from each codec's sweep (real file sizes; '-' = outside the sweep).",
@@ -233,6 +261,8 @@ def _main(args):
     stages.update(1)
     stages.close()
     print(f"demo report: {rep}")
+    print(f"viewer: srbf view {os.path.relpath(f, ROOT)} --positions {os.path.relpath(ds_path, ROOT)}   "
+          f"(or python -m http.server -d {os.path.relpath(viewer, ROOT)})")
     return 0
 
 

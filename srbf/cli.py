@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import time
+import webbrowser
 
 import numpy as np
 
@@ -20,6 +22,7 @@ from .dataset import DatasetWriter, read_dataset
 from .evaluation import evaluate_file, iter_reconstruct
 from .exr import write_rgb
 from .relight import FALLOFFS, Relighter
+from .web import MAPS, build_bundle, export_web_files, serve
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -67,6 +70,19 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--backend", default="auto", choices=["auto", "llvm", "cuda"])
     r.add_argument("--exposure", type=float_in("--exposure", -64, 64), default=0.0, help="PNG only: exposure in stops before the sRGB curve")
     r.add_argument("-o", "--output", required=True, help="OUT.exr (linear float) or OUT.png (tone-mapped sRGB)")
+
+    x = sub.add_parser("export-web", help="write the browser viewer for a .srbf file: a static folder (index.html + data)")
+    x.add_argument("file")
+    x.add_argument("-o", "--output", required=True, help="the folder to write (any static file server can serve it)")
+    x.add_argument("--positions", help="dataset whose aov.exr gives per-pixel positions and coverage (point and spot lights)")
+    x.add_argument("--maps", default="f16", choices=list(MAPS), help="f16: the decoded maps exactly as float16 (default); u8: 8-bit PNG planes")
+
+    w = sub.add_parser("view", help="serve the browser viewer on 127.0.0.1 and open it")
+    w.add_argument("file")
+    w.add_argument("--positions", help="dataset whose aov.exr gives per-pixel positions and coverage (point and spot lights)")
+    w.add_argument("--maps", default="f16", choices=list(MAPS))
+    w.add_argument("--port", type=int_in("--port", 0, 65535), default=0, help="port on 127.0.0.1 (default: a free one)")
+    w.add_argument("--no-browser", action="store_true", help="print the URL only")
 
     i = sub.add_parser("info", help="print the header and chunk table")
     i.add_argument("file")
@@ -144,6 +160,50 @@ def _cmd_eval(a):
     return 0
 
 
+def _positions(dataset, W, H):
+    """``(positions or None, coverage or None)`` of ``--positions DATASET`` for maps of W×H."""
+    if not dataset:
+        return None, None
+    ds = read_dataset(dataset)
+    if (ds.width, ds.height) != (W, H):
+        raise SrbfError(f"--positions {dataset} is {ds.width}x{ds.height}, the file is {W}x{H}")
+    return (ds.positions() if ds.has_geometry else None), ds.coverage()
+
+
+def _bundle(a):
+    dec = decode(a.file)
+    pos, cov = _positions(a.positions, dec.maps.shape[2], dec.maps.shape[1])
+    return build_bundle(dec, pos, cov, maps=a.maps, title=os.path.basename(a.file))
+
+
+def _cmd_export_web(a):
+    check_output(a.output, [a.file, a.positions])
+    files = _bundle(a)
+    sizes = export_web_files(files, a.output)
+    data = sum(n for f, n in sizes.items() if f not in ("index.html", "viewer.js"))
+    print(f"{a.output}: viewer bundle, {sum(sizes.values())} bytes ({data} of data); serve it with "
+          f"'python -m http.server -d {a.output}' and open index.html", file=sys.stderr)
+    return 0
+
+
+def _cmd_view(a):
+    files = _bundle(a)
+    srv, url = serve(files, a.port)
+    print(url, flush=True)
+    print(f"serving {a.file} on 127.0.0.1 only; Ctrl-C stops", file=sys.stderr)
+    if not a.no_browser:
+        webbrowser.open(url)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        print("stopped", file=sys.stderr)
+    finally:
+        srv.shutdown()
+        srv.server_close()
+    return 0
+
+
 def _cmd_relight(a):
     out = a.output
     ext = os.path.splitext(out)[1].lower()
@@ -164,14 +224,7 @@ def _cmd_relight(a):
         sp = parse_spot(a.spot)
     dec = decode(a.file)
     H, W = dec.maps.shape[1:3]
-    pos = cov = None
-    if a.positions:
-        ds = read_dataset(a.positions)
-        if (ds.width, ds.height) != (W, H):
-            raise SrbfError(f"--positions {a.positions} is {ds.width}x{ds.height}, the file is {W}x{H}")
-        cov = ds.coverage()
-        if ds.has_geometry:
-            pos = ds.positions()
+    pos, cov = _positions(a.positions, W, H)
     if (a.point or a.spot) and pos is None:
         raise SrbfError("point and spot lights need --positions DATASET (a dataset with aov.exr)")
     rl = Relighter.from_decoded(dec, positions=pos, coverage=cov, backend=a.backend)
@@ -219,7 +272,7 @@ def _cmd_bench(a):
 
 def _main(a) -> int:
     return {"encode": _cmd_encode, "decode": _cmd_decode, "eval": _cmd_eval, "info": _cmd_info, "bench": _cmd_bench,
-            "relight": _cmd_relight}[a.cmd](a)
+            "relight": _cmd_relight, "export-web": _cmd_export_web, "view": _cmd_view}[a.cmd](a)
 
 
 def main(argv=None) -> int:

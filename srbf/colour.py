@@ -15,7 +15,7 @@ import numpy as np
 
 from .exr import atomic_path
 
-__all__ = ["linear_to_srgb", "srgb_to_linear", "to_srgb8", "srgb8_to_linear", "write_png", "write_png_srgb"]
+__all__ = ["linear_to_srgb", "srgb_to_linear", "to_srgb8", "srgb8_to_linear", "png_bytes", "write_png", "write_png_srgb"]
 
 
 def linear_to_srgb(x) -> np.ndarray:
@@ -47,18 +47,24 @@ def _png_chunk(tag: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
 
 
-def write_png(path, rgb8) -> None:
-    """Write an 8-bit RGB image ``(H, W, 3)`` uint8 as a PNG file (atomically)."""
+def png_bytes(rgb8) -> bytes:
+    """An 8-bit RGB image ``(H, W, 3)`` uint8 encoded as PNG (no colour-space chunks: the
+    values are stored as they are)."""
     a = np.ascontiguousarray(rgb8, np.uint8)
     if a.ndim != 3 or a.shape[2] != 3:
         raise ValueError(f"PNG image must have shape (H, W, 3), got {a.shape}")
     H, W, _ = a.shape
     raw = np.concatenate([np.zeros((H, 1), np.uint8), a.reshape(H, W * 3)], axis=1)  # filter byte 0 per row
-    png = (b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", struct.pack(">IIBBBBB", W, H, 8, 2, 0, 0, 0))
-           + _png_chunk(b"IDAT", zlib.compress(raw.tobytes(), 6)) + _png_chunk(b"IEND", b""))
+    return (b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", struct.pack(">IIBBBBB", W, H, 8, 2, 0, 0, 0))
+            + _png_chunk(b"IDAT", zlib.compress(raw.tobytes(), 6)) + _png_chunk(b"IEND", b""))
+
+
+def write_png(path, rgb8) -> None:
+    """Write an 8-bit RGB image ``(H, W, 3)`` uint8 as a PNG file (atomically)."""
+    data = png_bytes(rgb8)
     with atomic_path(path, ".png") as tmp:
         with open(tmp, "wb") as f:
-            f.write(png)
+            f.write(data)
 
 
 def write_png_srgb(path, img, exposure: float = 0.0) -> None:

@@ -2,11 +2,11 @@
 
 Every figure printed is measured in the run that prints it.  Tables go to stdout (or
 JSON with ``--json``); progress and logs to stderr.  The benchmarks need the
-``srbf[bench]`` extra (PyAV, Pillow, matplotlib, psutil, tqdm); each subcommand's
+``srbf[bench]`` extra (PyAV, Pillow, matplotlib, psutil, tqdm, Playwright); each subcommand's
 module is imported when it runs, so the core command line works without the extra.
 
 Modules: :mod:`.report` (tables, memory, plots), :mod:`.fit`, :mod:`.rd` with
-:mod:`.baselines` (one class per codec), :mod:`.relight`, :mod:`.decode`, :mod:`.loo`.
+:mod:`.baselines` (one class per codec), :mod:`.relight`, :mod:`.decode`, :mod:`.loo`, :mod:`.viewer`.
 """
 from __future__ import annotations
 
@@ -55,6 +55,12 @@ def add_parser(sub) -> None:
     bo.add_argument("--k", type=k, default=25)
     bo.add_argument("--stride", type=int_in("--stride", 1, 100000), default=1, help="hold out every N-th light")
     bo.add_argument("--json", action="store_true")
+    bv = bs.add_parser("viewer", help="frames per second of the browser viewer in headless Chromium (software WebGL without a GPU)")
+    bv.add_argument("--size", default="1024x256")
+    bv.add_argument("--ks", type=k, nargs="+")
+    bv.add_argument("--frames", type=int_in("--frames", 1, 100000), default=30)
+    bv.add_argument("--gpu", action="store_true", help="Chromium's hardware GL instead of SwiftShader")
+    bv.add_argument("--json", action="store_true")
     bd = bs.add_parser("decode", help="time decoding all maps and one map (default: synthetic 25 maps of 512x512 at 0.05 bpp)")
     bd.add_argument("file", nargs="?")
     bd.add_argument("--bpp", type=positive_float, default=0.05)
@@ -68,7 +74,7 @@ def _run(a):
         return mod.bench_fit(a.dataset, a.size, a.grid, a.k, a.figure18, a.plot), mod.print_fit
     if a.bench == "rd":
         return mod.run_cli(a)
-    if a.bench == "relight":
+    if a.bench in ("relight", "viewer"):
         return mod.run_cli(a)
     if a.bench == "loo":
         return mod.bench_loo(a.dataset, a.k, a.stride), mod.print_loo

@@ -1,0 +1,191 @@
+"""The browser viewer: ``srbf export-web`` (a static folder) and ``srbf view`` (the same,
+served from memory on 127.0.0.1).
+
+A bundle is ``index.html`` and ``viewer.js`` (plain ES modules, no build step, nothing
+fetched from the network), ``bundle.json`` (basis, lobe polynomial, frame, irradiance,
+size, the sampled lights, map encoding) and the map data: ``maps.f16`` (the decoded maps
+exactly as float16, k × H × W × 3, image rows top first) or, with ``maps='u8'``, one
+8-bit RGB PNG per map with a per-plane scale and offset, the way OpenLIME's planes
+work.  With positions, ``geometry.f32`` holds per-pixel world position and coverage
+(H × W × 4 float32) for point and spot lights.  The page evaluates the model of
+:mod:`srbf.relight` in a WebGL2 fragment shader and tone-maps exactly as
+``srbf relight -o OUT.png`` does (:func:`srbf.colour.to_srgb8`).
+"""
+from __future__ import annotations
+
+import http.server
+import json
+import logging
+import os
+import socketserver
+import threading
+import urllib.parse
+from importlib import resources
+
+import numpy as np
+
+from .._errors import SrbfError
+from ..codec import Decoded
+from ..colour import png_bytes
+from ..exr import atomic_path
+from ..relight.poly import fit_lobe_polynomial
+
+__all__ = ["build_bundle", "export_web", "export_web_files", "serve", "u8_round_trip", "BUNDLE_VERSION", "MAPS"]
+
+log = logging.getLogger("srbf")
+BUNDLE_VERSION = 1
+MAPS = ("f16", "u8")
+_STATIC = ("index.html", "viewer.js")
+
+
+def _static(name: str) -> bytes:
+    return resources.files(__name__).joinpath("static", name).read_bytes()
+
+
+def _u8_planes(maps: np.ndarray):
+    """8-bit planes: per (map, channel) offset and scale with value = offset + scale · q/255."""
+    lo = maps.min(axis=(1, 2))  # (k, 3)
+    hi = maps.max(axis=(1, 2))
+    scale = np.where(hi > lo, hi - lo, 1.0)
+    q = np.round((maps - lo[:, None, None, :]) / scale[:, None, None, :] * 255.0)
+    return np.clip(q, 0, 255).astype(np.uint8), lo, scale
+
+
+def u8_round_trip(maps) -> np.ndarray:
+    """What the page sees of ``maps (k, H, W, 3)`` in a ``u8`` bundle (float32), to measure its cost."""
+    q, lo, scale = _u8_planes(np.asarray(maps, np.float64))
+    return (lo[:, None, None, :] + scale[:, None, None, :] * (q / 255.0)).astype(np.float32)
+
+
+def build_bundle(dec: Decoded, positions=None, coverage=None, maps: str = "f16", title: str = "srbf viewer") -> dict:
+    """The files of a viewer bundle, ``{name: bytes}``, for a decoded file (all maps).
+
+    Parameters
+    ----------
+    dec : srbf.Decoded
+    positions : ndarray (H, W, 3) float32, optional
+        World positions (point and spot lights need them).
+    coverage : ndarray (H, W), optional
+        Pixels with coverage 0 are drawn black.
+    maps : {'f16', 'u8'}
+    """
+    if not isinstance(dec, Decoded) or not dec.complete:
+        raise SrbfError("the viewer needs all maps of a decoded file")
+    if maps not in MAPS:
+        raise SrbfError(f"--maps must be f16 or u8, not {maps!r}")
+    kind = dec.basis.kind
+    if kind not in ("srbf", "sh"):
+        raise SrbfError(f"the viewer relights SRBF and SH files, not {kind!r}")
+    k, H, W, _ = dec.maps.shape
+    if k > 256:
+        raise SrbfError(f"the viewer takes at most 256 maps (a WebGL2 texture array), the file has {k}")
+    fr = dec.basis.frame
+    basis = {"kind": kind, "k": k, "frame": {"pole": fr.pole.tolist(), "azimuth_axis": fr.azimuth_axis.tolist(), "b": fr.b.tolist()}}
+    if kind == "srbf":
+        p = fit_lobe_polynomial(dec.basis.spread)
+        basis.update(centres=dec.basis.centres.tolist(), spread=dec.basis.spread,
+                     poly={"coef": p.coef.tolist(), "power": p.power, "c_min": p.c_min, "scale": p.scale})
+    else:
+        basis["lmax"] = dec.basis.lmax
+    files = {name: _static(name) for name in _STATIC}
+    meta = {"format": "srbf-web", "version": BUNDLE_VERSION, "title": title, "width": W, "height": H, "basis": basis,
+            "irradiance": [float(x) for x in dec.irradiance], "lights": np.round(dec.directions, 5).tolist(),
+            "frame": dec.header.get("frame", basis["frame"])}
+    if maps == "f16":
+        files["maps.f16"] = np.ascontiguousarray(dec.maps, "<f2").tobytes()
+        meta["maps"] = {"encoding": "f16", "file": "maps.f16"}
+    else:
+        q, lo, scale = _u8_planes(dec.maps.astype(np.float64))
+        names = [f"map{i:03d}.png" for i in range(k)]
+        for i, n in enumerate(names):
+            files[n] = png_bytes(q[i])
+        meta["maps"] = {"encoding": "u8", "files": names, "offset": lo.tolist(), "scale": scale.tolist()}
+    if positions is not None:
+        P = np.asarray(positions, np.float32)
+        if P.shape != (H, W, 3) or not np.all(np.isfinite(P)):
+            raise SrbfError(f"positions must be finite with shape {(H, W, 3)}")
+        cov = np.ones((H, W), np.float32) if coverage is None else np.asarray(coverage, np.float32)
+        g = np.concatenate([P, cov[..., None]], axis=-1)
+        files["geometry.f32"] = np.ascontiguousarray(g, "<f4").tobytes()
+        ok = cov > 0
+        c = P[ok].mean(axis=0) if ok.any() else np.zeros(3)
+        r = float(np.linalg.norm(P[ok] - c, axis=1).max()) if ok.any() else 1.0
+        meta["geometry"] = {"file": "geometry.f32", "centre": c.tolist(), "radius": max(r, 1e-3)}
+    elif coverage is not None:
+        g = np.zeros((H, W, 4), np.float32)
+        g[..., 3] = coverage
+        files["geometry.f32"] = np.ascontiguousarray(g, "<f4").tobytes()
+        meta["geometry"] = {"file": "geometry.f32", "positions": False}
+    files["bundle.json"] = json.dumps(meta).encode()
+    return files
+
+
+def export_web_files(files: dict, out_dir) -> dict:
+    """Write a bundle's files into ``out_dir`` (each atomically); returns ``{name: bytes}``."""
+    out_dir = os.fspath(out_dir)
+    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
+        raise SrbfError(f"{out_dir}: exists and is not a directory")
+    os.makedirs(out_dir, exist_ok=True)
+    for name, data in files.items():
+        with atomic_path(os.path.join(out_dir, name)) as tmp:
+            with open(tmp, "wb") as f:
+                f.write(data)
+    return {n: len(b) for n, b in files.items()}
+
+
+def export_web(dec: Decoded, out_dir, positions=None, coverage=None, maps: str = "f16", title: str = "srbf viewer") -> dict:
+    """Build a bundle (:func:`build_bundle`) and write it into ``out_dir``; returns ``{name: bytes}``."""
+    return export_web_files(build_bundle(dec, positions, coverage, maps, title), out_dir)
+
+
+_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8", ".json": "application/json",
+          ".png": "image/png", ".f16": "application/octet-stream", ".f32": "application/octet-stream"}
+
+
+def _handler(files: dict):
+    class Handler(http.server.BaseHTTPRequestHandler):
+        server_version = "srbf-view"
+
+        def do_GET(self):  # noqa: N802 (the http.server name)
+            self._answer(True)
+
+        def do_HEAD(self):  # noqa: N802
+            self._answer(False)
+
+        def _answer(self, body: bool):
+            path = urllib.parse.urlsplit(self.path).path
+            name = "index.html" if path in ("", "/") else path[1:] if path.startswith("/") else None
+            data = files.get(name) if name and "/" not in name and "%" not in name else None
+            if data is None:  # only the bundle's own files, by exact name: no '..', no absolute or encoded paths
+                self.send_error(404, "not in this bundle")
+                return
+            self.send_response(200)
+            self.send_header("Content-Type", _TYPES.get(os.path.splitext(name)[1], "application/octet-stream"))
+            self.send_header("Content-Length", str(len(data)))
+            self.send_header("Cache-Control", "no-store")
+            self.end_headers()
+            if body:
+                self.wfile.write(data)
+
+        def log_message(self, fmt, *args):
+            log.debug("view: " + fmt, *args)
+
+    return Handler
+
+
+class _Server(socketserver.ThreadingMixIn, http.server.HTTPServer):
+    daemon_threads = True
+    allow_reuse_address = True
+
+
+def serve(files: dict, port: int = 0):
+    """An HTTP server for ``files`` on 127.0.0.1 only (``port`` 0: any free port), started in
+    a thread; returns ``(server, url)``.  Stop it with ``server.shutdown()``."""
+    if not 0 <= int(port) <= 65535:
+        raise SrbfError(f"--port must be in 0..65535, got {port}")
+    try:
+        srv = _Server(("127.0.0.1", int(port)), _handler(files))
+    except OSError as e:
+        raise SrbfError(f"--port {port}: cannot listen on 127.0.0.1 ({e.strerror or e})") from None
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    return srv, f"http://127.0.0.1:{srv.server_address[1]}/index.html"

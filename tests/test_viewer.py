@@ -1,0 +1,220 @@
+"""The browser viewer in a real headless Chromium (Debian's, software WebGL through
+SwiftShader, driven by Playwright): its linear pixels agree with the Python Relighter,
+its `&ui=0` screenshot with `srbf relight -o OUT.png`, and `srbf view` serves only the
+bundle, only on 127.0.0.1."""
+import base64
+import io
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import urllib.error
+import urllib.request
+
+import numpy as np
+import pytest
+from PIL import Image
+from playwright.sync_api import sync_playwright
+
+import srbf
+from srbf.web import build_bundle, serve
+
+from .conftest import run_module
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox", "--disable-background-networking",
+        "--disable-component-update", "--no-first-run", "--disable-sync"]
+LIGHTS = {
+    "directional": ("#light=directional:0.3,-0.2,0.9", ["--direction", "0.3,-0.2,0.9"]),
+    "point": ("#light=point:0.8,-1.2,2&intensity=7", ["--point", "0.8,-1.2,2", "--intensity", "7"]),
+    "spot": ("#light=spot:0.2,-0.5,2.5:0,0,0.3:30:20&intensity=9", ["--spot", "0.2,-0.5,2.5:0,0,0.3:30:20", "--intensity", "9"]),
+}
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def coded(small_dataset, tmp_path_factory):
+    d = tmp_path_factory.mktemp("viewer")
+    ds = srbf.read_dataset(small_dataset)
+    out = {}
+    for basis in ("srbf", "sh"):
+        f = d / f"{basis}.srbf"
+        srbf.encode(ds, f, basis=basis, k=16, bpp=1.0)
+        out[basis] = str(f)
+    return ds, out
+
+
+def open_view(browser, url, W, H):
+    page = browser.new_page(viewport={"width": W, "height": H}, device_scale_factor=1)
+    page.goto(url)
+    page.wait_for_function("document.title === 'ready' || document.title.startsWith('error')", timeout=60000)
+    assert page.title() == "ready", page.title()
+    return page
+
+
+def linear_pixels(page, H, W):
+    return np.frombuffer(base64.b64decode(page.evaluate("srbfViewer.readPixelsBase64()")), np.float32).reshape(H, W, 3)
+
+
+def psnr_linear(a, ref, mask):
+    peak = float(np.percentile(ref[mask], 99.9))
+    return 10 * np.log10(peak**2 / np.mean((a[mask] - ref[mask]) ** 2))
+
+
+def psnr_8bit(a, b):
+    return 10 * np.log10(255.0**2 / np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
+
+
+@pytest.mark.parametrize("basis", ["srbf", "sh"])
+def test_page_pixels_match_the_relighter_and_the_cli_png(browser, coded, basis, tmp_path):
+    ds, files = coded
+    dec = srbf.decode(files[basis])
+    srv, url = serve(build_bundle(dec, ds.positions(), ds.coverage()))
+    rl = srbf.Relighter.from_decoded(dec, positions=ds.positions(), coverage=ds.coverage())
+    cov = ds.coverage() > 0
+    try:
+        for light, (frag, cli) in LIGHTS.items():
+            page = open_view(browser, url + frag + "&ui=0", ds.width, ds.height)
+            got = linear_pixels(page, ds.height, ds.width)
+            st = page.evaluate("srbfViewer.state")
+            if light == "directional":
+                ref = rl.directional(np.asarray(st["dir"]))
+            elif light == "point":
+                ref = rl.point(st["pos"], st["intensity"], st["falloff"])
+            else:
+                ref = rl.spot(st["pos"], st["target"], st["cutoff"], st["beam"], st["intensity"], st["falloff"])
+            assert np.all(got[~cov] == 0)  # pixels without geometry are black
+            p = psnr_linear(got, ref, cov)
+            assert p >= 50, (basis, light, p)
+            shot = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB"))
+            page.close()
+            png = tmp_path / f"{light}.png"
+            r = run_module("srbf", "relight", files[basis], *cli, "--positions", ds.path, "-o", png)
+            assert r.returncode == 0, r.stderr
+            want = np.asarray(Image.open(png).convert("RGB"))
+            assert shot.shape == want.shape
+            assert psnr_8bit(shot, want) >= 40, (basis, light, psnr_8bit(shot, want))
+    finally:
+        srv.shutdown()
+
+
+def test_the_url_is_the_view_and_the_page_writes_it_back(browser, coded):
+    ds, files = coded
+    srv, url = serve(build_bundle(srbf.decode(files["srbf"]), ds.positions(), ds.coverage()))
+    try:
+        page = open_view(browser, url + "#light=point:0.5,-1,2&intensity=3&falloff=inverse&exposure=1.5", 900, 600)
+        st = page.evaluate("srbfViewer.state")
+        assert st["type"] == "point" and st["pos"] == [0.5, -1, 2] and st["intensity"] == [3, 3, 3] and st["falloff"] == "inverse"
+        assert st["exposure"] == 1.5 and st["ui"] is True
+        page.keyboard.press("ArrowRight")  # moving the light moves the URL
+        page.wait_for_function("location.hash !== '#light=point:0.5,-1,2&intensity=3&falloff=inverse&exposure=1.5'", timeout=5000)
+        h = page.evaluate("location.hash")
+        assert h.startswith("#light=point:") and "falloff=inverse" in h and "exposure=1.5" in h
+        page2 = open_view(browser, url + h, 900, 600)  # the written URL reproduces the view
+        assert page2.evaluate("srbfViewer.state")["pos"] == pytest.approx(page.evaluate("srbfViewer.state")["pos"], abs=1e-4)
+        assert page.evaluate("srbfViewer.benchmark(5)") > 0
+    finally:
+        srv.shutdown()
+
+
+def test_u8_planes_are_close_and_smaller(browser, coded):
+    ds, files = coded
+    dec = srbf.decode(files["srbf"])
+    f16, u8 = build_bundle(dec, ds.positions(), ds.coverage()), build_bundle(dec, ds.positions(), ds.coverage(), maps="u8")
+    assert sum(map(len, u8.values())) < sum(map(len, f16.values()))
+    srv, url = serve(u8)
+    try:
+        page = open_view(browser, url + LIGHTS["point"][0] + "&ui=0", ds.width, ds.height)
+        got = linear_pixels(page, ds.height, ds.width)
+        st = page.evaluate("srbfViewer.state")
+        ref = srbf.Relighter.from_decoded(dec, positions=ds.positions(), coverage=ds.coverage()).point(st["pos"], st["intensity"])
+        assert psnr_linear(got, ref, ds.coverage() > 0) >= 30
+    finally:
+        srv.shutdown()
+
+
+def test_export_web_served_by_http_server(browser, coded, tmp_path):
+    """The issue's check: export-web, python -m http.server, a screenshot at the image's size."""
+    ds, files = coded
+    out = tmp_path / "bundle"
+    r = run_module("srbf", "export-web", files["srbf"], "-o", out, "--positions", ds.path)
+    assert r.returncode == 0, r.stderr
+    assert sorted(os.listdir(out)) == ["bundle.json", "geometry.f32", "index.html", "maps.f16", "viewer.js"]
+    srv = subprocess.Popen([sys.executable, "-m", "http.server", "0", "--bind", "127.0.0.1", "-d", str(out)], stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True)
+    try:
+        line = srv.stdout.readline()
+        port = int(line.split("port ")[1].split()[0])
+        for light in ("point", "directional"):
+            frag, cli = LIGHTS[light]
+            page = open_view(browser, f"http://127.0.0.1:{port}/index.html{frag}&ui=0", ds.width, ds.height)
+            shot = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB"))
+            page.close()
+            png = tmp_path / f"{light}.png"
+            assert run_module("srbf", "relight", files["srbf"], *cli, "--positions", ds.path, "-o", png).returncode == 0
+            assert psnr_8bit(shot, np.asarray(Image.open(png).convert("RGB"))) >= 40
+    finally:
+        srv.terminate()
+        srv.wait()
+
+
+def _listening_addresses(port):
+    """Local addresses of the TCP sockets listening on ``port`` (from /proc/net/tcp)."""
+    out = []
+    for name in ("/proc/net/tcp", "/proc/net/tcp6"):
+        if not os.path.exists(name):
+            continue
+        for line in open(name).readlines()[1:]:
+            f = line.split()
+            addr, p = f[1].split(":")
+            if int(p, 16) == port and f[3] == "0A":  # LISTEN
+                out.append(addr)
+    return out
+
+
+def test_view_serves_only_the_bundle_on_loopback(coded, tmp_path):
+    ds, files = coded
+    p = subprocess.Popen([sys.executable, "-m", "srbf", "view", files["srbf"], "--positions", ds.path, "--no-browser"], cwd=tmp_path,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        url = p.stdout.readline().strip()
+        assert url.startswith("http://127.0.0.1:") and url.endswith("/index.html"), url
+        port = int(url.split(":")[2].split("/")[0])
+        assert _listening_addresses(port) == ["0100007F"]  # 127.0.0.1, and nothing else
+        base = f"http://127.0.0.1:{port}"
+        for path in ("/", "/index.html", "/viewer.js", "/bundle.json", "/maps.f16", "/geometry.f32"):
+            with urllib.request.urlopen(base + path) as r:
+                assert r.status == 200
+        for path in ("/../pyproject.toml", "/..%2fpyproject.toml", "/%2e%2e/%2e%2e/etc/passwd", "//etc/passwd", "/etc/passwd",
+                     "/static/viewer.js", "/bundle.json/..", "/.%2e/README.md", "/index.html%00"):
+            with pytest.raises(urllib.error.HTTPError) as e:
+                urllib.request.urlopen(base + path)
+            assert e.value.code == 404, path
+        p.send_signal(signal.SIGINT)
+        assert p.wait(timeout=10) == 0
+        assert "stopped" in p.stderr.read()
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert os.listdir(tmp_path) == []  # it never writes anything
+    r = run_module("srbf", "view", files["srbf"], "--port", "70000", "--no-browser")
+    assert r.returncode == 2 and "--port" in r.stderr
+
+
+def test_pca_and_outputs_inside_inputs_are_refused(coded, tmp_path):
+    ds, files = coded
+    f = tmp_path / "p.srbf"
+    srbf.encode(ds, f, basis="pca", k=4, raw=True)
+    r = run_module("srbf", "export-web", f, "-o", tmp_path / "w")
+    assert r.returncode == 2 and "SRBF and SH" in r.stderr
+    copy = shutil.copytree(ds.path, tmp_path / "ds")
+    r = run_module("srbf", "export-web", files["sh"], "-o", copy / "w", "--positions", copy)
+    assert r.returncode == 2 and "input" in r.stderr and not (copy / "w").exists()
