@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from srbf._checks import check_output, parse_intensity, parse_spot, parse_vec3
+from srbf._checks import check_output, parse_area, parse_envmap, parse_intensity, parse_spot, parse_vec3
 from srbf._cliutil import int_in, print_json, run_cli
 from srbf._errors import SrbfError
 
@@ -54,7 +54,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("dataset")
     t.add_argument("--point", action="append", default=[], help="X,Y,Z (repeatable)")
     t.add_argument("--spot", action="append", default=[], help="PX,PY,PZ:TX,TY,TZ:CUTOFF_DEG[:BEAM_DEG] (repeatable)")
+    t.add_argument("--envmap", action="append", default=[], help="SKY.exr[:ROTATE_DEG] or a built-in map (sky, studio), masked to the "
+                   "dataset's sampled cone (repeatable)")
+    t.add_argument("--area", action="append", default=[], help="CENTRE:EDGE_U:EDGE_V:RADIANCE (X,Y,Z each; radiance R or R,G,B) (repeatable)")
     t.add_argument("--intensity", default="1", help="radiant intensity I (W/sr) or R,G,B; irradiance at distance d is I/d^2")
+    t.add_argument("--spp", type=int_in("--spp", 1, 1 << 20), help="samples per pixel (default: the dataset's)")
     t.add_argument("--variant")
     t.add_argument("--json", action="store_true")
 
@@ -82,7 +86,10 @@ def _main(args) -> int:
     elif args.cmd == "groundtruth":
         pts = [parse_vec3(p, "--point") for p in args.point]
         spots = [parse_spot(s) for s in args.spot]
-        new = render_groundtruth(args.scene, args.dataset, pts, spots, intensity=parse_intensity(args.intensity), variant=args.variant)
+        envs = [parse_envmap(e) for e in args.envmap]
+        areas = [parse_area(a, with_radiance=True) for a in args.area]
+        new = render_groundtruth(args.scene, args.dataset, pts, spots, intensity=parse_intensity(args.intensity), variant=args.variant,
+                                 envmaps=envs, areas=areas, spp=args.spp)
         res = {"dataset": args.dataset, "rendered": new}
         print(f"groundtruth: {len(new)} new image(s) in {args.dataset}/groundtruth", file=sys.stderr)
     else:

@@ -110,9 +110,18 @@ class SceneSpec:
     def key(self):
         return (self.path, self.sha256, self.size, self.spp, self.seed, self.variant)
 
-    def xml(self, emitter_xml: str | None) -> str:
-        """Scene text with its emitters stripped, the size override, and ``emitter_xml`` added."""
+    def xml(self, emitter_xml: str | None, hide_emitters: bool = False) -> str:
+        """Scene text with its emitters stripped, the size override, and ``emitter_xml`` added.
+        ``hide_emitters``: the integrator does not show directly visible emitters (an
+        environment map behind the scene, an area light in view): relit images have no
+        such pixels either."""
         root, _ = self._root()
+        if hide_emitters:
+            for integ in root.findall("integrator"):
+                for e in list(integ):
+                    if e.get("name") == "hide_emitters":
+                        integ.remove(e)
+                ET.SubElement(integ, "boolean", {"name": "hide_emitters", "value": "true"})
         for parent in list(root.iter()):
             for child in list(parent):
                 if child.tag == "emitter":
@@ -144,7 +153,7 @@ class LoadedScene:
     Parameters
     ----------
     spec : SceneSpec
-    light : {'directional', 'point', 'spot'}
+    light : {'directional', 'point', 'spot', 'envmap', 'area'}
     """
 
     def __init__(self, spec: SceneSpec, light: str = "directional", irradiance: float = math.pi, **light_kw):
@@ -171,6 +180,26 @@ class LoadedScene:
                 f'<float name="cutoff_angle" value="{float(light_kw["cutoff_angle"])!r}"/>'
                 f'<float name="beam_width" value="{float(light_kw["beam_width"])!r}"/></emitter>'
             )
+        elif light == "envmap":  # a lat-long map, its Y axis on the pole (srbf.envmaps.to_world_matrix)
+            M = np.eye(4)
+            M[:3, :3] = np.asarray(light_kw["to_world"], np.float64)
+            em = (
+                f'<emitter type="envmap" id="{LIGHT_ID}"><string name="filename" value="{light_kw["filename"]}"/>'
+                f'<float name="scale" value="{float(light_kw.get("scale", 1.0))!r}"/>'
+                f'<transform name="to_world"><matrix value="{" ".join(repr(float(x)) for x in M.ravel())}"/></transform></emitter>'
+            )
+        elif light == "area":  # Mitsuba's rectangle ([-1, 1]², normal +z) carried onto C ± U/2 ± V/2, black, one-sided
+            C, U, V = (np.asarray(light_kw[k], np.float64) for k in ("centre", "edge_u", "edge_v"))
+            n = np.cross(U, V)
+            n = n / np.linalg.norm(n)
+            M = np.eye(4)
+            M[:3, 0], M[:3, 1], M[:3, 2], M[:3, 3] = U / 2, V / 2, n, C
+            em = (
+                f'<shape type="rectangle"><transform name="to_world"><matrix value="{" ".join(repr(float(x)) for x in M.ravel())}"/></transform>'
+                f'<bsdf type="diffuse"><rgb name="reflectance" value="0"/></bsdf>'
+                f'<emitter type="area" id="{LIGHT_ID}"><rgb name="radiance" value="{_fmt(np.broadcast_to(light_kw.get("radiance", 1.0), (3,)))}"/>'
+                f'</emitter></shape>'
+            )
         else:
             raise SrbfError(f"unknown light type {light!r}")
         fr = mi.file_resolver() if hasattr(mi, "file_resolver") else mi.Thread.thread().file_resolver()
@@ -178,7 +207,7 @@ class LoadedScene:
             if d not in [str(p) for p in fr]:
                 fr.prepend(d)
         try:
-            self.scene = mi.load_string(spec.xml(em))
+            self.scene = mi.load_string(spec.xml(em, hide_emitters=light in ("envmap", "area")))
         except Exception as e:
             msg = str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__
             raise SrbfError(f"{spec.path}: Mitsuba could not load the scene: {msg}") from None

@@ -12,7 +12,7 @@ import numpy as np
 from ._errors import SrbfError
 
 __all__ = ["vec3", "unit_vector", "check_unit", "parse_vec3", "parse_wh", "parse_intensity", "parse_spot", "check_output", "get_int",
-           "get_number", "get_vec3", "get_irradiance", "memory_budget"]
+           "get_number", "get_vec3", "get_irradiance", "memory_budget", "parse_envmap", "parse_area"]
 
 #: how far from length 1 a direction may be and still count as a unit vector
 UNIT_TOL = 1e-3
@@ -201,3 +201,35 @@ def memory_budget() -> int:
         return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2)
     except (ValueError, OSError, AttributeError):  # pragma: no cover
         return 8 << 30
+
+
+def parse_envmap(s) -> tuple:
+    """``'SKY.exr[:ROTATE_DEG]'`` (or a built-in name) → ``(map, rotation degrees)``."""
+    text = str(s)
+    name, rot = text, 0.0
+    head, sep, tail = text.rpartition(":")
+    if sep and head:
+        try:
+            rot = float(tail)
+            name = head
+        except ValueError:
+            pass
+    if not math.isfinite(rot):
+        raise SrbfError(f"--envmap rotation must be a finite number of degrees, got {s!r}")
+    return name, rot
+
+
+def parse_area(s, with_radiance: bool = False) -> dict:
+    """``'CENTRE:EDGE_U:EDGE_V[:RADIANCE]'`` (X,Y,Z each; radiance R or R,G,B) → dict."""
+    parts = str(s).split(":")
+    if len(parts) != (4 if with_radiance else 3):
+        raise SrbfError(f"--area must be CENTRE:EDGE_U:EDGE_V{':RADIANCE' if with_radiance else ''} (X,Y,Z each), got {s!r}")
+    out = {k: parse_vec3(v, f"--area {k}") for k, v in zip(("centre", "edge_u", "edge_v"), parts)}
+    if np.linalg.norm(np.cross(out["edge_u"], out["edge_v"])) < 1e-12:
+        raise SrbfError("--area edges must span a rectangle (EDGE_U x EDGE_V is zero)")
+    if with_radiance:
+        r = np.broadcast_to(np.asarray(parse_intensity(parts[3], "--area radiance"), np.float64), (3,))
+        if not np.all(np.isfinite(r)) or np.any(r < 0):
+            raise SrbfError(f"--area radiance must be finite and >= 0, got {parts[3]!r}")
+        out["radiance"] = r
+    return out

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import ClassVar, Protocol, runtime_checkable
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ._errors import SrbfError
 from .sphere import Frame, check_unit, hammersley, mean_nearest_spread
@@ -184,10 +185,10 @@ def interpolate_directions(sample_dirs, query_dirs, n: int = 4):
     S = np.asarray(sample_dirs, np.float64).reshape(-1, 3)
     Q = np.asarray(query_dirs, np.float64).reshape(-1, 3)
     n = max(1, min(int(n), len(S)))
-    cos = Q @ S.T
-    idx = np.argpartition(-cos, n - 1, axis=1)[:, :n]
-    c = np.take_along_axis(cos, idx, axis=1)
-    d = np.arccos(np.clip(c, -1, 1))
+    # nearest by chord length is nearest by geodesic distance: a k-d tree, not a Q×M table
+    chord, idx = cKDTree(S).query(Q, k=n)
+    idx = np.asarray(idx, np.int64).reshape(len(Q), n)
+    d = 2.0 * np.arcsin(np.clip(np.asarray(chord, np.float64).reshape(len(Q), n) / 2.0, 0.0, 1.0))
     exact = d < 1e-7
     w = 1.0 / np.maximum(d, 1e-7) ** 2
     w = np.where(exact.any(axis=1, keepdims=True), exact.astype(np.float64), w)

@@ -10,7 +10,7 @@ import webbrowser
 import numpy as np
 
 from . import bench
-from ._checks import check_output, parse_intensity, parse_spot, parse_vec3, unit_vector
+from ._checks import check_output, parse_area, parse_intensity, parse_spot, parse_vec3, unit_vector
 from ._cliutil import float_in, int_in, positive_float, print_json, progress_bar, run_cli
 from ._errors import SrbfError
 from ._version import __version__
@@ -19,6 +19,7 @@ from .codec.container import CODEC_NAMES
 from .codec.header import check_header
 from .colour import write_png_srgb
 from .dataset import DatasetWriter, read_dataset
+from .envmaps import load_envmap
 from .evaluation import evaluate_file, iter_reconstruct
 from .exr import write_rgb
 from .relight import FALLOFFS, Relighter
@@ -64,6 +65,12 @@ def build_parser() -> argparse.ArgumentParser:
     lg.add_argument("--direction", help="X,Y,Z vector towards the light (normalized to unit length)")
     lg.add_argument("--point", help="X,Y,Z position of a point light")
     lg.add_argument("--spot", help="PX,PY,PZ:TX,TY,TZ:CUTOFF_DEG[:BEAM_DEG] (Mitsuba spot)")
+    lg.add_argument("--envmap", help="lat-long HDR map (EXR, Mitsuba's envmap orientation, radiance) or a built-in: sky, studio")
+    lg.add_argument("--area", help="CENTRE:EDGE_U:EDGE_V (X,Y,Z each): a rectangle emitting on the side EDGE_U x EDGE_V points to")
+    r.add_argument("--rotate", type=float_in("--rotate", -1e6, 1e6), default=0.0, help="envmap: degrees about the pole")
+    r.add_argument("--scale", type=float_in("--scale", 0.0, 1e30), default=1.0, help="envmap: radiance scale")
+    r.add_argument("--radiance", default="1", help="area: radiance R (W/(m^2 sr)) or R,G,B")
+    r.add_argument("--samples", type=int_in("--samples", 1, 4096), default=64, help="area: stratified points on the rectangle (a square)")
     r.add_argument("--intensity", default="1", help="radiant intensity I (W/sr), or R,G,B (point and spot)")
     r.add_argument("--falloff", default="inverse_square", choices=list(FALLOFFS))
     r.add_argument("--positions", help="dataset whose aov.exr gives per-pixel positions and coverage")
@@ -220,20 +227,32 @@ def _cmd_relight(a):
             note = f"; note: --direction had length {np.linalg.norm(v):.6g} and was normalized to ({L[0]:.4f}, {L[1]:.4f}, {L[2]:.4f})"
     elif a.point:
         S = parse_vec3(a.point, "--point")
-    else:
+    elif a.spot:
         sp = parse_spot(a.spot)
+    elif a.envmap:
+        env = load_envmap(a.envmap)
+    else:
+        ar = parse_area(a.area)
+        rad = parse_intensity(a.radiance, "--radiance")
     dec = decode(a.file)
     H, W = dec.maps.shape[1:3]
     pos, cov = _positions(a.positions, W, H)
-    if (a.point or a.spot) and pos is None:
-        raise SrbfError("point and spot lights need --positions DATASET (a dataset with aov.exr)")
+    if (a.point or a.spot or a.area) and pos is None:
+        raise SrbfError("point, spot and area lights need --positions DATASET (a dataset with aov.exr)")
     rl = Relighter.from_decoded(dec, positions=pos, coverage=cov, backend=a.backend)
     if a.direction:
         img = rl.directional(L)
     elif a.point:
         img = rl.point(S, inten, a.falloff)
-    else:
+    elif a.spot:
         img = rl.spot(sp["position"], sp["target"], sp["cutoff_angle"], sp["beam_width"], inten, a.falloff)
+    elif a.envmap:
+        integ = rl.environment_integrals(env)
+        img = rl.environment(integ, a.rotate, a.scale)
+        if integ.dropped > 0:
+            note += f"; {100 * integ.dropped:.1f} % of the map's energy comes from outside the sampled cone and was dropped"
+    else:
+        img = rl.area(ar["centre"], ar["edge_u"], ar["edge_v"], rad, a.samples)
     if not np.all(np.isfinite(img)):
         raise SrbfError(f"{a.file}: the relit image is not finite (the file's maps, irradiance or --positions hold values out of range)")
     if ext == ".exr":

@@ -21,7 +21,7 @@ import numpy as np
 from ._checks import get_int, get_irradiance, get_number, get_vec3, memory_budget
 from ._errors import DatasetError, SrbfError
 from .exr import atomic_path, read_channels, read_rgb, remove_stale_temporaries, write_channels, write_rgb
-from .sphere import Frame, check_unit
+from .sphere import Frame, check_unit, grid_directions, hammersley
 
 __all__ = ["FORMAT", "VERSION", "Dataset", "read_dataset", "DatasetWriter", "write_json_atomic", "image_name"]
 
@@ -84,6 +84,8 @@ class Dataset:
         The lighting frame (pole, azimuth axis).
     irradiance : ndarray, shape (3,), float32
         Irradiance of the directional light each reference image was made with.
+    sampling : dict
+        ``{"grid": {...}}`` or ``{"hammersley": {...}}`` when the lights are that set exactly, else ``{}``.
     """
 
     path: str
@@ -93,6 +95,7 @@ class Dataset:
     directions: np.ndarray = field(init=False)
     frame: Frame = field(init=False)
     irradiance: np.ndarray = field(init=False)
+    sampling: dict = field(init=False)
 
     def __post_init__(self):
         m = self.manifest
@@ -123,6 +126,30 @@ class Dataset:
         except SrbfError as e:
             raise DatasetError(f"{where}: {e}") from None
         self.irradiance = get_irradiance(m, where, DatasetError).astype(np.float32)
+        self.sampling = self._sampling(where)
+
+    def _sampling(self, where) -> dict:
+        """``{"grid": {...}}`` or ``{"hammersley": {...}}`` when the manifest names its sampling
+        and that regenerates its directions exactly, else ``{}`` (a list of directions)."""
+        m = self.manifest
+        key = m.get("sampling")
+        if key not in ("grid", "hammersley") or m.get(key) is None:
+            return {}
+        spec = m[key]
+        w = f"{where}: field {key!r}"
+        if not isinstance(spec, dict) or spec.get("hemisphere", "upper") not in ("upper", "full"):
+            raise DatasetError(f"{w} must be an object with a hemisphere of 'upper' or 'full'")
+        if key == "grid":
+            nt, npf = get_int(spec, "n_theta", 1, MAX_LIGHTS, w, DatasetError), get_int(spec, "n_phi", 1, MAX_LIGHTS, w, DatasetError)
+            if nt * npf != self.n_lights:
+                return {}
+            d = grid_directions(nt, npf, spec.get("hemisphere", "upper"), self.frame)[0]
+        else:
+            n = get_int(spec, "n", 1, MAX_LIGHTS, w, DatasetError)
+            if n != self.n_lights:
+                return {}
+            d = hammersley(n, spec.get("hemisphere", "upper"), self.frame)[0]
+        return {key: dict(spec)} if np.allclose(d, self.directions, atol=1e-9) else {}
 
     # -- reference images -------------------------------------------------------------
     @property
@@ -218,13 +245,23 @@ class Dataset:
             raise DatasetError(f"{p}: field 'lights' must be a list")
         for i, e in enumerate(lights):
             where = f"{p}: light #{i}"
-            if not isinstance(e, dict) or e.get("type") not in ("point", "spot") or not isinstance(e.get("image"), str):
-                raise DatasetError(f"{where}: needs 'type' (point or spot) and 'image'")
-            get_vec3(e, "position", where, DatasetError, nonzero=False)
-            inten = e.get("intensity", 1.0)
+            if not isinstance(e, dict) or e.get("type") not in ("point", "spot", "envmap", "area") or not isinstance(e.get("image"), str):
+                raise DatasetError(f"{where}: needs 'type' (point, spot, envmap or area) and 'image'")
+            if e["type"] == "envmap":
+                if not isinstance(e.get("envmap"), str) or "/" in e["envmap"] or ".." in e["envmap"]:
+                    raise DatasetError(f"{where}: field 'envmap' must name the map's file in groundtruth/")
+                get_number(e, "rotation", -1e6, 1e6, where, DatasetError, default=0.0)
+                get_number(e, "scale", 0.0, 1e30, where, DatasetError, default=1.0)
+                continue
+            if e["type"] == "area":
+                for key in ("centre", "edge_u", "edge_v"):
+                    get_vec3(e, key, where, DatasetError, nonzero=key != "centre")
+            else:
+                get_vec3(e, "position", where, DatasetError, nonzero=False)
+            inten = e.get("radiance" if e["type"] == "area" else "intensity", 1.0)
             vals = inten if isinstance(inten, list) else [inten]
             if len(vals) not in (1, 3) or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x >= 0 for x in vals):
-                raise DatasetError(f"{where}: field 'intensity' must be one or three finite numbers >= 0, got {inten!r}")
+                raise DatasetError(f"{where}: its intensity or radiance must be one or three finite numbers >= 0, got {inten!r}")
             if e["type"] == "spot":
                 get_vec3(e, "target", where, DatasetError, nonzero=False)
                 cut = get_number(e, "cutoff_angle", 0.0, 90.0, where, DatasetError, open_lo=True)

@@ -3,6 +3,7 @@ PSNR of a ``.srbf`` file against its dataset (``srbf eval``), ground truth under
 and spot lights, and leave-one-out prediction."""
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -11,10 +12,11 @@ from ._checks import check_unit
 from ._errors import SrbfError
 from .codec import Decoded, decode
 from .dataset import Dataset, read_dataset
+from .exr import read_rgb
 from .fitting import FitResult, fit
 from .metrics import PSNRAccumulator, bits_per_pixel, psnr, psnr_hdr
 from .quadrature import voronoi_weights
-from .relight import Relighter, control_image
+from .relight import Relighter, control_environment, control_image
 
 __all__ = ["reconstruct", "iter_reconstruct", "score_file", "evaluate_file", "eval_groundtruth", "leave_one_out"]
 
@@ -130,12 +132,19 @@ def eval_groundtruth(dec, ds, with_control: bool = True) -> list:
             img = rl.point(g["position"], g.get("intensity", 1.0), g.get("falloff", "inverse_square"))
         elif g["type"] == "spot":
             img = rl.spot(g["position"], g["target"], g["cutoff_angle"], g["beam_width"], g.get("intensity", 1.0))
+        elif g["type"] == "envmap":
+            env = read_rgb(os.path.join(ds.path, "groundtruth", g["envmap"]))
+            integ = rl.environment_integrals(env)
+            img = rl.environment(integ, g.get("rotation", 0.0), g.get("scale", 1.0))
         else:
-            continue
+            img = rl.area(g["centre"], g["edge_u"], g["edge_v"], g.get("radiance", 1.0))
         row = {"light": i, "type": g["type"], "image": g["image"], "psnr_db": psnr(img, ref), "psnr_hdr_db": psnr_hdr(img, ref),
                "mean_ratio": float(img.mean() / max(ref.mean(), 1e-30))}
+        if g["type"] == "envmap":
+            row["energy_dropped"] = g.get("energy_dropped")
         if with_control:
-            ctl = control_image(ds, g, imgs)
+            ctl = (control_environment(ds, env, g.get("rotation", 0.0), g.get("scale", 1.0), imgs) if g["type"] == "envmap"
+                   else control_image(ds, g, imgs))
             row["control_psnr_db"] = psnr(ctl, ref)
             row["control_mean_ratio"] = float(ctl.mean() / max(ref.mean(), 1e-30))
         out.append(row)

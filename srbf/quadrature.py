@@ -54,10 +54,7 @@ def voronoi_weights(dirs, pole=(0.0, 0.0, 1.0)) -> np.ndarray:
 
 def dataset_weights(dataset) -> np.ndarray:
     """Quadrature weights for a :class:`srbf.Dataset`'s lights (grid or Voronoi)."""
-    m = dataset.manifest
-    g = m.get("grid")
-    if m.get("sampling") == "grid" and g:
-        w = grid_weights(int(g["n_theta"]), int(g["n_phi"]), g.get("hemisphere", "upper"))
-        if len(w) == dataset.n_lights:
-            return w
+    g = dataset.sampling.get("grid")
+    if g:
+        return grid_weights(g["n_theta"], g["n_phi"], g.get("hemisphere", "upper"))
     return voronoi_weights(dataset.directions, dataset.frame.pole)

@@ -1,4 +1,4 @@
-"""``srbf bench {fit,rd,relight,loo,decode}``: the measurements behind the README's tables.
+"""``srbf bench {fit,rd,relit,relight,loo,decode,viewer}``: the measurements behind the README's tables.
 
 Every figure printed is measured in the run that prints it.  Tables go to stdout (or
 JSON with ``--json``); progress and logs to stderr.  The benchmarks need the
@@ -6,7 +6,7 @@ JSON with ``--json``); progress and logs to stderr.  The benchmarks need the
 module is imported when it runs, so the core command line works without the extra.
 
 Modules: :mod:`.report` (tables, memory, plots), :mod:`.fit`, :mod:`.rd` with
-:mod:`.baselines` (one class per codec), :mod:`.relight`, :mod:`.decode`, :mod:`.loo`, :mod:`.viewer`.
+:mod:`.baselines` (one class per codec), :mod:`.relight`, :mod:`.relit`, :mod:`.decode`, :mod:`.loo`, :mod:`.viewer`.
 """
 from __future__ import annotations
 
@@ -45,11 +45,16 @@ def add_parser(sub) -> None:
     bl.add_argument("--ks", type=k, nargs="+")
     bl.add_argument("--dtypes", nargs="+", default=["float32", "float16"], choices=["float32", "float16"])
     bl.add_argument("--modes", nargs="+", choices=["poly", "table", "table+cull", "exact"], help="SRBF evaluation modes (default poly)")
-    bl.add_argument("--light", default="point", choices=["point", "directional"])
+    bl.add_argument("--light", default="point", choices=["point", "directional", "env"], help="env: the sky map turned by 10° per frame")
     bl.add_argument("--frames", type=int_in("--frames", 1, 100000), default=30)
     bl.add_argument("--repeats", type=int_in("--repeats", 1, 1000), default=3, help="timings per configuration; the best is reported")
     bl.add_argument("--steps", action="store_true", help="what each step of the SRBF kernel gains (k from --ks, default 25)")
     bl.add_argument("--json", action="store_true")
+    bt = bs.add_parser("relit", help="relit images against the dataset's Mitsuba ground truth: SRBF, SH and the control estimate")
+    bt.add_argument("dataset")
+    bt.add_argument("--k", type=k, default=25)
+    bt.add_argument("--plot", help="PNG: Mitsuba | control | SRBF | SH | error for each envmap and area light")
+    bt.add_argument("--json", action="store_true")
     bo = bs.add_parser("loo", help="leave-one-out prediction PSNR per basis (for captured data)")
     bo.add_argument("dataset")
     bo.add_argument("--k", type=k, default=25)
@@ -74,7 +79,7 @@ def _run(a):
         return mod.bench_fit(a.dataset, a.size, a.grid, a.k, a.figure18, a.plot), mod.print_fit
     if a.bench == "rd":
         return mod.run_cli(a)
-    if a.bench in ("relight", "viewer"):
+    if a.bench in ("relight", "viewer", "relit"):
         return mod.run_cli(a)
     if a.bench == "loo":
         return mod.bench_loo(a.dataset, a.k, a.stride), mod.print_loo

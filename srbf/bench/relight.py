@@ -1,5 +1,9 @@
 """``srbf bench relight``: frames per second of the relighting kernels (paper Figure 24).
 
+``--light env`` turns the built-in sky map by 10° every frame: each frame computes the
+k coefficients of the turned map (the integrals are precomputed once per map) and runs
+the kernel.
+
 Point light at 1024×256 by default, k ∈ {9, 16, 25, 36, 49}, SRBF against SH, float32
 and float16 maps, on every drjit backend present; beside each, the memory-bandwidth
 bound of the same machine measured in the same run: the bytes a frame must read
@@ -24,6 +28,7 @@ import numpy as np
 from .._checks import parse_wh
 from .._env import load_drjit
 from ..bases import SHBasis, SRBFBasis
+from ..envmaps import builtin
 from ..relight import Relighter
 from .report import progress, table
 
@@ -78,9 +83,14 @@ def _fps(rl, light, frames, repeats):
     """Best of ``repeats`` timings of ``frames`` frames along a light path (3 warm-up frames)."""
     path = [(0.8 * math.cos(t), -0.6 + 0.3 * math.sin(t), 1.2 + 0.3 * math.sin(2 * t)) for t in np.linspace(0, 2 * math.pi, frames + 3)]
 
+    env = rl.environment_integrals(builtin("sky")) if light == "env" else None  # once per map; each frame turns it by 10°
+    angle = iter(range(0, 10**9, 10))
+
     def frame(s):
         if light == "point":
             rl.point(s, 2.0, to_numpy=False)
+        elif light == "env":
+            rl.environment(env, rotation=float(next(angle)), to_numpy=False)
         else:
             rl.directional(np.asarray(s) / np.linalg.norm(s), to_numpy=False)
 

@@ -201,9 +201,7 @@ def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str = "c
         raise SrbfError(f"--bpp must be in (0, 64], got {bpp}")
     res = fitted or fit(data, basis=basis, k=k, method=fit_method, progress=progress, spread_scale=spread_scale)
     t1 = time.perf_counter()
-    m = data.manifest
-    sampling = {s: m[s] for s in ("grid", "hammersley") if m.get("sampling") == s and m.get(s)}
-    out = encode_maps(res.maps, res.basis, data.directions, path, bpp=bpp, raw=raw, raw_dtype=raw_dtype, sampling=sampling,
+    out = encode_maps(res.maps, res.basis, data.directions, path, bpp=bpp, raw=raw, raw_dtype=raw_dtype, sampling=data.sampling,
                       frame=data.frame, irradiance=data.irradiance, fit_info=res.info,
                       # the dataset's name, not its path: the same data coded anywhere gives the same bytes
                       source=os.path.basename(os.path.normpath(str(data.path))),

@@ -12,6 +12,7 @@ Pixels without geometry (coverage 0) come out black.
 """
 from __future__ import annotations
 
+import gc
 import math
 import time
 
@@ -21,6 +22,7 @@ from .._checks import unit_vector, vec3
 from .._env import load_drjit
 from .._errors import SrbfError
 from ..codec import Decoded
+from .environment import EnvironmentIntegrals, area_samples, sampled_cone
 from .poly import fit_lobe_polynomial
 from .reference import check_falloff, check_intensity, spot_axis
 
@@ -129,6 +131,9 @@ class Relighter:
         self._k_dir = wrap(lambda st, g: self._masked(st, self._accumulate_const(st, g)))
         self._k_point = wrap(lambda st, S, I, falloff: self._point_body(st, S, I, falloff, None))
         self._k_spot = wrap(lambda st, S, I, falloff, spot: self._point_body(st, S, I, falloff, spot))
+        self._k_env = wrap(lambda st, g: self._masked(st, self._accumulate_rgb(st, g)))
+        self._k_area = wrap(lambda st, S, I, n: self._point_body(st, S, I, "inverse_square", None, n))
+        self.cone = math.pi / 2  # the sampled cone about the pole (from_decoded sets the file's)
         self.last_seconds = 0.0
 
     @classmethod
@@ -142,7 +147,9 @@ class Relighter:
         if not dec.complete:
             raise SrbfError("relighting needs all k maps: decode the file without indices")
         options.setdefault("irradiance", dec.irradiance)
-        return cls(dec.maps, dec.basis, positions=positions, coverage=coverage, **options)
+        rl = cls(dec.maps, dec.basis, positions=positions, coverage=coverage, **options)
+        rl.cone = sampled_cone(dec.header["lights"], dec.directions, dec.basis.frame)
+        return rl
 
     # -- helpers ---------------------------------------------------------------------
     def _opaque3(self, v):
@@ -230,11 +237,20 @@ class Relighter:
                 acc[c] = dr.fma(g[i], self._load(st, i, c), acc[c])
         return acc
 
+    def _accumulate_rgb(self, st, g):
+        """Σ_i g_c,i W_i,c with per-channel weights ``g[c][i]`` (opaque scalars): environment light."""
+        dr, m = self.dr, self.m
+        acc = [m.Float(0.0), m.Float(0.0), m.Float(0.0)]
+        for i in range(self.k):
+            for c in range(3):
+                acc[c] = dr.fma(g[c][i], self._load(st, i, c), acc[c])
+        return acc
+
     def _masked(self, st, rgb, att=None):
         dr = self.dr
         return [dr.select(st["mask"], rgb[c] if att is None else rgb[c] * att[c], 0.0) for c in range(3)]
 
-    def _point_body(self, st, S, I, falloff, spot):
+    def _point_body(self, st, S, I, falloff, spot, normal=None):
         dr = self.dr
         v = S - st["pos"]
         d2 = dr.squared_norm(v)
@@ -247,13 +263,28 @@ class Relighter:
             ang = dr.acos(dr.clip(cos_t, -1.0, 1.0))
             prof = dr.select(ang <= beam, 1.0, (cut - ang) * inv_width)
             fall = fall * dr.select(ang < cut, prof, 0.0)
+        if normal is not None:  # a point of an area light: the cosine at the emitter (one-sided)
+            fall = fall * dr.maximum(-dr.dot(Lw, normal), 0.0)
         return self._masked(st, self._accumulate(st, Lw), [fall * I[c] for c in range(3)])
+
+    def _call(self, kernel, *args):
+        """Run a (frozen) kernel with Python's cycle collector held off: a collection during
+        drjit's recording would free other arrays there, which drjit cannot record (it aborts
+        with "enqueue_host_func(): this function cannot be recorded")."""
+        was = gc.isenabled()
+        gc.disable()
+        try:
+            out = kernel(self._state, *args)
+            self.dr.eval(*out)
+        finally:
+            if was:
+                gc.enable()
+        return out
 
     def _run(self, kernel, *args, to_numpy=True):
         dr = self.dr
         t = time.perf_counter()
-        out = kernel(self._state, *args)
-        dr.eval(*out)
+        out = self._call(kernel, *args)
         dr.sync_thread()
         self.last_seconds = time.perf_counter() - t
         if not to_numpy:
@@ -293,6 +324,50 @@ class Relighter:
         spot = (self._opaque3(spot_axis(position, target)), dr.opaque(m.Float, cut), dr.opaque(m.Float, beam),
                 dr.opaque(m.Float, 1.0 / max(cut - beam, 1e-9)))
         return self._run(self._k_spot, S, I, falloff, spot, to_numpy=to_numpy)
+
+    def environment_integrals(self, envmap, oversample: int = 2) -> EnvironmentIntegrals:
+        """The k integrals of a lat-long map (:class:`EnvironmentIntegrals`), to relight it at
+        any rotation with :meth:`environment` without computing them again."""
+        return EnvironmentIntegrals(envmap, self.basis, self.basis.frame, self.E, cone=self.cone, oversample=oversample)
+
+    def environment(self, envmap, rotation: float = 0.0, scale: float = 1.0, to_numpy=True):
+        """Relit image ``(H, W, 3)`` under a lat-long environment map (Mitsuba's convention,
+        radiance in DESIGN §2 units), turned by ``rotation`` degrees about the pole.
+
+        ``envmap`` is a map ``(H', W', 3)`` or the :meth:`environment_integrals` of one
+        (turning a map then costs only its k coefficients and the frame).  Light from
+        outside the file's sampled cone is not in the model and is dropped."""
+        integ = envmap if isinstance(envmap, EnvironmentIntegrals) else self.environment_integrals(envmap)
+        if integ.k != self.k:
+            raise SrbfError(f"these environment integrals are for k = {integ.k}, the maps have k = {self.k}")
+        e = integ.coefficients(rotation, scale)  # (k, 3)
+        dr, m = self.dr, self.m
+        g = [[dr.opaque(m.Float, float(e[i, c])) for i in range(self.k)] for c in range(3)]
+        return self._run(self._k_env, g, to_numpy=to_numpy)
+
+    def area(self, centre, edge_u, edge_v, radiance=1.0, samples: int = 64, to_numpy=True):
+        """Relit image under a rectangular area light (Mitsuba's ``rectangle`` + ``area``):
+        corners ``centre ± edge_u/2 ± edge_v/2``, radiance ``radiance`` (W/(m² sr), one
+        number or RGB) on the side ``edge_u × edge_v`` points to, as ``samples``
+        stratified point lights with the cosine at the emitter and the 1/d² falloff."""
+        if not self._has_pos:
+            raise SrbfError("area lights need per-pixel positions (a dataset with aov.exr: --positions DATASET)")
+        pts, n, dA = area_samples(centre, edge_u, edge_v, samples)
+        I = check_intensity(radiance) * dA / self.E
+        dr, m = self.dr, self.m
+        Iop = [dr.opaque(m.Float, float(I[c])) for c in range(3)]
+        nop = self._opaque3(n)
+        t = time.perf_counter()
+        acc = None
+        for p in pts:
+            out = self._call(self._k_area, self._opaque3(p), Iop, nop)
+            acc = out if acc is None else [acc[c] + out[c] for c in range(3)]
+            dr.eval(*acc)
+        dr.sync_thread()
+        self.last_seconds = time.perf_counter() - t
+        if not to_numpy:
+            return acc
+        return np.stack([np.asarray(x, np.float32) for x in acc], axis=-1).reshape(self.H, self.W, 3)
 
 
 def _one_shot(source, basis, positions, coverage, options) -> Relighter:

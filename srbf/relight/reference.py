@@ -18,6 +18,7 @@ import numpy as np
 from .._checks import unit_vector, vec3
 from .._errors import SrbfError
 from ..bases import interpolate_directions
+from .environment import area_samples
 
 __all__ = ["FALLOFFS", "check_intensity", "check_falloff", "spot_profile", "spot_axis", "light_vectors", "attenuation",
            "relight_reference", "control_image"]
@@ -113,17 +114,34 @@ def relight_reference(maps, basis, positions=None, coverage=None, *, direction=N
     return np.where(cov[..., None] > 0, out, 0.0).astype(np.float32)
 
 
-def control_image(ds, light: dict, images=None, n: int = 4) -> np.ndarray:
-    """The paper's control image (eq. 4): per pixel, the nearest reference images at that
-    pixel's own light vector, interpolated (inverse-distance weights), times the light's
-    attenuation.  ``light`` is a ground-truth entry (point or spot); returns ``(H, W, 3)``
-    float32."""
-    imgs = ds.load_images() if images is None else images
-    L, d = light_vectors(ds.positions(), light["position"])
-    idx, w = interpolate_directions(ds.directions, L.reshape(-1, 3), n=n)
+def _interpolated(ds, imgs, L) -> np.ndarray:
+    """``(H, W, 3)``: per pixel, the reference images at that pixel's light vector ``L (H, W, 3)``
+    (the 4 nearest lights, inverse squared geodesic distance weights: eq. 4)."""
+    idx, w = interpolate_directions(ds.directions, L.reshape(-1, 3), n=4)
     M, H, W, _ = imgs.shape
     flat = imgs.reshape(M, H * W, 3)
     pix = np.arange(H * W)[:, None]
-    out = np.einsum("pn,pnc->pc", w, flat[idx, pix]).reshape(H, W, 3)
-    att = attenuation(L, d, light.get("intensity", 1.0), ds.irradiance, "inverse_square", light if light["type"] == "spot" else None)
-    return np.where(ds.coverage()[..., None] > 0, out * att, 0.0).astype(np.float32)
+    return np.einsum("pn,pnc->pc", w, flat[idx, pix]).reshape(H, W, 3)
+
+
+def control_image(ds, light: dict, images=None, area_samples_n: int = 16) -> np.ndarray:
+    """The paper's control image (eq. 4): per pixel, the nearest reference images at that
+    pixel's own light vector, interpolated, times the light's attenuation.  ``light`` is a
+    ground-truth entry: point, spot, or area (then a sum over ``area_samples_n``
+    stratified points of the rectangle, with the cosine at the emitter).  Returns
+    ``(H, W, 3)`` float32."""
+    imgs = ds.load_images() if images is None else images
+    P = ds.positions()
+    if light["type"] == "area":
+        pts, nrm, dA = area_samples(light["centre"], light["edge_u"], light["edge_v"], area_samples_n)
+        R = check_intensity(light.get("radiance", 1.0))
+        out = np.zeros(P.shape, np.float64)
+        for S in pts:
+            L, d = light_vectors(P, S)
+            cos_l = np.maximum(-(L @ nrm), 0.0)
+            out += _interpolated(ds, imgs, L) * ((R * dA / ds.irradiance)[None, None, :] * (cos_l / np.maximum(d, 1e-12) ** 2)[..., None])
+    else:
+        L, d = light_vectors(P, light["position"])
+        att = attenuation(L, d, light.get("intensity", 1.0), ds.irradiance, "inverse_square", light if light["type"] == "spot" else None)
+        out = _interpolated(ds, imgs, L) * att
+    return np.where(ds.coverage()[..., None] > 0, out, 0.0).astype(np.float32)
