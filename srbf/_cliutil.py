@@ -94,34 +94,27 @@ def run_cli(parser, fn, argv=None) -> int:
         return 1
 
 
-def int_in(name: str, lo: int, hi: int):
-    """An argparse type: an integer in ``lo..hi``."""
-
+def _ranged(name: str, lo, hi, cast, what: str):
     def parse(s):
         try:
-            v = int(s)
+            v = cast(s)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
-        if not lo <= v <= hi:
-            raise argparse.ArgumentTypeError(f"{name} must be in {lo}..{hi}, got {v}")
+            raise argparse.ArgumentTypeError(f"{name} must be {what}, got {s!r}") from None
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise argparse.ArgumentTypeError(f"{name} must be {what} in {lo:g}..{hi:g}, got {s!r}")
         return v
 
     return parse
+
+
+def int_in(name: str, lo: int, hi: int):
+    """An argparse type: an integer in ``lo..hi``."""
+    return _ranged(name, lo, hi, int, "an integer")
 
 
 def float_in(name: str, lo: float, hi: float):
     """An argparse type: a finite number in ``[lo, hi]``."""
-
-    def parse(s):
-        try:
-            v = float(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {s!r}") from None
-        if not (math.isfinite(v) and lo <= v <= hi):
-            raise argparse.ArgumentTypeError(f"{name} must be a finite number in [{lo:g}, {hi:g}], got {s!r}")
-        return v
-
-    return parse
+    return _ranged(name, lo, hi, float, "a finite number")
 
 
 def strict_json(obj):

@@ -11,9 +11,12 @@
 """
 from __future__ import annotations
 
+import collections
+import itertools
 import json
 import math
 import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -168,7 +171,29 @@ class Dataset:
             raise DatasetError(f"{self.image_path(i)}: contains NaN or Inf")
         return img
 
-    def load_images(self, indices=None, progress=None) -> np.ndarray:
+    def iter_images(self, indices=None, workers: int | None = None):
+        """Yield ``(i, image (H, W, 3) float32)`` in order, read by ``workers`` threads (default:
+        one per core, at most 4; OpenEXR decodes without holding the GIL) at most
+        ``2 × workers`` images ahead, so memory stays bounded whatever the dataset's size."""
+        idx = list(range(self.n_lights) if indices is None else indices)
+        n = max(1, min(int(workers or min(4, os.cpu_count() or 1)), 16))
+        if n == 1 or len(idx) < 2:
+            for i in idx:
+                yield i, self.load_image(i)
+            return
+        with ThreadPoolExecutor(n) as pool:
+            pending = collections.deque()
+            it = iter(idx)
+            for i in itertools.islice(it, 2 * n):
+                pending.append((i, pool.submit(self.load_image, i)))
+            while pending:
+                i, fut = pending.popleft()
+                nxt = next(it, None)
+                if nxt is not None:
+                    pending.append((nxt, pool.submit(self.load_image, nxt)))
+                yield i, fut.result()
+
+    def load_images(self, indices=None, progress=None, workers: int | None = None) -> np.ndarray:
         """Stack of reference images ``(M, H, W, 3)`` float32, in manifest order.
 
         Parameters
@@ -177,11 +202,13 @@ class Dataset:
             Subset of lights (default all).
         progress : callable, optional
             Called with 1 after each image (e.g. ``tqdm.update``).
+        workers : int, optional
+            Reading threads (:meth:`iter_images`).
         """
-        idx = range(self.n_lights) if indices is None else list(indices)
+        idx = list(range(self.n_lights) if indices is None else indices)
         out = np.empty((len(idx), self.height, self.width, 3), dtype=np.float32)
-        for j, i in enumerate(idx):
-            out[j] = self.load_image(i)
+        for j, (_, img) in enumerate(self.iter_images(idx, workers)):
+            out[j] = img
             if progress:
                 progress(1)
         return out

@@ -70,9 +70,10 @@ def score_file(path, dataset: Dataset, images=None, progress=None) -> tuple[Deco
     if (W, H) != (dataset.width, dataset.height):
         raise SrbfError(f"{path} is {W}x{H} but dataset {dataset.path} is {dataset.width}x{dataset.height}")
     acc = PSNRAccumulator()
-    for b0, rec in iter_reconstruct(dec, dataset.directions):
+    refs = dataset.iter_images() if images is None else enumerate(images)
+    for _, rec in iter_reconstruct(dec, dataset.directions):
         for j in range(len(rec)):
-            acc.add(rec[j], dataset.load_image(b0 + j) if images is None else images[b0 + j])
+            acc.add(rec[j], next(refs)[1])
             if progress:
                 progress(1)
     return dec, acc

@@ -354,13 +354,13 @@ def fit(
         zacc = np.zeros((k, P), np.float64)
         eacc = np.zeros(P, np.float64)
         buf = np.empty((min(batch, M), P), np.float32)
+        images = data.iter_images()  # read ahead in threads while the projections run
         for b0 in range(0, M, batch):
-            idx = range(b0, min(M, b0 + batch))
-            for j, i in enumerate(idx):
-                buf[j] = data.load_image(i).reshape(-1)
+            nb = min(M, b0 + batch) - b0
+            for j in range(nb):
+                buf[j] = next(images)[1].reshape(-1)
                 if progress:
                     progress(1)
-            nb = len(idx)
             _check_range(buf[:nb], f"{data.path}: images {b0}..{b0 + nb - 1}")
             Ab = prob.A[b0 : b0 + nb]
             for c0 in range(0, P, tile * 4):
@@ -451,7 +451,7 @@ def _search_spread(data, directions, k, frame, method, tol, solver, n_pixels: in
     rng = np.random.default_rng(seed)
     sel = np.sort(rng.choice(H * W, size=min(n_pixels, H * W), replace=False))
     if is_ds:
-        X = np.stack([data.load_image(i).reshape(H * W, 3)[sel] for i in range(M)])
+        X = np.stack([img.reshape(H * W, 3)[sel] for _, img in data.iter_images()])
     else:
         X = np.asarray(data, np.float32).reshape(M, H * W, 3)[:, sel]
     stride = 8 if M >= 32 else 4

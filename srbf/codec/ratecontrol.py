@@ -63,6 +63,17 @@ class Estimator:
         return np.concatenate(res)
 
 
+    def encode(self, steps) -> list:
+        """The chunk payloads of all planes at ``steps`` (the real coder), shared out like the
+        estimates: each plane's bytes depend on that plane alone."""
+        steps = np.asarray(steps, np.float64).reshape(-1)
+        N = self.coef.shape[0]
+        if self.pool is None or N < 2:
+            return encode_planes(self.coef, steps, self.levels)
+        parts = [p for p in np.array_split(np.arange(N), min(self.nproc, N)) if p.size]
+        return [b for part in self.pool.map(_enc_job, [(p, steps[p]) for p in parts]) for b in part]
+
+
 _EST_COEF = None
 
 
@@ -70,6 +81,12 @@ def _est_job(args):
     idx, steps = args
     coef, levels = _EST_COEF
     return estimate_bytes(coef[idx], steps, levels)
+
+
+def _enc_job(args):
+    idx, steps = args
+    coef, levels = _EST_COEF
+    return encode_planes(coef[idx], steps, levels)
 
 
 def rate_processes(n_planes: int, height: int, width: int) -> int:
@@ -174,7 +191,7 @@ def code_to_rate(coef, levels, share, payload, *, chroma_floor: bool = True, pro
             steps = search_steps(est, targets)
             if chroma_floor:
                 steps = chroma_floor_steps(est, targets, steps)
-            chunks = encode_planes(coef, steps, levels)
+            chunks = est.encode(steps)
             total = overhead + sum(len(c) for c in chunks)
             rounds.append({"round": r, "file_bytes": total, "target_bytes": target_total})
             if abs(total - target_total) <= tol * target_total:
