@@ -29,6 +29,44 @@ def smooth_maps(k, H, W, seed=0):
     return maps * 0.2
 
 
+def openjpeg_same_size(maps, total_bytes: int) -> dict:
+    """OpenJPEG (through Pillow) coding the same maps ``(k, H, W, 3)`` as 16-bit planes, one
+    JPEG 2000 codestream per (map, channel), irreversible 9/7, rate-controlled so that all
+    of them together take ``total_bytes``: encode and decode seconds, bytes, and the maps'
+    SNR (dB, the maps' energy over the error's) after the round trip."""
+    import io
+
+    from PIL import Image
+
+    k, H, W, _ = maps.shape
+    planes = np.ascontiguousarray(maps.transpose(0, 3, 1, 2).reshape(-1, H, W), np.float64)
+    lo = planes.min(axis=(1, 2))
+    span = np.maximum(planes.max(axis=(1, 2)) - lo, 1e-30)
+    q = np.round((planes - lo[:, None, None]) / span[:, None, None] * 65535).astype(np.uint16)
+    ratio = q.size * 2 / float(total_bytes)  # compression ratio against the raw 16-bit planes
+    t = time.perf_counter()
+    blobs = []
+    for p in q:
+        b = io.BytesIO()
+        Image.fromarray(p).save(b, format="JPEG2000", quality_mode="rates", quality_layers=[ratio], irreversible=True, no_jp2=True)
+        blobs.append(b.getvalue())
+    enc = time.perf_counter() - t
+    t = time.perf_counter()
+    rec = np.empty(q.shape, np.float64)
+    for i, b in enumerate(blobs):
+        im = Image.open(io.BytesIO(b))
+        im.load()
+        rec[i] = np.asarray(im, np.float64)
+    dec = time.perf_counter() - t
+    rec = lo[:, None, None] + rec / 65535 * span[:, None, None]
+    return {"bytes": sum(map(len, blobs)), "seconds_encode": enc, "seconds_decode": dec, "snr_db": _snr(planes, rec)}
+
+
+def _snr(ref, test) -> float:
+    ref, test = np.asarray(ref, np.float64), np.asarray(test, np.float64)
+    return float(10 * np.log10(np.sum(ref**2) / max(np.sum((test - ref) ** 2), 1e-300)))
+
+
 def _timed(fn, repeats):
     out = []
     for _ in range(repeats):
@@ -62,7 +100,8 @@ def bench_decode(path=None, bpp: float = 0.05, repeats: int = 5) -> dict:
         with open(tmp, "rb") as f:
             same = f.read() == serial_bytes
         enc = {"seconds_encode": enc_s, "encode_processes": rate_processes(3 * k, H, W), "seconds_encode_1_process": enc1_s,
-               "encode_same_bytes": same, "bpp": bpp}
+               "encode_same_bytes": same, "bpp": bpp, "snr_db": _snr(maps.transpose(0, 3, 1, 2), decode(tmp).maps.transpose(0, 3, 1, 2)),
+               "openjpeg": openjpeg_same_size(maps, len(serial_bytes))}
         path = tmp
     try:
         h = read_header(path).header
@@ -85,3 +124,14 @@ def print_decode(res) -> None:
     if "seconds_encode" in res:
         print(f"encode to {res['bpp']} bpp (rate control): {res['seconds_encode_1_process']:.2f} s in 1 process, "
               f"{res['seconds_encode']:.2f} s in {res['encode_processes']}; same bytes: {res['encode_same_bytes']}")
+        oj = res["openjpeg"]
+        mb = res["k"] * res["width"] * res["height"] * 3 * 4 / 2**20
+        rows = [{"codec": "srbf wavelet-v1", "bytes": res["file_bytes"], "seconds_encode": res["seconds_encode"],
+                 "seconds_decode": res["seconds_all_maps_median"], "snr_db": res["snr_db"]},
+                {"codec": "OpenJPEG (Pillow), 16-bit planes", "bytes": oj["bytes"], "seconds_encode": oj["seconds_encode"],
+                 "seconds_decode": oj["seconds_decode"], "snr_db": oj["snr_db"]}]
+        for r in rows:
+            r["encode_mb_s"], r["decode_mb_s"] = mb / r["seconds_encode"], mb / r["seconds_decode"]
+        print(f"\nthe same maps ({mb:.0f} MB as float32) at the same total size, in the same run:")
+        print(table(rows, ["codec", "bytes", "seconds_encode", "seconds_decode", "encode_mb_s", "decode_mb_s", "snr_db"],
+                    {"seconds_encode": "{:.2f}", "seconds_decode": "{:.2f}", "encode_mb_s": "{:.1f}", "decode_mb_s": "{:.1f}", "snr_db": "{:.2f}"}))
