@@ -18,7 +18,8 @@ from .metrics import PSNRAccumulator, bits_per_pixel, psnr, psnr_hdr
 from .quadrature import voronoi_weights
 from .relight import Relighter, control_environment, control_image
 
-__all__ = ["reconstruct", "iter_reconstruct", "score_file", "evaluate_file", "eval_groundtruth", "leave_one_out"]
+__all__ = ["reconstruct", "iter_reconstruct", "score_file", "evaluate_file", "eval_groundtruth", "relight_groundtruth", "control_groundtruth",
+           "leave_one_out"]
 
 
 def _maps_and_basis(source, basis):
@@ -117,6 +118,29 @@ def evaluate_file(path, dataset, progress=None, groundtruth: bool = True) -> dic
     return out
 
 
+def relight_groundtruth(rl, ds, g) -> np.ndarray:
+    """The image ``(H, W, 3)`` a Relighter gives for a ground-truth entry ``g`` of ``ds``."""
+    if g["type"] == "point":
+        return rl.point(g["position"], g.get("intensity", 1.0), g.get("falloff", "inverse_square"))
+    if g["type"] == "spot":
+        return rl.spot(g["position"], g["target"], g["cutoff_angle"], g["beam_width"], g.get("intensity", 1.0))
+    if g["type"] == "envmap":
+        return rl.environment(_groundtruth_map(ds, g), g.get("rotation", 0.0), g.get("scale", 1.0))
+    return rl.area(g["centre"], g["edge_u"], g["edge_v"], g.get("radiance", 1.0))
+
+
+def control_groundtruth(ds, g, images=None) -> np.ndarray:
+    """The control estimate for a ground-truth entry ``g``: the reference images' quadrature
+    for an environment map, eq. 4 otherwise."""
+    if g["type"] == "envmap":
+        return control_environment(ds, _groundtruth_map(ds, g), g.get("rotation", 0.0), g.get("scale", 1.0), images)
+    return control_image(ds, g, images)
+
+
+def _groundtruth_map(ds, g) -> np.ndarray:
+    return read_rgb(os.path.join(ds.path, "groundtruth", g["envmap"]))
+
+
 def eval_groundtruth(dec, ds, with_control: bool = True) -> list:
     """PSNR of each ground-truth light relit from ``dec`` (and of the control image) against Mitsuba."""
     gts = ds.groundtruth()
@@ -129,23 +153,13 @@ def eval_groundtruth(dec, ds, with_control: bool = True) -> list:
     out = []
     for i, g in enumerate(gts):
         ref = ds.load_groundtruth(g)
-        if g["type"] == "point":
-            img = rl.point(g["position"], g.get("intensity", 1.0), g.get("falloff", "inverse_square"))
-        elif g["type"] == "spot":
-            img = rl.spot(g["position"], g["target"], g["cutoff_angle"], g["beam_width"], g.get("intensity", 1.0))
-        elif g["type"] == "envmap":
-            env = read_rgb(os.path.join(ds.path, "groundtruth", g["envmap"]))
-            integ = rl.environment_integrals(env)
-            img = rl.environment(integ, g.get("rotation", 0.0), g.get("scale", 1.0))
-        else:
-            img = rl.area(g["centre"], g["edge_u"], g["edge_v"], g.get("radiance", 1.0))
+        img = relight_groundtruth(rl, ds, g)
         row = {"light": i, "type": g["type"], "image": g["image"], "psnr_db": psnr(img, ref), "psnr_hdr_db": psnr_hdr(img, ref),
                "mean_ratio": float(img.mean() / max(ref.mean(), 1e-30))}
         if g["type"] == "envmap":
             row["energy_dropped"] = g.get("energy_dropped")
         if with_control:
-            ctl = (control_environment(ds, env, g.get("rotation", 0.0), g.get("scale", 1.0), imgs) if g["type"] == "envmap"
-                   else control_image(ds, g, imgs))
+            ctl = control_groundtruth(ds, g, imgs)
             row["control_psnr_db"] = psnr(ctl, ref)
             row["control_mean_ratio"] = float(ctl.mean() / max(ref.mean(), 1e-30))
         out.append(row)

@@ -42,7 +42,7 @@ def test_integrals_converge_and_the_fourier_rotation_is_exact(basis):
     E = np.full(3, np.pi)
     e = {s: EnvironmentIntegrals(sky, basis, basis.frame, E, oversample=s).coefficients(0.0) for s in (1, 2, 4)}
     rel = lambda a, b: np.abs(a - b).max() / np.abs(b).max()  # noqa: E731
-    assert rel(e[2], e[4]) < 2e-3 and rel(e[1], e[4]) > rel(e[2], e[4])
+    assert rel(e[2], e[4]) < 1e-4 and rel(e[1], e[4]) > rel(e[2], e[4])
     # turning the map: the series against a brute-force quadrature of the turned map
     integ = EnvironmentIntegrals(sky, basis, basis.frame, E, oversample=2)
     H, W, _ = sky.shape

@@ -11,9 +11,8 @@ import numpy as np
 from ..codec import decode, encode
 from ..colour import to_srgb8
 from ..dataset import read_dataset
-from ..evaluation import eval_groundtruth
-from ..exr import read_rgb
-from ..relight import Relighter, control_environment, control_image
+from ..evaluation import control_groundtruth, eval_groundtruth, relight_groundtruth
+from ..relight import Relighter
 from .report import progress, table
 
 __all__ = ["bench_relit", "print_relit", "run_cli"]
@@ -58,16 +57,6 @@ def bench_relit(dataset, k: int = 25, plot=None, lights=None) -> dict:
     return out
 
 
-def _relight(rl, ds, g):
-    if g["type"] == "envmap":
-        return rl.environment(read_rgb(os.path.join(ds.path, "groundtruth", g["envmap"])), g.get("rotation", 0.0), g.get("scale", 1.0))
-    if g["type"] == "area":
-        return rl.area(g["centre"], g["edge_u"], g["edge_v"], g.get("radiance", 1.0))
-    if g["type"] == "point":
-        return rl.point(g["position"], g.get("intensity", 1.0))
-    return rl.spot(g["position"], g["target"], g["cutoff_angle"], g["beam_width"], g.get("intensity", 1.0))
-
-
 def _plot(path, ds, gts, sel, decs, imgs):
     import matplotlib
 
@@ -84,9 +73,8 @@ def _plot(path, ds, gts, sel, decs, imgs):
     for row, i in zip(axes, sel):
         g = gts[i]
         ref = ds.load_groundtruth(g)
-        ctl = (control_environment(ds, read_rgb(os.path.join(ds.path, "groundtruth", g["envmap"])), g.get("rotation", 0.0), g.get("scale", 1.0),
-                                   imgs) if g["type"] == "envmap" else control_image(ds, g, imgs))
-        s, h = _relight(rls["srbf"], ds, g), _relight(rls["sh"], ds, g)
+        ctl = control_groundtruth(ds, g, imgs)
+        s, h = relight_groundtruth(rls["srbf"], ds, g), relight_groundtruth(rls["sh"], ds, g)
         for ax, im, lab in zip(row, (ref, ctl, s, h, np.abs(s - ref) * 4), ("Mitsuba", "control", "SRBF", "SH", "|SRBF - Mitsuba| x4")):
             ax.imshow(to_srgb8(im))
             ax.set_title(f"{lab}" + (f"  ({_describe(g)})" if lab == "Mitsuba" else ""), fontsize=8)
