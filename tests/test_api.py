@@ -88,7 +88,8 @@ def test_no_module_above_500_lines():
     assert not long, long
 
 
-BLOCKED = ("av", "matplotlib", "mitsuba", "dask", "distributed", "PIL", "tqdm", "psutil", "imageio", "imagecodecs", "pywt")
+BLOCKED = ("av", "matplotlib", "mitsuba", "dask", "distributed", "PIL", "tqdm", "psutil", "imageio", "imagecodecs", "pywt",
+           "constriction")
 
 
 def test_core_works_without_the_extras(small_dataset, tmp_path):

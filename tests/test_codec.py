@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 import srbf
 from srbf import FormatError
 from srbf.codec import decode, encode, parallel, ratecontrol
+from srbf.codec.coder import decode_planes, encode_planes, estimate_bytes
 from srbf.codec.container import read_header
-from srbf.codec.entropy import decode_planes, encode_planes, estimate_bytes
 from srbf.codec.quantize import dequantize, quantize
 from srbf.codec.transform import default_levels, fwd97, inv97, subband_gains
 
@@ -192,48 +192,45 @@ def test_raw_roundtrip_and_random_access(coded, monkeypatch):
     np.testing.assert_array_equal(one.maps[0], full.maps[4])
 
 
-def test_decoding_in_worker_processes_equals_in_process(coded, monkeypatch):
+def test_decoding_in_worker_threads_equals_in_one_thread(coded, monkeypatch):
     ds, fitted, raw, wav, info = coded
+    monkeypatch.setattr(parallel, "THREAD_MIN_COEFFICIENTS", 1 << 60)
     seq = decode(wav).maps
-    monkeypatch.setattr(parallel, "PROCESS_MIN_PIXELS", 0)
+    monkeypatch.setattr(parallel, "THREAD_MIN_COEFFICIENTS", 0)
+    monkeypatch.setattr(os, "cpu_count", lambda: 3)  # also on a one-core machine: three workers
     par = decode(wav).maps
     np.testing.assert_array_equal(par, seq)
 
 
-def test_rate_search_in_worker_processes_codes_the_same_bytes(coded, tmp_path, monkeypatch):
-    """The rate search's cost walks shared out over processes give the serial file byte for byte."""
+def test_rate_search_in_worker_threads_codes_the_same_bytes(coded, tmp_path, monkeypatch):
+    """The planes shared out over threads give the single-thread file byte for byte."""
     ds, fitted, raw, wav, info = coded
-    if not parallel.fork_ok():
-        pytest.skip("no fork start method")
     used = []
-    orig_enter = ratecontrol.Estimator.__enter__
+    orig_init = ratecontrol.Estimator.__init__
 
-    def spy(self):
-        out = orig_enter(self)
-        used.append(self.pool is not None)
-        return out
+    def spy(self, *a, **kw):
+        orig_init(self, *a, **kw)
+        used.append(self.workers)
 
-    monkeypatch.setattr(ratecontrol.Estimator, "__enter__", spy)
-    monkeypatch.setattr(parallel, "PROCESS_MIN_PIXELS", 0)
-    monkeypatch.setattr(os, "cpu_count", lambda: 3)  # also on a one-core machine: three workers
+    monkeypatch.setattr(ratecontrol.Estimator, "__init__", spy)
+    monkeypatch.setattr(parallel, "THREAD_MIN_COEFFICIENTS", 0)
+    monkeypatch.setattr(os, "cpu_count", lambda: 3)
     out = tmp_path / "par.srbf"
     encode(ds, out, bpp=0.5, fitted=fitted)
-    assert used == [True]
+    assert used == [3]
     assert out.read_bytes() == wav.read_bytes()
 
 
 def test_estimator_splits_any_subset_exactly():
-    if not parallel.fork_ok():
-        pytest.skip("no fork start method")
     p = _smooth_planes(n=7, seed=3)
     L = default_levels(64, 48)
     c = fwd97(p, L)
     steps = np.geomspace(0.3, 0.003, 7)
-    with ratecontrol.Estimator(c, L, processes=3) as est:
-        assert est.pool is not None
-        np.testing.assert_array_equal(est(steps), estimate_bytes(c, steps, L))
-        idx = np.array([5, 1, 6])
-        np.testing.assert_array_equal(est(steps[idx], idx), estimate_bytes(c[idx], steps[idx], L))
+    est = ratecontrol.Estimator(c, L, workers=3)
+    np.testing.assert_array_equal(est(steps), estimate_bytes(c, steps, L))
+    idx = np.array([5, 1, 6])
+    np.testing.assert_array_equal(est(steps[idx], idx), estimate_bytes(c[idx], steps[idx], L))
+    assert est.walks == 10
 
 
 def test_header_is_self_describing(coded):

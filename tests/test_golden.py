@@ -1,13 +1,21 @@
 """Golden fixtures: the ``.srbf`` bytes are pinned, not only round trips.
 
-``tests/fixtures/golden/`` holds small files (SRBF and SH maps, wavelet-coded and raw)
-written by the encoder, the maps they were coded from and the maps the decoder
-returned.  The encoder must write exactly those bytes and the decoder must read
-exactly those maps; an encoder and decoder that changed together would pass every
-round-trip test but fail here.  When the bitstream changes on purpose, move the codec
-version, describe the change in ``docs/bitstream.md`` and regenerate with
-``SRBF_REGENERATE_FIXTURES=1 pytest tests/test_golden.py`` (then commit the files and
-say why in the commit).
+``tests/fixtures/golden/`` holds small files (SRBF and SH maps, wavelet-coded and raw),
+the maps they were coded from and the maps the decoder returned.  Two kinds:
+
+* the **reference files** (``file``): written by the version-1 encoder when the format
+  was pinned (the coding walk then ran through constriction's range coder).  They are
+  never regenerated: the decoder must read exactly their maps, and the coder, given the
+  quantizer steps that encoder chose (``steps``, float64), must write exactly their
+  chunk payloads;
+* the **encoder files** (``encoded``): what today's encoder writes for the same maps,
+  rate control included.  A rate control that chooses other steps rewrites these (with
+  ``SRBF_REGENERATE_FIXTURES=1 pytest tests/test_golden.py``; say why in the commit)
+  without moving the bitstream version.
+
+An encoder and decoder that changed together would pass every round-trip test but fail
+here.  When the bitstream changes on purpose, move the codec version, describe the
+change in ``docs/bitstream.md`` and add reference files of the new version.
 """
 import json
 import os
@@ -17,6 +25,10 @@ import pytest
 
 import srbf
 from srbf.bases import SHBasis, SRBFBasis
+from srbf.codec.coder import encode_planes
+from srbf.codec.container import read_chunks, read_header
+from srbf.codec.transform import fwd97
+from srbf.codec.wavelet import YUV_MATRIX, to_yuv
 from srbf.sphere import grid_directions
 
 HERE = os.path.join(os.path.dirname(__file__), "fixtures", "golden")
@@ -33,34 +45,61 @@ def _write(entry, maps, path):
     raw = entry.get("raw")
     srbf.encode_maps(maps, SRBFBasis.hammersley(9) if kind == "srbf" else SHBasis(2), grid_directions(g["n_theta"], g["n_phi"])[0], path,
                      bpp=entry.get("bpp"), raw=raw is not None, raw_dtype="float16" if raw == "f16" else "float32",
-                     sampling={"grid": g}, irradiance=np.pi, fit_info=entry["fit"], source="golden", processes=1)
+                     sampling={"grid": g}, irradiance=np.pi, fit_info=entry["fit"], source="golden", workers=1)
+
+
+def _want(entry, maps, decoded_key):
+    if "raw" in entry:
+        return maps if entry["raw"] == "f32" else maps.astype(np.float16).astype(np.float32)
+    return np.load(os.path.join(HERE, entry[decoded_key]))
+
+
+def _check_decode(path, want, name):
+    dec = srbf.decode(path)
+    assert dec.maps.dtype == np.float32 and dec.maps.shape == want.shape
+    assert np.array_equal(dec.maps, want), f"{name}: decoded maps differ from the golden ones"
+    # and one map alone (random access) is the same as that map of the whole file
+    one = srbf.decode(path, indices=[4]).maps[0]
+    assert np.array_equal(one, want[4])
 
 
 @pytest.mark.parametrize("entry", SPEC["fixtures"], ids=[e["file"] for e in SPEC["fixtures"]])
-def test_encoder_writes_the_golden_bytes_and_decoder_reads_the_golden_maps(entry, tmp_path):
+def test_decoder_reads_the_reference_maps(entry):
     maps = np.load(os.path.join(HERE, entry["maps"]))
-    golden = os.path.join(HERE, entry["file"])
-    out = str(tmp_path / entry["file"])
+    _check_decode(os.path.join(HERE, entry["file"]), _want(entry, maps, "decoded"), entry["file"])
+
+
+@pytest.mark.parametrize("entry", [e for e in SPEC["fixtures"] if "steps" in e], ids=lambda e: e["file"])
+def test_coder_at_the_reference_steps_writes_the_reference_payloads(entry):
+    """The compiled walk and range coder write, plane for plane, the bytes the version-1
+    encoder wrote through constriction (at the steps its rate control chose)."""
+    maps = np.load(os.path.join(HERE, entry["maps"]))
+    info = read_header(os.path.join(HERE, entry["file"]))
+    k, H, W, _ = maps.shape
+    L = int(info.header["codec"]["levels"])
+    coef = fwd97(to_yuv(maps, YUV_MATRIX).reshape(3 * k, H, W), L)
+    payloads = encode_planes(coef, np.array(entry["steps"]), L)
+    chunks = read_chunks(info, [(i, c) for i in range(k) for c in range(3)])
+    for i, p in enumerate(payloads):
+        assert p == chunks[(i // 3, i % 3)], f"{entry['file']}: plane {i} differs from the reference payload"
+
+
+@pytest.mark.parametrize("entry", SPEC["fixtures"], ids=[e["file"] for e in SPEC["fixtures"]])
+def test_encoder_writes_the_golden_bytes(entry, tmp_path):
+    maps = np.load(os.path.join(HERE, entry["maps"]))
+    name = entry.get("encoded", entry["file"])
+    golden = os.path.join(HERE, name)
+    out = str(tmp_path / name)
     _write(entry, maps, out)
     new = open(out, "rb").read()
-    if REGEN:
+    if REGEN and "encoded" in entry:  # the reference files are never rewritten
         with open(golden, "wb") as f:
             f.write(new)
+        np.save(os.path.join(HERE, entry["encoded_decoded"]), srbf.decode(golden).maps)
     old = open(golden, "rb").read()
-    assert new == old, f"{entry['file']}: the encoder no longer writes the golden bytes ({len(new)} vs {len(old)} bytes)"
-    dec = srbf.decode(golden)
-    if "raw" in entry:
-        want = maps if entry["raw"] == "f32" else maps.astype(np.float16).astype(np.float32)
-    else:
-        dpath = os.path.join(HERE, entry["decoded"])
-        if REGEN:
-            np.save(dpath, dec.maps)
-        want = np.load(dpath)
-    assert dec.maps.dtype == np.float32 and dec.maps.shape == maps.shape
-    assert np.array_equal(dec.maps, want), f"{entry['file']}: decoded maps differ from the golden ones"
-    # and one map alone (random access) is the same as that map of the whole file
-    one = srbf.decode(golden, indices=[4]).maps[0]
-    assert np.array_equal(one, want[4])
+    assert new == old, f"{name}: the encoder no longer writes the golden bytes ({len(new)} vs {len(old)} bytes)"
+    if "encoded" in entry:
+        _check_decode(golden, _want(entry, maps, "encoded_decoded"), name)
 
 
 def test_golden_wavelet_files_are_close_to_their_maps():
@@ -69,7 +108,9 @@ def test_golden_wavelet_files_are_close_to_their_maps():
         if "raw" in e:
             continue
         maps = np.load(os.path.join(HERE, e["maps"]))
-        dec = np.load(os.path.join(HERE, e["decoded"]))
-        snr = 10 * np.log10(np.mean(maps.astype(np.float64) ** 2) / np.mean((dec - maps).astype(np.float64) ** 2))
-        assert 10 < snr < 80, (e["file"], snr)
-        assert os.path.getsize(os.path.join(HERE, e["file"])) <= 1.03 * e["bpp"] * SPEC["lights"]["n"] * maps.shape[1] * maps.shape[2] / 8
+        for f, d in ((e["file"], e["decoded"]), (e["encoded"], e["encoded_decoded"])):
+            dec = np.load(os.path.join(HERE, d))
+            snr = 10 * np.log10(np.mean(maps.astype(np.float64) ** 2) / np.mean((dec - maps).astype(np.float64) ** 2))
+            assert 10 < snr < 80, (f, snr)
+            size = os.path.getsize(os.path.join(HERE, f))
+            assert abs(size - e["bpp"] * SPEC["lights"]["n"] * maps.shape[1] * maps.shape[2] / 8) <= 0.03 * size, (f, size)

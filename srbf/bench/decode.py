@@ -11,7 +11,7 @@ import scipy.ndimage as ndi
 
 from ..bases import SRBFBasis
 from ..codec import decode, encode_maps, read_header
-from ..codec.ratecontrol import rate_processes
+from ..codec.parallel import plane_threads
 from ..sphere import grid_directions
 from .report import table
 
@@ -90,7 +90,7 @@ def bench_decode(path=None, bpp: float = 0.05, repeats: int = 5) -> dict:
         os.close(fd)
         # the rate search in one process, then shared out as `srbf encode` does (same bytes)
         t = time.perf_counter()
-        encode_maps(maps, SRBFBasis.hammersley(k), lights, tmp, processes=1, **kw)
+        encode_maps(maps, SRBFBasis.hammersley(k), lights, tmp, workers=1, **kw)
         enc1_s = time.perf_counter() - t
         with open(tmp, "rb") as f:
             serial_bytes = f.read()
@@ -99,7 +99,7 @@ def bench_decode(path=None, bpp: float = 0.05, repeats: int = 5) -> dict:
         enc_s = time.perf_counter() - t
         with open(tmp, "rb") as f:
             same = f.read() == serial_bytes
-        enc = {"seconds_encode": enc_s, "encode_processes": rate_processes(3 * k, H, W), "seconds_encode_1_process": enc1_s,
+        enc = {"seconds_encode": enc_s, "encode_processes": plane_threads(3 * k, 3 * k * H * W), "seconds_encode_1_process": enc1_s,
                "encode_same_bytes": same, "bpp": bpp, "snr_db": _snr(maps.transpose(0, 3, 1, 2), decode(tmp).maps.transpose(0, 3, 1, 2)),
                "openjpeg": openjpeg_same_size(maps, len(serial_bytes))}
         path = tmp

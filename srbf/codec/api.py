@@ -86,7 +86,7 @@ def _spread_fields(basis):
 def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, raw: bool = False, raw_dtype: str = "float32",
                 sampling: dict | None = None, frame: Frame | None = None, irradiance=math.pi, fit_info: dict | None = None,
                 source: str | None = None, allocation: str = "equal", split=(2, 1, 1), levels: int | None = None,
-                chroma_floor: bool = True, processes: int | None = None) -> EncodeResult:
+                chroma_floor: bool = True, workers: int | None = None, processes: int | None = None) -> EncodeResult:
     """Write relighting maps as a ``.srbf`` file (atomically).
 
     Parameters
@@ -118,8 +118,9 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
         Y:U:V byte split (the paper's 2:1:1).
     chroma_floor : bool
         Never quantize U/V more finely than Y (their unused share goes to Y).
-    processes : int, optional
-        Worker processes of the rate search (the bytes do not depend on it).
+    workers : int, optional
+        Threads that code the planes (default: one per core for large maps; the bytes
+        do not depend on it).  ``processes`` is its old name.
 
     Returns
     -------
@@ -158,7 +159,7 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
             raise SrbfError(f"--bpp {bpp} is too low for this file: its header and chunk table alone take {overhead} bytes "
                             f"({bits_per_pixel(overhead, M, W, H):.4f} bpp)")
         payloads, rc = wavelet.encode_maps_to_rate(maps, header["codec"], wavelet.YUV_MATRIX, target_bytes=target, overhead=overhead,
-                                                   processes=processes)
+                                                   workers=workers if workers is not None else processes)
         chunks = [(i // 3, i % 3, 2, p) for i, p in enumerate(payloads)]
         rc["seconds"] = time.perf_counter() - t0
     nbytes = write_file(path, header, chunks)

@@ -227,9 +227,9 @@ def check_header(info) -> tuple:
                           f"{budget / 2**30:.1f} GiB (set SRBF_MAX_DECODE_BYTES to change it)")
     colour, codec = _obj(h, "colour", where), _obj(h, "codec", where)
     space, name = colour.get("space"), codec.get("name")
-    if name not in _CODEC_IDS:
+    if not isinstance(name, str) or name not in _CODEC_IDS:
         raise FormatError(f"{path}: unknown map codec {name!r} (this decoder reads {', '.join(_CODEC_IDS)})")
-    if space not in ("rgb", "yuv") or (space == "yuv") != (name == "wavelet-v1"):
+    if not isinstance(space, str) or space not in ("rgb", "yuv") or (space == "yuv") != (name == "wavelet-v1"):
         raise FormatError(f"{where}: colour space {space!r} does not go with the codec {name!r}")
     n = _check_lights(h, where)
     if n * k * 8 > budget:

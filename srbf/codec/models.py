@@ -13,7 +13,7 @@ from functools import cache, lru_cache
 
 import numpy as np
 
-__all__ = ["NCLASS", "NCAT", "PRIOR_MASS", "classes", "categories", "geo_cat_probs", "model_key", "class_priors"]
+__all__ = ["NCLASS", "NCAT", "PRIOR_MASS", "CLASS_THRESHOLDS", "classes", "classes_by_formula", "categories", "geo_cat_probs", "model_key", "class_priors"]
 
 NCLASS = 14  # context classes
 PRIOR_MASS = 8.0  # weight of the prior in a class model, in coded symbols
@@ -21,8 +21,25 @@ NCAT = 25  # magnitude categories: 0 -> 0, c >= 1 -> |q| in [2^(c-1), 2^c - 1]
 _CLS_LO, _CLS_HI = 0.06, 3000.0
 
 
+#: The context-class boundaries as float32 (class c >= 2 starts at CLASS_THRESHOLDS[c - 2]).
+#: They are the points where ``floor(log(a / 0.06) * 12 / log(3000 / 0.06)) + 2`` steps up,
+#: as numpy's float32 log computed them when the format was defined; the table, not the
+#: formula, is normative, so encoder and decoder agree whatever the machine's log.
+CLASS_THRESHOLDS = np.array([0x3D75C290, 0x3E175E07, 0x3EBA7573, 0x3F65AF7E, 0x400D7780, 0x40AE4354, 0x4156A993, 0x420436BF,
+                             0x42A2DD70, 0x43489F3E, 0x43F721D3, 0x44983663], np.uint32).view(np.float32)
+
+
 def classes(act: np.ndarray) -> np.ndarray:
-    """Context class of activities: 0 for exactly zero, 1 below 0.06, then log-spaced bins."""
+    """Context class of activities: 0 for zero, 1 below 0.06, then 12 log-spaced bins up
+    to 3000 (:data:`CLASS_THRESHOLDS`), the last one open."""
+    a = np.asarray(act, np.float32)
+    c = (1 + np.searchsorted(CLASS_THRESHOLDS, a, side="right")).astype(np.int16)
+    c[~(a > 0)] = 0
+    return c
+
+
+def classes_by_formula(act: np.ndarray) -> np.ndarray:
+    """The formula :data:`CLASS_THRESHOLDS` was derived from (for tests)."""
     a = np.asarray(act, np.float32)
     step = (NCLASS - 2) / math.log(_CLS_HI / _CLS_LO)
     c = np.floor(np.log(np.maximum(a, 1e-30) * (1.0 / _CLS_LO)) * step).astype(np.int16) + 2

@@ -1,59 +1,31 @@
-"""Forked worker processes for the codec's Python-bound walks.
+"""Threads for the codec's compiled loops.
 
-The coding walk holds the GIL, so threads would not help; planes and maps are coded
-independently, so splitting them between processes gives exactly the serial bytes and
-maps.  Below ``PROCESS_MIN_PIXELS`` map pixels in all, forking costs more than it saves.
+The compiled walk (:mod:`.walk`) and lifting (:mod:`.lifting`) release the GIL, and
+planes are coded and transformed independently, so threads that share the caller's
+arrays give exactly the serial bytes without copying anything per worker.  Below
+``THREAD_MIN_COEFFICIENTS`` coefficients in all the work stays in the calling thread.
 """
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
-from multiprocessing import shared_memory
+from concurrent.futures import ThreadPoolExecutor
 
-import numpy as np
+__all__ = ["THREAD_MIN_COEFFICIENTS", "plane_threads", "map_threads"]
 
-__all__ = ["PROCESS_MIN_PIXELS", "fork_ok", "worker_count", "map_rows_in_processes"]
-
-PROCESS_MIN_PIXELS = 1 << 21
+THREAD_MIN_COEFFICIENTS = 1 << 16
 
 
-def fork_ok() -> bool:
-    """Whether this platform can fork worker processes."""
-    return "fork" in mp.get_all_start_methods()
-
-
-def worker_count(n_jobs: int, pixels: int) -> int:
-    """Processes for ``n_jobs`` independent jobs over ``pixels`` in all: one per core (at
-    most 8 and ``n_jobs``), or 1 when the work is too small to pay for forking."""
-    if pixels < PROCESS_MIN_PIXELS or n_jobs < 4 or not fork_ok():
+def plane_threads(n_planes: int, coefficients: int) -> int:
+    """Threads for ``n_planes`` independent planes of ``coefficients`` in all: one per core
+    (at most 16 and ``n_planes``), or 1 for small work."""
+    if coefficients < THREAD_MIN_COEFFICIENTS or n_planes < 2:
         return 1
-    return max(1, min(os.cpu_count() or 1, 8, n_jobs))
+    return max(1, min(os.cpu_count() or 1, n_planes, 16))
 
 
-def _rows_job(args):
-    fn, name, shape, rows, items = args
-    shm = shared_memory.SharedMemory(name=name)
-    try:
-        arr = np.ndarray(shape, np.float32, buffer=shm.buf)
-        for r, item in zip(rows, items):
-            arr[r] = fn(item)
-    finally:
-        del arr
-        shm.close()
-    return True
-
-
-def map_rows_in_processes(fn, items, out: np.ndarray, nproc: int) -> None:
-    """``out[i] = fn(items[i])`` for every i, in ``nproc`` forked processes writing straight
-    into shared memory (``fn`` must be a module-level function; ``out`` float32)."""
-    shm = shared_memory.SharedMemory(create=True, size=out.nbytes)
-    try:
-        n = len(items)
-        parts = [list(range(t, n, nproc)) for t in range(nproc)]
-        jobs = [(fn, shm.name, out.shape, rows, [items[r] for r in rows]) for rows in parts if rows]
-        with mp.get_context("fork").Pool(len(jobs)) as pool:
-            pool.map(_rows_job, jobs)
-        out[...] = np.ndarray(out.shape, np.float32, buffer=shm.buf)
-    finally:
-        shm.close()
-        shm.unlink()
+def map_threads(fn, n: int, threads: int) -> list:
+    """``[fn(i) for i in range(n)]``, in ``threads`` threads (in order)."""
+    if threads <= 1 or n < 2:
+        return [fn(i) for i in range(n)]
+    with ThreadPoolExecutor(min(threads, n)) as ex:
+        return list(ex.map(fn, range(n)))

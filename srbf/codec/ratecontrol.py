@@ -2,127 +2,186 @@
 meets a target size (docs/bitstream.md §8 says what the decoder needs of it: nothing).
 
 Bytes are split between maps (equally, as in the paper, or by variance) and within a
-map Y:U:V by a split (the paper's 2:1:1).  Each plane's step is found by a safeguarded
-bisection/secant in log Δ on the *ideal* code length of the real coding walk
-(:func:`~.entropy.estimate_bytes`), then the real coder runs and the targets are
-rescaled until the file lands within ``tol`` of the target.
+map Y:U:V by a split (the paper's 2:1:1).  Each plane's step comes from a *model* of its
+bytes against log Δ, corrected by a few walks of the real coder:
+
+* one pass over the coefficients gives a histogram of ``|c|·g_s`` in 1/8-octave bins,
+  and from it a proxy rate ``P(Δ) = Σ_{|c|g ≥ Δ} (log2(|c|g/Δ) + 2)`` at any step;
+* the coder's ideal code length (:func:`~.coder.estimate_bytes`) at the model's step
+  calibrates ``b(Δ) = κ(Δ)·P(Δ)`` — κ constant after one walk, log-linear in log Δ
+  after two — and the next step solves ``κ·P = target`` inside the bracket the walks
+  have found;
+* a plane within ``rtol`` of its target is not walked again.
+
+Then the real coder runs and the targets are rescaled until the file lands within
+``tol`` of the target.  Typically 3–4 walks per plane, against about forty for the
+bisection this replaced.
 """
 from __future__ import annotations
-
-import multiprocessing as mp
 
 import numpy as np
 
 from .._errors import SrbfError
-from .entropy import encode_planes, estimate_bytes
-from .parallel import worker_count
+from .coder import encode_planes, estimate_bytes
+from .parallel import map_threads, plane_threads
+from .transform import subband_gains, subbands
 
-__all__ = ["Estimator", "rate_processes", "search_steps", "allocation_shares", "chroma_floor_steps", "code_to_rate"]
+__all__ = ["Estimator", "search_steps", "allocation_shares", "chroma_floor_steps", "code_to_rate", "RateModel"]
+
+_BINS_PER_OCTAVE = 8
+_LOG2_LO, _LOG2_HI = -160, 130  # histogram range of log2(|c| g) (float32 values fit)
 
 
 class Estimator:
-    """``estimate_bytes`` of (a subset of) the planes ``coef (N, H, W)``, shared out over
-    forked worker processes when the planes are large enough to pay for it.
+    """Ideal bytes of (a subset of) the planes ``coef (N, H, W)`` at given steps, coded by
+    ``workers`` threads sharing ``coef``; counts the plane walks it ran (``walks``)."""
 
-    Each plane's code length depends on that plane alone (its models adapt per plane),
-    so splitting the planes between processes gives exactly the serial figures.  Use as
-    a context manager (the pool lives until ``__exit__``); ``est(steps, idx)`` returns
-    bytes per plane of ``coef[idx]`` (all planes when ``idx`` is None).
-    """
-
-    def __init__(self, coef, levels, processes: int | None = None):
+    def __init__(self, coef, levels, workers: int | None = None):
         self.coef, self.levels = coef, int(levels)
         N = coef.shape[0]
-        self.nproc = max(1, min(int(rate_processes(*coef.shape) if processes is None else processes), 8, N))
-        self.pool = None
+        self.workers = plane_threads(N, coef.size) if workers is None else max(1, int(workers))
+        self.walks = 0
 
     def __enter__(self):
-        if self.nproc > 1:
-            global _EST_COEF
-            _EST_COEF = (self.coef, self.levels)  # inherited by the forked workers
-            try:
-                self.pool = mp.get_context("fork").Pool(self.nproc)
-            finally:
-                _EST_COEF = None
         return self
 
     def __exit__(self, *exc):
-        if self.pool is not None:
-            self.pool.terminate()
-            self.pool.join()
-            self.pool = None
         return False
 
     def __call__(self, steps, idx=None):
         idx = np.arange(self.coef.shape[0]) if idx is None else np.asarray(idx, np.int64)
         steps = np.asarray(steps, np.float64).reshape(-1)
-        if self.pool is None or idx.size < 2:
-            return estimate_bytes(self.coef[idx], steps, self.levels)
-        parts = [p for p in np.array_split(np.arange(idx.size), min(self.nproc, idx.size)) if p.size]
-        res = self.pool.map(_est_job, [(idx[p], steps[p]) for p in parts])
-        return np.concatenate(res)
+        self.walks += idx.size
+        if idx.size == self.coef.shape[0] and np.array_equal(idx, np.arange(idx.size)):
+            return estimate_bytes(self.coef, steps, self.levels, threads=self.workers)
+        out = np.empty(idx.size)
 
+        def one(j):
+            out[j] = estimate_bytes(self.coef[idx[j] : idx[j] + 1], steps[j : j + 1], self.levels, threads=1)[0]
+
+        map_threads(one, idx.size, self.workers if idx.size * self.coef[0].size >= 1 << 16 else 1)
+        return out
 
     def encode(self, steps) -> list:
-        """The chunk payloads of all planes at ``steps`` (the real coder), shared out like the
-        estimates: each plane's bytes depend on that plane alone."""
-        steps = np.asarray(steps, np.float64).reshape(-1)
-        N = self.coef.shape[0]
-        if self.pool is None or N < 2:
-            return encode_planes(self.coef, steps, self.levels)
-        parts = [p for p in np.array_split(np.arange(N), min(self.nproc, N)) if p.size]
-        return [b for part in self.pool.map(_enc_job, [(p, steps[p]) for p in parts]) for b in part]
+        """The chunk payloads of all planes at ``steps`` (the real coder)."""
+        return encode_planes(self.coef, np.asarray(steps, np.float64).reshape(-1), self.levels, threads=self.workers)
 
 
-_EST_COEF = None
+def _log2_hist(coef, levels, workers):
+    """Per plane, counts of ``log2(|c|·g_s)`` in 1/8-octave bins (``(N, nbins)``)."""
+    N, H, W = coef.shape
+    gains = subband_gains(H, W, levels)
+    nb = (_LOG2_HI - _LOG2_LO) * _BINS_PER_OCTAVE
+    out = np.zeros((N, nb), np.float64)
+    amax = np.zeros(N)
+
+    def one(i):
+        amax[i] = max(-float(coef[i].min()), float(coef[i].max()))
+        h = np.zeros(nb, np.int64)
+        for name, j, rs, cs in subbands(H, W, levels):
+            v = np.abs(coef[i, rs, cs]).ravel() * np.float32(gains[(name, j)])
+            v = v[v > 0]
+            if v.size:
+                e = np.floor(np.log2(v) * _BINS_PER_OCTAVE).astype(np.int64) - _LOG2_LO * _BINS_PER_OCTAVE
+                h += np.bincount(np.clip(e, 0, nb - 1), minlength=nb)
+        out[i] = h
+
+    map_threads(one, N, workers)
+    return out, amax
 
 
-def _est_job(args):
-    idx, steps = args
-    coef, levels = _EST_COEF
-    return estimate_bytes(coef[idx], steps, levels)
+class RateModel:
+    """Proxy rate ``P(log Δ)`` per plane from the coefficient histogram (see the module)."""
+
+    def __init__(self, coef, levels, workers):
+        hist, self.amax = _log2_hist(coef, levels, workers)
+        nb = hist.shape[1]
+        centre = (np.arange(nb) + 0.5) / _BINS_PER_OCTAVE + _LOG2_LO  # log2 of each bin
+        z = np.zeros((hist.shape[0], 1))
+        # suffix sums: S0[j] = Σ_{b >= j} n_b, S1[j] = Σ_{b >= j} n_b·centre_b
+        self.S0 = np.concatenate([np.cumsum(hist[:, ::-1], axis=1)[:, ::-1], z], axis=1)
+        self.S1 = np.concatenate([np.cumsum((hist * centre)[:, ::-1], axis=1)[:, ::-1], z], axis=1)
+        self.n = hist.shape[0]
+
+    def proxy(self, i, x):
+        """P (bits) for planes ``i (n,)`` at natural-log steps ``x (n, m)``."""
+        l2 = np.asarray(x, np.float64) / np.log(2.0)
+        nb = self.S0.shape[1] - 1
+        j = np.clip(np.ceil((l2 - _LOG2_LO) * _BINS_PER_OCTAVE - 0.5), 0, nb).astype(np.int64)
+        i = np.asarray(i)[:, None]
+        return np.maximum(self.S1[i, j] - (l2 - 2.0) * self.S0[i, j], 0.0)
 
 
-def _enc_job(args):
-    idx, steps = args
-    coef, levels = _EST_COEF
-    return encode_planes(coef[idx], steps, levels)
+def _solve(model, i, target, a, bslope, lo, hi):
+    """Log steps in ``(lo, hi)`` where ``exp(a + bslope·x)·P(x) = target`` per plane
+    (P falls with x; on a grid, then linearly between grid points)."""
+    m = 97
+    grid = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, m)[None, :]
+    with np.errstate(divide="ignore"):
+        f = a[:, None] + bslope[:, None] * grid + np.log(model.proxy(i, grid)) - np.log(target)[:, None]
+    out = 0.5 * (lo + hi)
+    for r in range(len(i)):
+        fr = f[r]
+        k = np.flatnonzero((fr[:-1] >= 0) & (fr[1:] < 0))
+        if fr[0] < 0:
+            out[r] = grid[r, 0]
+        elif k.size:
+            j = k[0]
+            t = fr[j] / (fr[j] - fr[j + 1]) if np.isfinite(fr[j + 1]) else 0.5
+            out[r] = grid[r, j] + t * (grid[r, j + 1] - grid[r, j])
+    return out
 
 
-def rate_processes(n_planes: int, height: int, width: int) -> int:
-    """How many processes the rate search uses by default for these planes."""
-    return worker_count(n_planes, n_planes * height * width)
-
-
-def search_steps(est, targets, idx=None, iters: int = 18, rtol: float = 0.004):
-    """Base steps for the planes ``idx`` of ``est`` (an :class:`Estimator`; all planes when
-    None) so that their estimated bytes meet ``targets`` (bisection/secant in log Δ)."""
-    coef = est.coef if idx is None else est.coef[idx]
-    N = coef.shape[0]
-    amax = np.maximum(np.abs(coef).reshape(N, -1).max(axis=1), 1e-20)
-    lo = np.log(amax * 2.0**-22)  # fine step: many bytes
+def search_steps(est, targets, idx=None, x0=None, model: RateModel | None = None, rtol: float = 0.004, max_walks: int = 12):
+    """Base steps for the planes ``idx`` of ``est`` (all when None) whose ideal bytes meet
+    ``targets`` within ``rtol`` (see the module); ``x0``: log steps to start from."""
+    coef = est.coef
+    idx = np.arange(coef.shape[0]) if idx is None else np.asarray(idx, np.int64)
+    n = idx.size
+    targets = np.asarray(targets, np.float64).reshape(-1)
+    model = model or RateModel(coef, est.levels, est.workers)
+    mi = idx
+    amax = np.maximum(model.amax[mi], 1e-30)
+    lo = np.log(amax * 2.0**-22)  # fine end: many bytes
     hi = np.log(amax * 8.0)  # everything rounds to zero
-    b_lo = est(np.exp(lo), idx)
-    b_hi = est(np.exp(hi), idx)
-    x = 0.5 * (lo + hi)
-    best = np.exp(hi)
-    for _ in range(iters):
-        b = est(np.exp(x), idx)
-        over = b > targets
-        lo = np.where(over, x, lo)
-        b_lo = np.where(over, b, b_lo)
-        hi = np.where(over, hi, x)
-        b_hi = np.where(over, b_hi, b)
-        best = np.exp(hi)
-        if np.all(np.abs(b - targets) <= rtol * targets + 2):
-            best = np.exp(x)
+    a, bs = np.full(n, np.log(0.5)), np.zeros(n)  # κ = 0.5 until measured
+    x = _solve(model, mi, targets * 8.0, a, bs, lo, hi) if x0 is None else np.clip(np.asarray(x0, np.float64), lo, hi)
+    best = np.full(n, np.nan)
+    hist_x, hist_k = [[] for _ in range(n)], [[] for _ in range(n)]
+    todo = np.arange(n)
+    for _ in range(max_walks):
+        b = est(np.exp(x[todo]), idx[todo])
+        for j, r in enumerate(todo):
+            if b[j] > targets[r]:
+                lo[r] = max(lo[r], x[r])
+            else:
+                hi[r] = min(hi[r], x[r])
+                best[r] = x[r] if np.isnan(best[r]) or x[r] < best[r] else best[r]
+        ok = np.abs(b - targets[todo]) <= rtol * targets[todo] + 2
+        best[todo[ok]] = x[todo[ok]]
+        p = model.proxy(mi[todo], x[todo][:, None])[:, 0]
+        for j, r in enumerate(todo):
+            if p[j] > 0 and b[j] > 1:
+                hist_x[r].append(x[r])
+                hist_k[r].append(np.log(b[j] * 8.0 / p[j]))
+        todo = todo[~ok]
+        if not todo.size:
             break
-        # secant in (log step, log bytes), safeguarded by the bracket
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (np.log(targets) - np.log(b_lo)) / (np.log(b_hi) - np.log(b_lo))
-        t = np.where(np.isfinite(t), np.clip(t, 0.1, 0.9), 0.5)
-        x = lo + t * (hi - lo)
-    return best
+        for r in todo:
+            if len(hist_x[r]) >= 2 and abs(hist_x[r][-1] - hist_x[r][-2]) > 1e-9:
+                bs[r] = (hist_k[r][-1] - hist_k[r][-2]) / (hist_x[r][-1] - hist_x[r][-2])
+                a[r] = hist_k[r][-1] - bs[r] * hist_x[r][-1]
+            elif hist_x[r]:
+                bs[r], a[r] = 0.0, hist_k[r][-1]
+        xn = _solve(model, mi[todo], targets[todo] * 8.0, a[todo], bs[todo], lo[todo], hi[todo])
+        # safeguard: stay strictly inside the bracket (bisect when the model points outside)
+        span = hi[todo] - lo[todo]
+        bad = ~((xn > lo[todo] + 0.02 * span) & (xn < hi[todo] - 0.02 * span))
+        xn[bad] = 0.5 * (lo[todo][bad] + hi[todo][bad])
+        x[todo] = xn
+    left = np.isnan(best)
+    best[left] = hi[left]  # unconverged: the smallest step known to stay under the target
+    return np.exp(best)
 
 
 def allocation_shares(maps_yuv, split, k, allocation):
@@ -152,11 +211,12 @@ def allocation_shares(maps_yuv, split, k, allocation):
     return out
 
 
-def chroma_floor_steps(est, targets, steps, iters: int = 3):
+def chroma_floor_steps(est, targets, steps, iters: int = 3, model: RateModel | None = None):
     """Keep each map's bytes but never quantize U or V more finely than Y.
 
     Starting from the 2:1:1 steps, chroma steps are raised to the luma step where they
-    are finer, and the bytes this frees go to that map's luma (re-searched).
+    are finer, and the bytes this frees go to that map's luma (re-searched from its
+    current step).
     """
     k = est.coef.shape[0] // 3
     t = np.asarray(targets).reshape(k, 3)
@@ -165,36 +225,50 @@ def chroma_floor_steps(est, targets, steps, iters: int = 3):
     budget = t.sum(axis=1)
     yi = np.arange(k) * 3
     uvi = np.stack([yi + 1, yi + 2], axis=1).reshape(-1)
+    uv_bytes = None
+    prev_uv = None
     for _ in range(iters):
         uv = np.maximum(uv_star, s[:, :1])
-        est_uv = est(uv.reshape(-1), uvi).reshape(k, 2).sum(axis=1)
-        ty = np.maximum(budget - est_uv, 1.0)
-        s[:, 0] = search_steps(est, ty, yi)
+        if prev_uv is not None and np.array_equal(uv, prev_uv):
+            break
+        raised = (uv != uv_star).reshape(-1)
+        if uv_bytes is None:
+            uv_bytes = np.asarray(t[:, 1:], np.float64).reshape(-1).copy()
+        if raised.any():  # only the planes whose step moved need a walk
+            uv_bytes[raised] = est(uv.reshape(-1)[raised], uvi[raised])
+        prev_uv = uv
+        ty = np.maximum(budget - uv_bytes.reshape(k, 2).sum(axis=1), 1.0)
+        s[:, 0] = search_steps(est, ty, yi, x0=np.log(s[:, 0]), model=model)
         s[:, 1:] = np.maximum(uv_star, s[:, :1])
     return s.reshape(-1)
 
 
-def code_to_rate(coef, levels, share, payload, *, chroma_floor: bool = True, processes: int | None = None, max_rounds: int = 4,
+def code_to_rate(coef, levels, share, payload, *, chroma_floor: bool = True, workers: int | None = None, max_rounds: int = 4,
                  tol: float = 0.01, overhead: int = 0):
     """Chunk payloads for the planes ``coef (3k, H, W)`` (Y, U, V of each map in turn) whose
     total plus ``overhead`` lands within ``tol`` of ``payload + overhead`` bytes.
 
     ``share (3k,)`` is each plane's fraction of the payload.  Returns
-    ``(payloads, steps (3k,), rounds)``; the bytes do not depend on ``processes``.
+    ``(payloads, steps (3k,), rounds, walks)``; the bytes do not depend on ``workers``.
     """
     target_total = payload + overhead
     scale = 1.0
     rounds = []
-    with Estimator(coef, levels, processes=processes) as est:
-        for r in range(max_rounds):
-            targets = np.maximum(share * payload * scale, 1.0)
-            steps = search_steps(est, targets)
-            if chroma_floor:
-                steps = chroma_floor_steps(est, targets, steps)
-            chunks = est.encode(steps)
-            total = overhead + sum(len(c) for c in chunks)
-            rounds.append({"round": r, "file_bytes": total, "target_bytes": target_total})
-            if abs(total - target_total) <= tol * target_total:
-                break
-            scale *= (target_total - overhead) / max(total - overhead, 1.0)
-    return chunks, steps, rounds
+    est = Estimator(coef, levels, workers=workers)
+    model = RateModel(coef, levels, est.workers)
+    x0 = None
+    for r in range(max_rounds):
+        targets = np.maximum(share * payload * scale, 1.0)
+        steps = search_steps(est, targets, x0=x0, model=model)
+        if chroma_floor:
+            steps = chroma_floor_steps(est, targets, steps, model=model)
+        chunks = est.encode(steps)
+        total = overhead + sum(len(c) for c in chunks)
+        rounds.append({"round": r, "file_bytes": total, "target_bytes": target_total})
+        if abs(total - target_total) <= tol * target_total:
+            break
+        scale *= (target_total - overhead) / max(total - overhead, 1.0)
+        x0 = np.log(steps)
+    if not chunks:
+        raise SrbfError("nothing to code")
+    return chunks, steps, rounds, est.walks / max(coef.shape[0], 1)

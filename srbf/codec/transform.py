@@ -13,7 +13,10 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["fwd97", "inv97", "subbands", "subband_gains", "default_levels"]
+from .lifting import analysis_plane, synthesis_plane
+from .parallel import map_threads, plane_threads
+
+__all__ = ["fwd97", "inv97", "fwd97_reference", "inv97_reference", "subbands", "subband_gains", "default_levels"]
 
 # CDF 9/7 lifting constants (JPEG 2000 irreversible transform)
 _A1 = -1.586134342059924
@@ -119,8 +122,8 @@ def _planes_apply(fn, x, group: int = 2):
     return a
 
 
-def fwd97(x, levels: int) -> np.ndarray:
-    """Forward 2-D CDF 9/7 transform of planes ``(..., H, W)`` (Mallat layout, same shape)."""
+def fwd97_reference(x, levels: int) -> np.ndarray:
+    """:func:`fwd97` in numpy (the readable definition the compiled lifting reproduces)."""
 
     def one(c):
         H, W = c.shape[-2:]
@@ -132,8 +135,8 @@ def fwd97(x, levels: int) -> np.ndarray:
     return _planes_apply(one, x)
 
 
-def inv97(c, levels: int) -> np.ndarray:
-    """Inverse of :func:`fwd97`."""
+def inv97_reference(c, levels: int) -> np.ndarray:
+    """:func:`inv97` in numpy."""
 
     def one(x):
         H, W = x.shape[-2:]
@@ -143,6 +146,33 @@ def inv97(c, levels: int) -> np.ndarray:
             x[..., :h, :w] = _synthesis(_synthesis(x[..., :h, :w], -2), -1)
 
     return _planes_apply(one, c)
+
+
+_LIFT = np.array([_A1, _A2, _A3, _A4], np.float32)
+
+
+def _apply_native(fn, x, levels, inplace, threads):
+    a = x if inplace else np.array(x, dtype=np.float32, copy=True)
+    if a.dtype != np.float32 or not a.flags.c_contiguous:
+        raise ValueError("the in-place transform needs a C-contiguous float32 array")
+    H, W = a.shape[-2:]
+    flat = a.reshape(-1, H, W)
+    hs, ws = np.array(_sizes(H, levels), np.int64), np.array(_sizes(W, levels), np.int64)
+    n = flat.shape[0]
+    t = plane_threads(n, flat.size) if threads is None else threads
+    map_threads(lambda i: fn(flat[i], hs, ws, _LIFT, _K), n, t)
+    return a
+
+
+def fwd97(x, levels: int, *, inplace: bool = False, threads: int | None = None) -> np.ndarray:
+    """Forward 2-D CDF 9/7 transform of planes ``(..., H, W)`` (Mallat layout, same shape):
+    a new float32 array, or ``x`` itself transformed with ``inplace=True``."""
+    return _apply_native(analysis_plane, x, levels, inplace, threads)
+
+
+def inv97(c, levels: int, *, inplace: bool = False, threads: int | None = None) -> np.ndarray:
+    """Inverse of :func:`fwd97`."""
+    return _apply_native(synthesis_plane, c, levels, inplace, threads)
 
 
 def default_levels(h: int, w: int) -> int:

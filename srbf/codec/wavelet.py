@@ -9,13 +9,12 @@ with :mod:`.ratecontrol`; nothing here writes files (that is :mod:`.container`'s
 """
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 
 from .._errors import FormatError, SrbfError
-from .entropy import decode_planes
-from .parallel import map_rows_in_processes, worker_count
+from .coder import decode_planes
+from .lifting import planes_to_pixels
+from .parallel import map_threads, plane_threads
 from .quantize import RECON
 from .ratecontrol import allocation_shares, code_to_rate
 from .transform import default_levels, fwd97, inv97
@@ -61,7 +60,7 @@ def codec_header(height: int, width: int, *, bpp: float, levels: int | None = No
             "allocation": allocation, "target_bpp": bpp, "split": list(split), "chroma_floor": bool(chroma_floor)}
 
 
-def encode_maps_to_rate(maps, codec: dict, matrix, *, target_bytes: float, overhead: int, processes: int | None = None,
+def encode_maps_to_rate(maps, codec: dict, matrix, *, target_bytes: float, overhead: int, workers: int | None = None,
                         max_rounds: int = 4, tol: float = 0.01):
     """Code ``maps (k, H, W, 3)`` so that the payloads plus ``overhead`` bytes (header and
     chunk table) come within ``tol`` of ``target_bytes``.
@@ -70,26 +69,29 @@ def encode_maps_to_rate(maps, codec: dict, matrix, *, target_bytes: float, overh
     maps (or by ``allocation='variance'``).  With ``chroma_floor`` a chroma channel is
     never quantized more finely than its map's luma: on the near-grey maps of most
     scenes a strict 2:1:1 split spends half the bytes on chroma at steps 5–10× finer
-    than luma; those bytes go to luma instead.  The rate search runs in ``processes``
-    forked workers (default: one per core for large inputs); the bytes are the same
-    whatever the count.
+    than luma; those bytes go to luma instead.  The planes are coded by ``workers``
+    threads (default: one per core for large inputs); the bytes are the same whatever
+    the count.  Besides ``maps``, memory holds one float32 copy of them (the
+    coefficients) and per worker one plane of int32.
 
     Returns ``(payloads, info)``: ``3k`` chunk payloads (map-major, Y U V) and the
     rate-control record.
     """
     k, H, W, _ = maps.shape
     L = int(codec["levels"])
-    planes = to_yuv(maps, matrix)  # (k, 3, H, W)
-    coef = fwd97(planes.reshape(k * 3, H, W), L)
-    amax = float(np.abs(coef).max()) if coef.size else 0.0
+    planes = to_yuv(maps, matrix)  # (k, 3, H, W): the one copy, transformed in place below
+    share = allocation_shares(planes, codec["split"], k, codec["allocation"]).reshape(-1)
+    coef = fwd97(planes.reshape(k * 3, H, W), L, inplace=True, threads=workers)
+    del planes
+    amax = float(max(-coef.min(), coef.max())) if coef.size else 0.0  # no |coef| temporary
     if not (np.isfinite(amax) and amax <= MAX_COEFFICIENT):
         raise SrbfError(f"the maps hold values whose wavelet coefficients reach {amax:.3g}, beyond what {NAME} can code "
                         f"(|c| <= {MAX_COEFFICIENT:g}): rescale the reference images, or store the maps with --raw")
     payload = target_bytes - overhead
-    share = allocation_shares(planes, codec["split"], k, codec["allocation"]).reshape(-1)
-    chunks, steps, rounds = code_to_rate(coef, L, share, payload, chroma_floor=codec["chroma_floor"], processes=processes,
-                                         max_rounds=max_rounds, tol=tol, overhead=overhead)
-    info = {"levels": L, "rounds": rounds, "steps": steps.tolist(), "overhead_bytes": overhead, "target_bytes": target_bytes}
+    chunks, steps, rounds, walks = code_to_rate(coef, L, share, payload, chroma_floor=codec["chroma_floor"], workers=workers,
+                                                max_rounds=max_rounds, tol=tol, overhead=overhead)
+    info = {"levels": L, "rounds": rounds, "steps": steps.tolist(), "overhead_bytes": overhead, "target_bytes": target_bytes,
+            "walks_per_plane": walks}
     return chunks, info
 
 
@@ -111,26 +113,27 @@ def _check_params(header, path):
     return L, matrix
 
 
-def _decode_one_map(pl3, H, W, L, matrix) -> np.ndarray:
-    coef = decode_planes(pl3, H, W, L)
-    return from_yuv(inv97(coef, L).reshape(1, 3, H, W), matrix)[0].astype(np.float32)
+def decode_maps(data: dict, idx, header, path, workers: int | None = None) -> np.ndarray:
+    """RGB maps ``(len(idx), H, W, 3)`` float32 from wavelet chunks ``{(map, channel): bytes}``.
 
-
-def decode_maps(data: dict, idx, header, path) -> np.ndarray:
-    """RGB maps ``(len(idx), H, W, 3)`` float32 from wavelet chunks ``{(map, channel): bytes}``."""
+    Maps are decoded a few at a time (their planes by threads), so memory holds the
+    output and the coefficients of those few maps.
+    """
     H, W = int(header["height"]), int(header["width"])
     L, matrix = _check_params(header, path)
     n = len(idx)
     out = np.empty((n, H, W, 3), np.float32)
-    payloads = [[data[(i, c)] for c in range(3)] for i in idx]
-    nproc = worker_count(n, H * W * n)
-    one = functools.partial(_decode_one_map, H=H, W=W, L=L, matrix=matrix)
+    t = plane_threads(3 * n, 3 * n * H * W) if workers is None else workers
+    group = max(1, -(-2 * t // 3))  # maps per round: about two planes per thread
+    inv = np.linalg.inv(np.asarray(matrix, np.float64)).astype(np.float32)
     try:
-        if nproc > 1:
-            map_rows_in_processes(one, payloads, out, nproc)
-        else:
-            for j in range(n):
-                out[j] = one(payloads[j])
+        for a in range(0, n, group):
+            sel = idx[a : a + group]
+            payloads = [data[(i, c)] for i in sel for c in range(3)]
+            coef = decode_planes(payloads, H, W, L, threads=t)
+            inv97(coef, L, inplace=True, threads=t)
+            c4, o4 = coef.reshape(len(sel), 3, H, W), out[a : a + len(sel)]
+            map_threads(lambda j, c4=c4, o4=o4: planes_to_pixels(c4[j], inv, o4[j]), len(sel), t)
     except FormatError as e:
         raise FormatError(f"{path}: {e}") from None
     except Exception as e:  # garbage that passed the checksum cannot happen by accident; never crash
