@@ -6,6 +6,7 @@ import os
 import sys
 import time
 import webbrowser
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -141,9 +142,19 @@ def _cmd_decode(a):
     }
     w = DatasetWriter(a.output, man)
     bar = progress_bar(len(dirs), "decode")
-    for b0, imgs in iter_reconstruct(dec, dirs):
-        for j, img in enumerate(imgs):
-            w.write_image(b0 + j, img)
+    # EXR compression dominates (OpenEXR releases the GIL): write in threads, a bounded
+    # number of images in flight
+    nthreads = max(1, min(os.cpu_count() or 1, 8))
+    with ThreadPoolExecutor(nthreads) as ex:
+        pending = []
+        for b0, imgs in iter_reconstruct(dec, dirs):
+            for j in range(len(imgs)):
+                pending.append(ex.submit(w.write_image, b0 + j, imgs[j]))
+                while len(pending) > 2 * nthreads:
+                    pending.pop(0).result()
+                    bar.update(1)
+        for f in pending:
+            f.result()
             bar.update(1)
     bar.close()
     print(f"{a.output}: {len(dirs)} reconstructed images", file=sys.stderr)

@@ -52,10 +52,16 @@ def reconstruct(source, directions, basis=None, tile: int = 1 << 16) -> np.ndarr
     return out.reshape(-1, H, W, 3)
 
 
+#: the most bytes of reconstructed images :func:`iter_reconstruct` yields at once
+RECONSTRUCT_BATCH_BYTES = 256 << 20
+
+
 def iter_reconstruct(source, directions, basis=None, batch: int = 32):
     """Yield ``(start, images (b, H, W, 3) float32)``: :func:`reconstruct` in batches of
-    ``batch`` directions, so memory stays at one batch."""
+    at most ``batch`` directions and :data:`RECONSTRUCT_BATCH_BYTES`, so memory stays at
+    one batch."""
     maps, basis = _maps_and_basis(source, basis)
+    batch = max(1, min(int(batch), RECONSTRUCT_BATCH_BYTES // max(1, maps[0].nbytes)))
     for b0 in range(0, len(directions), batch):
         yield b0, reconstruct(maps, directions[b0 : b0 + batch], basis)
 

@@ -236,6 +236,10 @@ def _solve_tile(prob: _Problem, z, energy, method, tol, solver, ridge):
     return w, lam, n_o
 
 
+#: the most bytes of images a streamed fit holds at once (besides the read-ahead)
+STREAM_BATCH_BYTES = 256 << 20
+
+
 def fit(
     data,
     directions=None,
@@ -347,13 +351,15 @@ def fit(
 
     # projections z = (GU)^T beta and energies, per pixel-channel
     t1 = time.perf_counter()
-    z = np.empty((k, P), np.float64)
-    energy = np.empty(P, np.float64)
     wq32 = weights.astype(np.float32)
     if is_ds:
-        zacc = np.zeros((k, P), np.float64)
+        # streamed: the projections accumulate in float32 (k × P, the size of the maps;
+        # each batch's sum is float32 BLAS anyway), the batch of images is bounded by
+        # STREAM_BATCH_BYTES, so memory stays near twice the maps whatever M is
+        zacc = np.zeros((k, P), np.float32)
         eacc = np.zeros(P, np.float64)
-        buf = np.empty((min(batch, M), P), np.float32)
+        batch = max(1, min(batch, M, STREAM_BATCH_BYTES // (4 * P)))
+        buf = np.empty((batch, P), np.float32)
         images = data.iter_images()  # read ahead in threads while the projections run
         for b0 in range(0, M, batch):
             nb = min(M, b0 + batch) - b0
@@ -369,7 +375,10 @@ def fit(
                 zacc[:, c0:c1] += Ab.T @ X
                 eacc[c0:c1] += wq32[b0 : b0 + nb] @ (X * X)
         z, energy = zacc, eacc
+        del buf
     else:
+        z = np.empty((k, P), np.float64)
+        energy = np.empty(P, np.float64)
         X = images.reshape(M, P)
         if not np.all(np.isfinite(X)):
             raise SrbfError("images contain NaN or Inf")
@@ -385,12 +394,13 @@ def fit(
             energy[c0:c1] = wq32 @ b
     t2 = time.perf_counter()
 
-    maps = np.empty((k, P), np.float32)
+    # the streamed fit writes the weights over the float32 projections they replace
+    maps = z if z.dtype == np.float32 else np.empty((k, P), np.float32)
     lam = np.empty(P, np.float32)
     n_o = np.empty(P, np.float32)
     for c0 in range(0, P, tile):
         c1 = min(P, c0 + tile)
-        w, l, n = _solve_tile(prob, z[:, c0:c1], energy[c0:c1], method, tol, solver, ridge)
+        w, l, n = _solve_tile(prob, z[:, c0:c1].astype(np.float64), energy[c0:c1], method, tol, solver, ridge)
         maps[:, c0:c1] = w
         lam[c0:c1] = l
         n_o[c0:c1] = n

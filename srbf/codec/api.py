@@ -130,7 +130,7 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
     maps = np.asarray(maps, np.float32)
     if maps.ndim != 4 or maps.shape[-1] != 3 or maps.shape[0] != basis.k:
         raise SrbfError(f"maps must have shape ({basis.k}, H, W, 3) for this basis, got {maps.shape}")
-    if not np.all(np.isfinite(maps)):
+    if not all(np.isfinite(maps[i]).all() for i in range(maps.shape[0])):  # map by map: no full-size mask
         raise SrbfError("maps contain NaN or Inf")
     if raw_dtype not in _RAW:
         raise SrbfError(f"raw dtype must be float32 or float16, not {raw_dtype!r}")

@@ -29,6 +29,8 @@ from .transform import subband_gains, subbands
 __all__ = ["Estimator", "search_steps", "allocation_shares", "chroma_floor_steps", "code_to_rate", "RateModel"]
 
 _BINS_PER_OCTAVE = 8
+#: coded bits per proxy bit before a plane's first walk has measured it (typical of maps)
+KAPPA_PRIOR = 1.9
 _LOG2_LO, _LOG2_HI = -160, 130  # histogram range of log2(|c| g) (float32 values fit)
 
 
@@ -102,6 +104,23 @@ class RateModel:
         self.S0 = np.concatenate([np.cumsum(hist[:, ::-1], axis=1)[:, ::-1], z], axis=1)
         self.S1 = np.concatenate([np.cumsum((hist * centre)[:, ::-1], axis=1)[:, ::-1], z], axis=1)
         self.n = hist.shape[0]
+        # per plane, log κ = ka + kb·x as the last search measured it (carried to the next)
+        self.ka = np.full(self.n, np.log(KAPPA_PRIOR))
+        self.kb = np.zeros(self.n)
+
+    def observe(self, i, x, b):
+        """Recalibrate κ of planes ``i`` from bytes ``b`` walked at log steps ``x`` (slope kept)."""
+        i, x, b = np.asarray(i), np.asarray(x, np.float64), np.asarray(b, np.float64)
+        p = self.proxy(i, x[:, None])[:, 0]
+        ok = (p > 0) & (b > 1)
+        self.ka[i[ok]] = np.log(b[ok] * 8.0 / p[ok]) - self.kb[i[ok]] * x[ok]
+
+    def predict(self, i, x):
+        """Modelled bytes of planes ``i (n,)`` at log steps ``x (n,)`` or ``(n, m)``."""
+        i, x = np.asarray(i), np.asarray(x, np.float64)
+        x2 = x if x.ndim == 2 else x[:, None]
+        out = np.exp(self.ka[i][:, None] + self.kb[i][:, None] * x2) * self.proxy(i, x2) / 8.0
+        return out if x.ndim == 2 else out[:, 0]
 
     def proxy(self, i, x):
         """P (bits) for planes ``i (n,)`` at natural-log steps ``x (n, m)``."""
@@ -132,9 +151,10 @@ def _solve(model, i, target, a, bslope, lo, hi):
     return out
 
 
-def search_steps(est, targets, idx=None, x0=None, model: RateModel | None = None, rtol: float = 0.004, max_walks: int = 12):
+def search_steps(est, targets, idx=None, model: RateModel | None = None, rtol: float = 0.004, max_walks: int = 12):
     """Base steps for the planes ``idx`` of ``est`` (all when None) whose ideal bytes meet
-    ``targets`` within ``rtol`` (see the module); ``x0``: log steps to start from."""
+    ``targets`` within ``rtol`` (see the module).  ``model`` carries each plane's measured
+    κ from one search to the next, so a re-search for nearby targets starts close."""
     coef = est.coef
     idx = np.arange(coef.shape[0]) if idx is None else np.asarray(idx, np.int64)
     n = idx.size
@@ -144,19 +164,25 @@ def search_steps(est, targets, idx=None, x0=None, model: RateModel | None = None
     amax = np.maximum(model.amax[mi], 1e-30)
     lo = np.log(amax * 2.0**-22)  # fine end: many bytes
     hi = np.log(amax * 8.0)  # everything rounds to zero
-    a, bs = np.full(n, np.log(0.5)), np.zeros(n)  # κ = 0.5 until measured
-    x = _solve(model, mi, targets * 8.0, a, bs, lo, hi) if x0 is None else np.clip(np.asarray(x0, np.float64), lo, hi)
+    a, bs = model.ka[mi].copy(), model.kb[mi].copy()
+    x = _solve(model, mi, targets * 8.0, a, bs, lo, hi)
     best = np.full(n, np.nan)
-    hist_x, hist_k = [[] for _ in range(n)], [[] for _ in range(n)]
+    hist_x, hist_k, widths = [[] for _ in range(n)], [[] for _ in range(n)], [[] for _ in range(n)]
+    hist_xb, hist_lb = [[] for _ in range(n)], [[] for _ in range(n)]  # walked log steps, log bytes
+    walked = np.zeros((n, 2), bool)  # has the (lo, hi) end of the bracket been walked?
     todo = np.arange(n)
     for _ in range(max_walks):
         b = est(np.exp(x[todo]), idx[todo])
         for j, r in enumerate(todo):
             if b[j] > targets[r]:
                 lo[r] = max(lo[r], x[r])
+                walked[r, 0] = True
             else:
                 hi[r] = min(hi[r], x[r])
+                walked[r, 1] = True
                 best[r] = x[r] if np.isnan(best[r]) or x[r] < best[r] else best[r]
+            hist_xb[r].append(x[r])
+            hist_lb[r].append(np.log(max(b[j], 1.0)))
         ok = np.abs(b - targets[todo]) <= rtol * targets[todo] + 2
         best[todo[ok]] = x[todo[ok]]
         p = model.proxy(mi[todo], x[todo][:, None])[:, 0]
@@ -172,13 +198,35 @@ def search_steps(est, targets, idx=None, x0=None, model: RateModel | None = None
                 bs[r] = (hist_k[r][-1] - hist_k[r][-2]) / (hist_x[r][-1] - hist_x[r][-2])
                 a[r] = hist_k[r][-1] - bs[r] * hist_x[r][-1]
             elif hist_x[r]:
-                bs[r], a[r] = 0.0, hist_k[r][-1]
+                a[r] = hist_k[r][-1] - bs[r] * hist_x[r][-1]
+        # a bracket narrower than 1e-4 in log step is a jump of the bytes (many coefficients
+        # crossing a bin edge together): take its under-target end
+        todo = todo[hi[todo] - lo[todo] > 1e-4]
+        if not todo.size:
+            break
         xn = _solve(model, mi[todo], targets[todo] * 8.0, a[todo], bs[todo], lo[todo], hi[todo])
-        # safeguard: stay strictly inside the bracket (bisect when the model points outside)
         span = hi[todo] - lo[todo]
-        bad = ~((xn > lo[todo] + 0.02 * span) & (xn < hi[todo] - 0.02 * span))
-        xn[bad] = 0.5 * (lo[todo][bad] + hi[todo][bad])
+        for j, r in enumerate(todo):
+            # from the third walk on, the secant through the last two real points (the
+            # local slope of log bytes) beats the model; both stay inside the bracket
+            xb, lb = hist_xb[r], hist_lb[r]
+            if len(xb) >= 2 and abs(lb[-1] - lb[-2]) > 1e-12:
+                sec = xb[-1] + (np.log(targets[r]) - lb[-1]) * (xb[-1] - xb[-2]) / (lb[-1] - lb[-2])
+                if lo[r] < sec < hi[r]:
+                    xn[j] = sec
+            # bisect when the model points outside, or when both ends are walked and the
+            # bracket did not halve over the last two walks (a model missing to one side)
+            stall = walked[r].all() and len(widths[r]) >= 2 and span[j] > 0.5 * widths[r][-2]
+            if not (lo[r] < xn[j] < hi[r]) or stall:
+                xn[j] = 0.5 * (lo[r] + hi[r])
+            widths[r].append(span[j])
         x[todo] = xn
+    for r in range(n):  # remember the measured κ model for the next search of these planes
+        if len(hist_x[r]) >= 2 and abs(hist_x[r][-1] - hist_x[r][-2]) > 1e-9:
+            kb = (hist_k[r][-1] - hist_k[r][-2]) / (hist_x[r][-1] - hist_x[r][-2])
+            model.ka[mi[r]], model.kb[mi[r]] = hist_k[r][-1] - kb * hist_x[r][-1], kb
+        elif hist_x[r]:
+            model.ka[mi[r]], model.kb[mi[r]] = hist_k[r][-1] - model.kb[mi[r]] * hist_x[r][-1], model.kb[mi[r]]
     left = np.isnan(best)
     best[left] = hi[left]  # unconverged: the smallest step known to stay under the target
     return np.exp(best)
@@ -211,35 +259,103 @@ def allocation_shares(maps_yuv, split, k, allocation):
     return out
 
 
-def chroma_floor_steps(est, targets, steps, iters: int = 3, model: RateModel | None = None):
+def chroma_floor_steps(est, targets, steps, model: RateModel | None = None, rtol: float = 0.004, max_walks: int = 10):
     """Keep each map's bytes but never quantize U or V more finely than Y.
 
-    Starting from the 2:1:1 steps, chroma steps are raised to the luma step where they
-    are finer, and the bytes this frees go to that map's luma (re-searched from its
-    current step).
+    Starting from the 2:1:1 steps Δ*_U, Δ*_V, each map's luma step Δ_Y solves
+
+        bytes_Y(Δ_Y) + Σ_{c=U,V} bytes_c(max(Δ*_c, Δ_Y)) = the map's budget
+
+    (chroma raised to the luma step where finer, the bytes this frees going to luma):
+    a root search per map like :func:`search_steps` — model first, then the secant of
+    the real totals inside a bracket — walking the luma plane and the raised chroma.
     """
+    model = model or RateModel(est.coef, est.levels, est.workers)
     k = est.coef.shape[0] // 3
-    t = np.asarray(targets).reshape(k, 3)
+    t = np.asarray(targets, np.float64).reshape(k, 3)
     s = np.asarray(steps, np.float64).reshape(k, 3).copy()
     uv_star = s[:, 1:].copy()
     budget = t.sum(axis=1)
     yi = np.arange(k) * 3
-    uvi = np.stack([yi + 1, yi + 2], axis=1).reshape(-1)
-    uv_bytes = None
-    prev_uv = None
-    for _ in range(iters):
-        uv = np.maximum(uv_star, s[:, :1])
-        if prev_uv is not None and np.array_equal(uv, prev_uv):
+    uvi = np.stack([yi + 1, yi + 2], axis=1)  # (k, 2)
+    amax = np.maximum(model.amax[yi], 1e-30)
+    lo, hi = np.log(amax * 2.0**-22), np.log(amax * 8.0)
+    lus = np.log(uv_star)
+
+    def predicted(rows, grid):  # modelled map totals (len(rows), m) on log-step grids
+        tot = model.predict(yi[rows], grid)
+        for c in range(2):
+            raised = grid > lus[rows, c][:, None]
+            tot = tot + np.where(raised, model.predict(uvi[rows, c], grid), t[rows, c + 1][:, None])
+        return tot
+
+    def solve(rows):
+        m = 97
+        grid = lo[rows, None] + (hi[rows] - lo[rows])[:, None] * np.linspace(0.0, 1.0, m)[None, :]
+        with np.errstate(divide="ignore"):
+            f = np.log(np.maximum(predicted(rows, grid), 1e-300)) - np.log(budget[rows])[:, None]
+        out = 0.5 * (lo[rows] + hi[rows])
+        for j in range(len(rows)):
+            cross = np.flatnonzero((f[j, :-1] >= 0) & (f[j, 1:] < 0))
+            if f[j, 0] < 0:
+                out[j] = grid[j, 0]
+            elif cross.size:
+                q = cross[0]
+                w = f[j, q] / (f[j, q] - f[j, q + 1])
+                out[j] = grid[j, q] + w * (grid[j, q + 1] - grid[j, q])
+        return out
+
+    x = np.log(s[:, 0])
+    todo = np.arange(k)
+    x[todo] = solve(todo)
+    best = np.full(k, np.nan)
+    hx, hb = [[] for _ in range(k)], [[] for _ in range(k)]
+    walked, widths = np.zeros((k, 2), bool), [[] for _ in range(k)]
+    for _ in range(max_walks):
+        raised = x[todo][:, None] > lus[todo]  # (n, 2)
+        planes = [yi[todo]] + [uvi[todo, c][raised[:, c]] for c in range(2)]
+        pl = np.concatenate(planes)
+        st = np.concatenate([np.exp(x[todo])] + [np.exp(x[todo][raised[:, c]]) for c in range(2)])
+        b = est(st, pl)
+        model.observe(pl, np.log(st), b)
+        tot = b[: todo.size].copy()
+        off = todo.size
+        for c in range(2):
+            bc = np.array(t[todo, c + 1])
+            nr = int(raised[:, c].sum())
+            bc[raised[:, c]] = b[off : off + nr]
+            off += nr
+            tot += bc
+        for j, r in enumerate(todo):
+            if tot[j] > budget[r]:
+                lo[r], walked[r, 0] = max(lo[r], x[r]), True
+            else:
+                hi[r], walked[r, 1] = min(hi[r], x[r]), True
+                best[r] = x[r] if np.isnan(best[r]) or x[r] < best[r] else best[r]
+            hx[r].append(x[r])
+            hb[r].append(np.log(max(tot[j], 1.0)))
+        ok = np.abs(tot - budget[todo]) <= rtol * budget[todo] + 2
+        best[todo[ok]] = x[todo[ok]]
+        todo = todo[~ok]
+        todo = todo[hi[todo] - lo[todo] > 1e-4]
+        if not todo.size:
             break
-        raised = (uv != uv_star).reshape(-1)
-        if uv_bytes is None:
-            uv_bytes = np.asarray(t[:, 1:], np.float64).reshape(-1).copy()
-        if raised.any():  # only the planes whose step moved need a walk
-            uv_bytes[raised] = est(uv.reshape(-1)[raised], uvi[raised])
-        prev_uv = uv
-        ty = np.maximum(budget - uv_bytes.reshape(k, 2).sum(axis=1), 1.0)
-        s[:, 0] = search_steps(est, ty, yi, x0=np.log(s[:, 0]), model=model)
-        s[:, 1:] = np.maximum(uv_star, s[:, :1])
+        xn = solve(todo)
+        span = hi[todo] - lo[todo]
+        for j, r in enumerate(todo):
+            if len(hx[r]) >= 2 and abs(hb[r][-1] - hb[r][-2]) > 1e-12:
+                sec = hx[r][-1] + (np.log(budget[r]) - hb[r][-1]) * (hx[r][-1] - hx[r][-2]) / (hb[r][-1] - hb[r][-2])
+                if lo[r] < sec < hi[r]:
+                    xn[j] = sec
+            stall = walked[r].all() and len(widths[r]) >= 2 and span[j] > 0.5 * widths[r][-2]
+            if not (lo[r] < xn[j] < hi[r]) or stall:
+                xn[j] = 0.5 * (lo[r] + hi[r])
+            widths[r].append(span[j])
+        x[todo] = xn
+    left = np.isnan(best)
+    best[left] = hi[left]
+    s[:, 0] = np.exp(best)
+    s[:, 1:] = np.maximum(uv_star, s[:, :1])
     return s.reshape(-1)
 
 
@@ -256,10 +372,9 @@ def code_to_rate(coef, levels, share, payload, *, chroma_floor: bool = True, wor
     rounds = []
     est = Estimator(coef, levels, workers=workers)
     model = RateModel(coef, levels, est.workers)
-    x0 = None
     for r in range(max_rounds):
         targets = np.maximum(share * payload * scale, 1.0)
-        steps = search_steps(est, targets, x0=x0, model=model)
+        steps = search_steps(est, targets, model=model)
         if chroma_floor:
             steps = chroma_floor_steps(est, targets, steps, model=model)
         chunks = est.encode(steps)
@@ -268,7 +383,6 @@ def code_to_rate(coef, levels, share, payload, *, chroma_floor: bool = True, wor
         if abs(total - target_total) <= tol * target_total:
             break
         scale *= (target_total - overhead) / max(total - overhead, 1.0)
-        x0 = np.log(steps)
     if not chunks:
         raise SrbfError("nothing to code")
     return chunks, steps, rounds, est.walks / max(coef.shape[0], 1)

@@ -38,7 +38,7 @@ YUV_MATRIX = np.array(
 
 def to_yuv(maps, matrix):
     """``(k, H, W, 3)`` RGB maps → ``(k, 3, H, W)`` float32 planes."""
-    return np.einsum("ij,khwj->kihw", np.asarray(matrix, np.float32), maps.astype(np.float32))
+    return np.einsum("ij,khwj->kihw", np.asarray(matrix, np.float32), maps.astype(np.float32, copy=False))
 
 
 def from_yuv(planes, matrix):
