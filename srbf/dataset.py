@@ -171,12 +171,15 @@ class Dataset:
             raise DatasetError(f"{self.image_path(i)}: contains NaN or Inf")
         return img
 
-    def iter_images(self, indices=None, workers: int | None = None):
+    def iter_images(self, indices=None, workers: int | None = None, ahead: int | None = None):
         """Yield ``(i, image (H, W, 3) float32)`` in order, read by ``workers`` threads (default:
-        one per core, at most 4; OpenEXR decodes without holding the GIL) at most
-        ``2 × workers`` images ahead, so memory stays bounded whatever the dataset's size."""
+        one per core, at most 4; OpenEXR decodes without holding the GIL) at most ``ahead``
+        images ahead (default ``2 × workers``), so memory stays bounded whatever the
+        dataset's size.  A consumer that works in batches should read a batch ahead, so
+        that the readers keep going while it computes."""
         idx = list(range(self.n_lights) if indices is None else indices)
         n = max(1, min(int(workers or min(4, os.cpu_count() or 1)), 16))
+        depth = max(n, int(ahead)) if ahead else 2 * n
         if n == 1 or len(idx) < 2:
             for i in idx:
                 yield i, self.load_image(i)
@@ -184,7 +187,7 @@ class Dataset:
         with ThreadPoolExecutor(n) as pool:
             pending = collections.deque()
             it = iter(idx)
-            for i in itertools.islice(it, 2 * n):
+            for i in itertools.islice(it, depth):
                 pending.append((i, pool.submit(self.load_image, i)))
             while pending:
                 i, fut = pending.popleft()

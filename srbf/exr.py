@@ -155,6 +155,18 @@ def read_channels(path) -> dict:
 
 def read_rgb(path) -> np.ndarray:
     """Read an RGB EXR as ``(H, W, 3)`` float32 (a one-channel file is replicated)."""
+    path = os.fspath(path)
+    if os.path.isfile(path):
+        OpenEXR = _openexr()
+        try:  # the common case: OpenEXR hands R, G, B over interleaved, no restacking
+            with OpenEXR.File(path) as f:
+                chans = f.channels()
+                if list(chans) == ["RGB"]:
+                    px = chans["RGB"].pixels
+                    if px.ndim == 3 and px.shape[-1] == 3:
+                        return np.asarray(px, dtype=np.float32)
+        except Exception:
+            pass  # read_channels reports it
     ch = read_channels(path)
     names = list(ch)
     for r, g, b in (("R", "G", "B"),):

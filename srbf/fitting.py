@@ -34,9 +34,11 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from ._checks import check_unit
 from ._errors import SrbfError
+from ._threads import map_threads, plane_threads
 from .bases import PCABasis, SHBasis, SRBFBasis
 from .quadrature import dataset_weights, voronoi_weights
 from .sphere import Frame
@@ -112,8 +114,19 @@ def _check_images(images) -> np.ndarray:
 MAX_VALUE = 1e15
 
 
+@njit(cache=True, nogil=True)
+def _accumulate_energy(X, w, e):
+    """``e += Σ_m w_m X[m]²`` (float32 products added in float64), one vectorized pass."""
+    for m in range(X.shape[0]):
+        wm = w[m]
+        row = X[m]
+        for p in range(row.size):
+            v = row[p]
+            e[p] += wm * (v * v)
+
+
 def _check_range(X, what: str) -> None:
-    amax = float(np.abs(X).max()) if X.size else 0.0
+    amax = float(max(-X.min(), X.max())) if X.size else 0.0  # no |X| temporary
     if not amax <= MAX_VALUE:
         raise SrbfError(f"{what}: values reach {amax:.3g}; the fit takes |value| <= {MAX_VALUE:g} (its squares are summed in float32)")
 
@@ -360,7 +373,7 @@ def fit(
         eacc = np.zeros(P, np.float64)
         batch = max(1, min(batch, M, STREAM_BATCH_BYTES // (4 * P)))
         buf = np.empty((batch, P), np.float32)
-        images = data.iter_images()  # read ahead in threads while the projections run
+        images = data.iter_images(ahead=batch)  # a batch read ahead in threads while the projections run
         for b0 in range(0, M, batch):
             nb = min(M, b0 + batch) - b0
             for j in range(nb):
@@ -368,12 +381,11 @@ def fit(
                 if progress:
                     progress(1)
             _check_range(buf[:nb], f"{data.path}: images {b0}..{b0 + nb - 1}")
+            _accumulate_energy(buf[:nb], wq32[b0 : b0 + nb], eacc)  # one pass, no temporaries
             Ab = prob.A[b0 : b0 + nb]
             for c0 in range(0, P, tile * 4):
                 c1 = min(P, c0 + tile * 4)
-                X = buf[:nb, c0:c1]
-                zacc[:, c0:c1] += Ab.T @ X
-                eacc[c0:c1] += wq32[b0 : b0 + nb] @ (X * X)
+                zacc[:, c0:c1] += Ab.T @ buf[:nb, c0:c1]
         z, energy = zacc, eacc
         del buf
     else:
@@ -398,12 +410,16 @@ def fit(
     maps = z if z.dtype == np.float32 else np.empty((k, P), np.float32)
     lam = np.empty(P, np.float32)
     n_o = np.empty(P, np.float32)
-    for c0 in range(0, P, tile):
+    def solve(c0):
         c1 = min(P, c0 + tile)
         w, l, n = _solve_tile(prob, z[:, c0:c1].astype(np.float64), energy[c0:c1], method, tol, solver, ridge)
-        maps[:, c0:c1] = w
+        maps[:, c0:c1] = w  # (over z's own tile when streamed: already read above)
         lam[c0:c1] = l
         n_o[c0:c1] = n
+
+    # tiles are independent and numpy releases the GIL in their array operations
+    starts = list(range(0, P, tile))
+    map_threads(lambda i: solve(starts[i]), len(starts), plane_threads(len(starts), P))
     t3 = time.perf_counter()
     info = {
         "spread_search": search,

@@ -9,7 +9,8 @@ from hypothesis import strategies as st
 
 import srbf
 from srbf import FormatError
-from srbf.codec import decode, encode, parallel, ratecontrol
+from srbf import _threads as parallel
+from srbf.codec import decode, encode, ratecontrol
 from srbf.codec.coder import decode_planes, encode_planes, estimate_bytes
 from srbf.codec.container import read_header
 from srbf.codec.quantize import dequantize, quantize

@@ -9,9 +9,9 @@ import time
 import numpy as np
 import scipy.ndimage as ndi
 
+from .._threads import plane_threads
 from ..bases import SRBFBasis
 from ..codec import decode, encode_maps, read_header
-from ..codec.parallel import plane_threads
 from ..sphere import grid_directions
 from .report import table
 

@@ -16,8 +16,8 @@ from functools import lru_cache
 import numpy as np
 
 from .._errors import FormatError, SrbfError
+from .._threads import map_threads, plane_threads
 from .models import CLASS_THRESHOLDS, class_priors, geo_cat_probs, model_key
-from .parallel import map_threads, plane_threads
 from .transform import subband_gains, subbands
 from .walk import COST, DECODE, ENCODE, ERR_CATEGORY, quantize_plane, walk_plane
 

@@ -22,8 +22,8 @@ from __future__ import annotations
 import numpy as np
 
 from .._errors import SrbfError
+from .._threads import map_threads, plane_threads
 from .coder import encode_planes, estimate_bytes
-from .parallel import map_threads, plane_threads
 from .transform import subband_gains, subbands
 
 __all__ = ["Estimator", "search_steps", "allocation_shares", "chroma_floor_steps", "code_to_rate", "RateModel"]

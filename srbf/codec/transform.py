@@ -13,8 +13,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from .._threads import map_threads, plane_threads
 from .lifting import analysis_plane, synthesis_plane
-from .parallel import map_threads, plane_threads
 
 __all__ = ["fwd97", "inv97", "fwd97_reference", "inv97_reference", "subbands", "subband_gains", "default_levels"]
 

@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 
 from .._errors import FormatError, SrbfError
+from .._threads import map_threads, plane_threads
 from .coder import decode_planes
 from .lifting import planes_to_pixels
-from .parallel import map_threads, plane_threads
 from .quantize import RECON
 from .ratecontrol import allocation_shares, code_to_rate
 from .transform import default_levels, fwd97, inv97

@@ -1,6 +1,6 @@
-"""Threads for the codec's compiled loops.
+"""Threads for the compiled loops (codec, fit).
 
-The compiled walk (:mod:`.walk`) and lifting (:mod:`.lifting`) release the GIL, and
+The compiled walk (:mod:`srbf.codec.walk`) and lifting (:mod:`srbf.codec.lifting`) release the GIL, and
 planes are coded and transformed independently, so threads that share the caller's
 arrays give exactly the serial bytes without copying anything per worker.  Below
 ``THREAD_MIN_COEFFICIENTS`` coefficients in all the work stays in the calling thread.
