@@ -376,3 +376,18 @@ def test_spread_scale_travels_in_the_file(coded, tmp_path):
     img = srbf.relight_directional(d, direction=L)
     ref = srbf.reconstruct(f8, L[None])[0]
     np.testing.assert_allclose(img, ref, atol=2e-4 * max(1.0, float(np.abs(ref).max())))
+
+
+def test_recoding_decoded_maps_meets_the_rate(coded, tmp_path):
+    """Decoded maps put the coefficients on the old quantizer's lattice, so a plane's bytes
+    jump as whole groups of them cross a bin edge together: the rate search must still
+    land the file within tolerance (this once extrapolated a jump into NaN steps)."""
+    ds, fitted, raw, wav, info = coded
+    d = decode(wav)
+    h = read_header(wav).header
+    bpp = h["codec"]["target_bpp"]
+    out = tmp_path / "again.srbf"
+    r = srbf.encode_maps(d.maps, d.basis, d.directions, out, bpp=bpp)
+    target = bpp * len(d.directions) * d.maps.shape[1] * d.maps.shape[2] / 8
+    assert abs(r.file_bytes - target) <= 0.03 * target
+    assert np.isfinite(r.rate_control["steps"]).all()

@@ -1,4 +1,4 @@
-"""``srbf bench {fit,rd,relit,relight,loo,decode,viewer}``: the measurements behind the README's tables.
+"""``srbf bench {fit,rd,relit,relight,loo,codec,viewer}``: the measurements behind the README's tables.
 
 Every figure printed is measured in the run that prints it.  Tables go to stdout (or
 JSON with ``--json``); progress and logs to stderr.  The benchmarks need the
@@ -6,7 +6,7 @@ JSON with ``--json``); progress and logs to stderr.  The benchmarks need the
 module is imported when it runs, so the core command line works without the extra.
 
 Modules: :mod:`.report` (tables, memory, plots), :mod:`.fit`, :mod:`.rd` with
-:mod:`.baselines` (one class per codec), :mod:`.relight`, :mod:`.relit`, :mod:`.decode`, :mod:`.loo`, :mod:`.viewer`.
+:mod:`.baselines` (one class per codec), :mod:`.relight`, :mod:`.relit`, :mod:`.codec`, :mod:`.loo`, :mod:`.viewer`.
 """
 from __future__ import annotations
 
@@ -66,15 +66,20 @@ def add_parser(sub) -> None:
     bv.add_argument("--frames", type=int_in("--frames", 1, 100000), default=30)
     bv.add_argument("--gpu", action="store_true", help="Chromium's hardware GL instead of SwiftShader")
     bv.add_argument("--json", action="store_true")
-    bd = bs.add_parser("decode", help="time decoding all maps and one map (default: synthetic 25 maps of 512x512 at 0.05 bpp)")
-    bd.add_argument("file", nargs="?")
+    bd = bs.add_parser("codec", aliases=["decode"],
+                       help="encode/decode speed, size and memory of the map codec next to OpenJPEG at the same size "
+                            "(synthetic 25 maps of 512x512 at 0.05 bpp; FILE: also that file's maps; --sizes: scaling)")
+    bd.add_argument("file", nargs="?", help="a dataset (its SRBF k=25 maps, fitted) or a .srbf file (its maps re-coded at its rate)")
     bd.add_argument("--bpp", type=positive_float, default=0.05)
+    bd.add_argument("--sizes", type=int_in("--sizes", 64, 8192), nargs="+", help="map sizes for the scaling table, e.g. 512 1024 2048")
+    bd.add_argument("--repeats", type=int_in("--repeats", 1, 100), default=3)
     bd.add_argument("--json", action="store_true")
 
 
 def _run(a):
     """``(result, printer)`` of the benchmark ``a.bench``."""
-    mod = importlib.import_module(f".{a.bench}", __name__)  # imported on use: the [bench] extra
+    name = "codec" if a.bench == "decode" else a.bench
+    mod = importlib.import_module(f".{name}", __name__)  # imported on use: the [bench] extra
     if a.bench == "fit":
         return mod.bench_fit(a.dataset, a.size, a.grid, a.k, a.figure18, a.plot), mod.print_fit
     if a.bench == "rd":
@@ -83,7 +88,7 @@ def _run(a):
         return mod.run_cli(a)
     if a.bench == "loo":
         return mod.bench_loo(a.dataset, a.k, a.stride), mod.print_loo
-    return mod.bench_decode(a.file, a.bpp), mod.print_decode
+    return mod.bench_codec(a.file, a.bpp, a.sizes, a.repeats), mod.print_codec
 
 
 def main(a) -> int:

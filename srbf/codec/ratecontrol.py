@@ -31,6 +31,9 @@ __all__ = ["Estimator", "search_steps", "allocation_shares", "chroma_floor_steps
 _BINS_PER_OCTAVE = 8
 #: coded bits per proxy bit before a plane's first walk has measured it (typical of maps)
 KAPPA_PRIOR = 1.9
+#: the steepest log κ per log step the model believes (a jump in a plane's bytes would
+#: otherwise make it extrapolate wildly)
+KAPPA_SLOPE = 1.0
 _LOG2_LO, _LOG2_HI = -160, 130  # histogram range of log2(|c| g) (float32 values fit)
 
 
@@ -119,7 +122,7 @@ class RateModel:
         """Modelled bytes of planes ``i (n,)`` at log steps ``x (n,)`` or ``(n, m)``."""
         i, x = np.asarray(i), np.asarray(x, np.float64)
         x2 = x if x.ndim == 2 else x[:, None]
-        out = np.exp(self.ka[i][:, None] + self.kb[i][:, None] * x2) * self.proxy(i, x2) / 8.0
+        out = np.exp(np.clip(self.ka[i][:, None] + self.kb[i][:, None] * x2, -60.0, 60.0)) * self.proxy(i, x2) / 8.0
         return out if x.ndim == 2 else out[:, 0]
 
     def proxy(self, i, x):
@@ -137,7 +140,7 @@ def _solve(model, i, target, a, bslope, lo, hi):
     m = 97
     grid = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, m)[None, :]
     with np.errstate(divide="ignore"):
-        f = a[:, None] + bslope[:, None] * grid + np.log(model.proxy(i, grid)) - np.log(target)[:, None]
+        f = np.clip(a[:, None] + bslope[:, None] * grid, -60.0, 60.0) + np.log(model.proxy(i, grid)) - np.log(target)[:, None]
     out = 0.5 * (lo + hi)
     for r in range(len(i)):
         fr = f[r]
@@ -195,7 +198,7 @@ def search_steps(est, targets, idx=None, model: RateModel | None = None, rtol: f
             break
         for r in todo:
             if len(hist_x[r]) >= 2 and abs(hist_x[r][-1] - hist_x[r][-2]) > 1e-9:
-                bs[r] = (hist_k[r][-1] - hist_k[r][-2]) / (hist_x[r][-1] - hist_x[r][-2])
+                bs[r] = np.clip((hist_k[r][-1] - hist_k[r][-2]) / (hist_x[r][-1] - hist_x[r][-2]), -KAPPA_SLOPE, KAPPA_SLOPE)
                 a[r] = hist_k[r][-1] - bs[r] * hist_x[r][-1]
             elif hist_x[r]:
                 a[r] = hist_k[r][-1] - bs[r] * hist_x[r][-1]
@@ -223,7 +226,7 @@ def search_steps(est, targets, idx=None, model: RateModel | None = None, rtol: f
         x[todo] = xn
     for r in range(n):  # remember the measured κ model for the next search of these planes
         if len(hist_x[r]) >= 2 and abs(hist_x[r][-1] - hist_x[r][-2]) > 1e-9:
-            kb = (hist_k[r][-1] - hist_k[r][-2]) / (hist_x[r][-1] - hist_x[r][-2])
+            kb = np.clip((hist_k[r][-1] - hist_k[r][-2]) / (hist_x[r][-1] - hist_x[r][-2]), -KAPPA_SLOPE, KAPPA_SLOPE)
             model.ka[mi[r]], model.kb[mi[r]] = hist_k[r][-1] - kb * hist_x[r][-1], kb
         elif hist_x[r]:
             model.ka[mi[r]], model.kb[mi[r]] = hist_k[r][-1] - model.kb[mi[r]] * hist_x[r][-1], model.kb[mi[r]]
@@ -359,7 +362,7 @@ def chroma_floor_steps(est, targets, steps, model: RateModel | None = None, rtol
     return s.reshape(-1)
 
 
-def code_to_rate(coef, levels, share, payload, *, chroma_floor: bool = True, workers: int | None = None, max_rounds: int = 4,
+def code_to_rate(coef, levels, share, payload, *, chroma_floor: bool = True, workers: int | None = None, max_rounds: int = 6,
                  tol: float = 0.01, overhead: int = 0):
     """Chunk payloads for the planes ``coef (3k, H, W)`` (Y, U, V of each map in turn) whose
     total plus ``overhead`` lands within ``tol`` of ``payload + overhead`` bytes.
@@ -369,7 +372,7 @@ def code_to_rate(coef, levels, share, payload, *, chroma_floor: bool = True, wor
     """
     target_total = payload + overhead
     scale = 1.0
-    rounds = []
+    rounds, tried = [], []  # tried: (log scale, log payload bytes, chunks, steps)
     est = Estimator(coef, levels, workers=workers)
     model = RateModel(coef, levels, est.workers)
     for r in range(max_rounds):
@@ -380,9 +383,23 @@ def code_to_rate(coef, levels, share, payload, *, chroma_floor: bool = True, wor
         chunks = est.encode(steps)
         total = overhead + sum(len(c) for c in chunks)
         rounds.append({"round": r, "file_bytes": total, "target_bytes": target_total})
+        tried.append((np.log(scale), np.log(max(total - overhead, 1.0)), chunks, steps))
         if abs(total - target_total) <= tol * target_total:
             break
-        scale *= (target_total - overhead) / max(total - overhead, 1.0)
+        # the next scale: proportional at first, then the secant through the two rounds
+        # that bracket the target (real bytes can jump with the scale: decoded maps)
+        lt = np.log(max(payload, 1.0))
+        under = [t for t in tried if t[1] <= lt]
+        over = [t for t in tried if t[1] > lt]
+        if under and over:
+            a, b = max(under, key=lambda t: t[1]), min(over, key=lambda t: t[1])
+            w = (lt - a[1]) / (b[1] - a[1]) if b[1] > a[1] else 0.5
+            scale = float(np.exp(a[0] + min(max(w, 0.1), 0.9) * (b[0] - a[0])))
+        else:
+            scale *= (target_total - overhead) / max(total - overhead, 1.0)
+    # the round nearest the target (under it on a tie)
+    best = min(tried, key=lambda t: (abs(np.exp(t[1]) - payload), t[1] > np.log(max(payload, 1.0))))
+    chunks, steps = best[2], best[3]
     if not chunks:
         raise SrbfError("nothing to code")
     return chunks, steps, rounds, est.walks / max(coef.shape[0], 1)

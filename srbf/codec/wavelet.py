@@ -61,7 +61,7 @@ def codec_header(height: int, width: int, *, bpp: float, levels: int | None = No
 
 
 def encode_maps_to_rate(maps, codec: dict, matrix, *, target_bytes: float, overhead: int, workers: int | None = None,
-                        max_rounds: int = 4, tol: float = 0.01):
+                        max_rounds: int = 6, tol: float = 0.01):
     """Code ``maps (k, H, W, 3)`` so that the payloads plus ``overhead`` bytes (header and
     chunk table) come within ``tol`` of ``target_bytes``.
 
