@@ -2,9 +2,12 @@
 
 Stages, each behind a narrow contract (only :mod:`.container` writes bytes):
 
-* :mod:`.transform` — the 2-D CDF 9/7 lifting wavelet;
+* :mod:`.transform` — the 2-D CDF 9/7 lifting wavelet (:mod:`.lifting`: its compiled steps);
 * :mod:`.quantize` — dead-zone scalar quantization;
-* :mod:`.models`, :mod:`.entropy` — context models and the coding walk over constriction's range coder;
+* :mod:`.models` — the context classes and probability models;
+* :mod:`.walk`, :mod:`.rangecoder`, :mod:`.coder` — the compiled coding walk and range
+  coder, planes in threads; :mod:`.entropy` — the same walk in numpy over constriction,
+  the reference they are tested against;
 * :mod:`.ratecontrol` — quantizer steps that meet a target file size;
 * :mod:`.wavelet` — the ``wavelet-v1`` map codec built from those;
 * :mod:`.header`, :mod:`.container` — the JSON header and the chunked file;
