@@ -154,6 +154,26 @@ def _solve(model, i, target, a, bslope, lo, hi):
     return out
 
 
+def _safeguard(xn, todo, lo, hi, hx, hb, target, walked, widths):
+    """The next log steps of the planes (or maps) ``todo``: the model's ``xn``, or from the
+    third walk on the secant through the last two real points ``(hx, hb)`` (the local
+    slope of log bytes beats the model), kept inside the bracket ``(lo, hi)``; bisection
+    when the model points outside, or when both ends are walked and the bracket did not
+    halve over the last two walks (a model missing to one side)."""
+    xn = np.array(xn, np.float64)
+    span = hi[todo] - lo[todo]
+    for j, r in enumerate(todo):
+        if len(hx[r]) >= 2 and abs(hb[r][-1] - hb[r][-2]) > 1e-12:
+            sec = hx[r][-1] + (np.log(target[r]) - hb[r][-1]) * (hx[r][-1] - hx[r][-2]) / (hb[r][-1] - hb[r][-2])
+            if lo[r] < sec < hi[r]:
+                xn[j] = sec
+        stall = walked[r].all() and len(widths[r]) >= 2 and span[j] > 0.5 * widths[r][-2]
+        if not (lo[r] < xn[j] < hi[r]) or stall:
+            xn[j] = 0.5 * (lo[r] + hi[r])
+        widths[r].append(span[j])
+    return xn
+
+
 def search_steps(est, targets, idx=None, model: RateModel | None = None, rtol: float = 0.004, max_walks: int = 12):
     """Base steps for the planes ``idx`` of ``est`` (all when None) whose ideal bytes meet
     ``targets`` within ``rtol`` (see the module).  ``model`` carries each plane's measured
@@ -208,22 +228,7 @@ def search_steps(est, targets, idx=None, model: RateModel | None = None, rtol: f
         if not todo.size:
             break
         xn = _solve(model, mi[todo], targets[todo] * 8.0, a[todo], bs[todo], lo[todo], hi[todo])
-        span = hi[todo] - lo[todo]
-        for j, r in enumerate(todo):
-            # from the third walk on, the secant through the last two real points (the
-            # local slope of log bytes) beats the model; both stay inside the bracket
-            xb, lb = hist_xb[r], hist_lb[r]
-            if len(xb) >= 2 and abs(lb[-1] - lb[-2]) > 1e-12:
-                sec = xb[-1] + (np.log(targets[r]) - lb[-1]) * (xb[-1] - xb[-2]) / (lb[-1] - lb[-2])
-                if lo[r] < sec < hi[r]:
-                    xn[j] = sec
-            # bisect when the model points outside, or when both ends are walked and the
-            # bracket did not halve over the last two walks (a model missing to one side)
-            stall = walked[r].all() and len(widths[r]) >= 2 and span[j] > 0.5 * widths[r][-2]
-            if not (lo[r] < xn[j] < hi[r]) or stall:
-                xn[j] = 0.5 * (lo[r] + hi[r])
-            widths[r].append(span[j])
-        x[todo] = xn
+        x[todo] = _safeguard(xn, todo, lo, hi, hist_xb, hist_lb, targets, walked, widths)
     for r in range(n):  # remember the measured κ model for the next search of these planes
         if len(hist_x[r]) >= 2 and abs(hist_x[r][-1] - hist_x[r][-2]) > 1e-9:
             kb = np.clip((hist_k[r][-1] - hist_k[r][-2]) / (hist_x[r][-1] - hist_x[r][-2]), -KAPPA_SLOPE, KAPPA_SLOPE)
@@ -343,18 +348,7 @@ def chroma_floor_steps(est, targets, steps, model: RateModel | None = None, rtol
         todo = todo[hi[todo] - lo[todo] > 1e-4]
         if not todo.size:
             break
-        xn = solve(todo)
-        span = hi[todo] - lo[todo]
-        for j, r in enumerate(todo):
-            if len(hx[r]) >= 2 and abs(hb[r][-1] - hb[r][-2]) > 1e-12:
-                sec = hx[r][-1] + (np.log(budget[r]) - hb[r][-1]) * (hx[r][-1] - hx[r][-2]) / (hb[r][-1] - hb[r][-2])
-                if lo[r] < sec < hi[r]:
-                    xn[j] = sec
-            stall = walked[r].all() and len(widths[r]) >= 2 and span[j] > 0.5 * widths[r][-2]
-            if not (lo[r] < xn[j] < hi[r]) or stall:
-                xn[j] = 0.5 * (lo[r] + hi[r])
-            widths[r].append(span[j])
-        x[todo] = xn
+        x[todo] = _safeguard(solve(todo), todo, lo, hi, hx, hb, budget, walked, widths)
     left = np.isnan(best)
     best[left] = hi[left]
     s[:, 0] = np.exp(best)

@@ -61,6 +61,17 @@ def _pairwise_sum(a):
     return s
 
 
+@njit(cache=True, inline="always")
+def _dpcm(q, y, x, r0, c0):
+    """The LL band's DPCM residual at (y, x): from the left neighbour, down the first
+    column from the one above, the first value as it is."""
+    if x > c0:
+        return np.int64(q[y, x]) - q[y, x - 1]
+    if y > r0:
+        return np.int64(q[y, x]) - q[y - 1, x]
+    return np.int64(q[y, x])
+
+
 @njit(cache=True, nogil=True)
 def quantize_plane(coef, q, bands, inv):
     """Dead-zone quantization of one plane into ``q`` (int32); LL rounded to nearest.
@@ -91,13 +102,7 @@ def quantize_plane(coef, q, bands, inv):
     s = 0
     for y in range(r0, r1):
         for x in range(c0, c1):
-            if x > c0:
-                d = np.int64(q[y, x]) - q[y, x - 1]
-            elif y > r0:
-                d = np.int64(q[y, x]) - q[y - 1, x]
-            else:
-                d = np.int64(q[y, x])
-            s += abs(d)
+            s += abs(_dpcm(q, y, x, r0, c0))
     return nnz, s, qmax
 
 
@@ -296,12 +301,7 @@ def walk_plane(mode, q, out, words, bands, par, sib, ll_p, pri, cls_lo, thr_in, 
                 for x in range(c0, c1):
                     cls[i] = 0
                     if mode != 2:
-                        if x > c0:
-                            d = np.int64(q[y, x]) - q[y, x - 1]
-                        elif y > r0:
-                            d = np.int64(q[y, x]) - q[y - 1, x]
-                        else:
-                            d = np.int64(q[y, x])
+                        d = _dpcm(q, y, x, r0, c0)
                         vals[i] = d
                         c = _bitlen(d if d > 0 else -d)
                         if c >= NCAT:
