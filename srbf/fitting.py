@@ -131,7 +131,74 @@ def _check_range(X, what: str) -> None:
         raise SrbfError(f"{what}: values reach {amax:.3g}; the fit takes |value| <= {MAX_VALUE:g} (its squares are summed in float32)")
 
 
-def solve_constrained(z, s, n_o, tol: float = 1e-3, solver: str = "newton", max_iter: int = 200):
+@njit(cache=True, nogil=True)
+def _g(z, j, s, x, k):
+    g = 0.0
+    for i in range(k):
+        d = s[i] + x
+        g += z[i, j] * z[i, j] / (d * d)
+    return g
+
+
+@njit(cache=True, nogil=True)
+def _newton_columns(z, s, n_o, tol, max_iter, lam):
+    """:func:`solve_constrained`'s safeguarded Newton search, one column at a time
+    (sums over k in order, as numpy's axis-0 sums run); returns the most iterations."""
+    k, T = z.shape
+    smax = 1e-300
+    for i in range(k):
+        smax = max(smax, s[i])
+    most = 0
+    for j in range(T):
+        no = max(n_o[j], 0.0)
+        g0 = 0.0
+        zn = 0.0
+        for i in range(k):
+            z2 = z[i, j] * z[i, j]
+            zn += z2
+            if s[i] > 0:
+                g0 += z2 / (s[i] * s[i])
+        if not g0 > no:
+            lam[j] = 0.0
+            continue
+        if no <= 0:
+            lam[j] = np.inf
+            continue
+        lo = 0.0
+        hi = np.sqrt(zn) / np.sqrt(max(no, 1e-300))
+        x = min(1e-12 * smax, 0.5 * hi)
+        it = 0
+        while it < max_iter:
+            it += 1
+            g = 0.0
+            dg = 0.0
+            for i in range(k):
+                d = s[i] + x
+                z2 = z[i, j] * z[i, j]
+                g += z2 / (d * d)
+                dg += z2 / (d * d * d)
+            dg = -2.0 * dg
+            if g <= no:
+                hi = min(hi, x)
+            else:
+                lo = max(lo, x)
+            step = x + (no**-0.5 - g**-0.5) / (0.5 * g**-1.5 * -dg)
+            inside = step > lo and step < hi and np.isfinite(step)
+            nxt = step if inside else 0.5 * (lo + hi)
+            trial = nxt * (1 + 0.5 * tol)
+            if _g(z, j, s, trial, k) <= no and trial < hi:
+                hi = trial
+                if inside:
+                    lo = max(lo, nxt)
+            x = nxt
+            if hi - lo <= tol * hi:
+                break
+        most = max(most, it)
+        lam[j] = hi
+    return most
+
+
+def solve_constrained(z, s, n_o, tol: float = 1e-3, solver: str = "newton", max_iter: int = 200, vectorized: bool = False):
     """Smallest λ ≥ 0 with ``Σ z²/(s+λ)² ≤ n_o`` for each column of ``z``.
 
     Parameters
@@ -145,6 +212,8 @@ def solve_constrained(z, s, n_o, tol: float = 1e-3, solver: str = "newton", max_
     tol : float
         Relative width of the final bracket.
     solver : {'newton', 'bisection'}
+    vectorized : bool
+        Newton in numpy over all columns at once (the reference of the compiled loop).
 
     Returns
     -------
@@ -152,6 +221,11 @@ def solve_constrained(z, s, n_o, tol: float = 1e-3, solver: str = "newton", max_
     iterations : int
     """
     z = np.asarray(z, np.float64)
+    if solver == "newton" and not vectorized:  # compiled, column by column: the same iteration as below
+        lam = np.empty(z.shape[1])
+        it = _newton_columns(np.ascontiguousarray(z), np.asarray(s, np.float64), np.asarray(n_o, np.float64), float(tol),
+                             int(max_iter), lam)
+        return lam, it
     s = np.asarray(s, np.float64)[:, None]
     n_o = np.maximum(np.asarray(n_o, np.float64), 0.0)
     z2 = z * z

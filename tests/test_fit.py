@@ -233,3 +233,22 @@ def test_spread_scale_arguments():
         for sc in ("auto", 0.8):
             with pytest.raises(SrbfError, match="applies to basis='srbf' only"):
                 fit(imgs, dirs, basis=basis, k=9, spread_scale=sc)
+
+
+def test_compiled_newton_is_the_vectorized_newton():
+    """The compiled λ search runs numpy's iteration column by column: the same λ to
+    rounding (and the same infinite ones) on columns with zero, binding and tiny bounds."""
+    rng = np.random.default_rng(4)
+    k, T = 25, 5000
+    s = np.sort(rng.random(k) * 10)[::-1]
+    s[-3:] = 0  # a singular G^T G
+    z = rng.standard_normal((k, T)) * rng.random(T) * 3
+    n_o = rng.random(T) * 2
+    n_o[:50] = 0
+    n_o[50:100] = 1e6  # not binding
+    a, ia = solve_constrained(z, s, n_o, tol=1e-4)
+    b, ib = solve_constrained(z, s, n_o, tol=1e-4, vectorized=True)
+    assert ia == ib
+    assert np.array_equal(np.isinf(a), np.isinf(b)) and np.array_equal(a == 0, b == 0)
+    fin = np.isfinite(b) & (b > 0)
+    np.testing.assert_allclose(a[fin], b[fin], rtol=1e-12)
