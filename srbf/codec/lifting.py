@@ -69,15 +69,19 @@ def _update_rows(s, d, ns, nd, c, w):
             s[nd, x] = s[nd, x] + c2 * d[nd - 1, x]
 
 
+@njit(cache=True, inline="always")
+def _scratch(x):
+    """Even/odd halves of one row and of all columns of a plane ``x (H, W)``."""
+    H, W = x.shape
+    return (np.empty(max(H, W), np.float32), np.empty(max(H, W), np.float32), np.empty(((H + 1) // 2, W), np.float32),
+            np.empty((H // 2, W), np.float32))
+
+
 @njit(cache=True, nogil=True)
 def analysis_plane(x, hs, ws, a, k):
     """Forward transform of ``x (H, W)`` float32 in place: level j works on the top-left
     ``hs[j] × ws[j]`` block, rows then columns; ``a`` the four lifting constants, ``k`` K."""
-    H, W = x.shape
-    sbuf = np.empty(max(H, W), np.float32)
-    dbuf = np.empty(max(H, W), np.float32)
-    srow = np.empty(((H + 1) // 2, W), np.float32)
-    drow = np.empty((H // 2, W), np.float32)
+    sbuf, dbuf, srow, drow = _scratch(x)
     kk, ik = np.float32(k), np.float32(1.0 / k)
     for j in range(hs.size - 1):
         h, w = hs[j], ws[j]
@@ -118,11 +122,7 @@ def analysis_plane(x, hs, ws, a, k):
 @njit(cache=True, nogil=True)
 def synthesis_plane(x, hs, ws, a, k):
     """Inverse of :func:`analysis_plane` in place (columns, then rows, coarse to fine)."""
-    H, W = x.shape
-    sbuf = np.empty(max(H, W), np.float32)
-    dbuf = np.empty(max(H, W), np.float32)
-    srow = np.empty(((H + 1) // 2, W), np.float32)
-    drow = np.empty((H // 2, W), np.float32)
+    sbuf, dbuf, srow, drow = _scratch(x)
     kk, ik = np.float32(k), np.float32(1.0 / k)
     for j in range(hs.size - 2, -1, -1):
         h, w = hs[j], ws[j]
