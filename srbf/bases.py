@@ -1,8 +1,9 @@
-"""Bases for per-pixel spherical functions: SRBF, real spherical harmonics, PCA.
+"""Bases for per-pixel spherical functions: SRBF, real spherical harmonics, PCA, and the
+RTI family's PTM (Malzbender et al. 2001) and hemispherical harmonics (Gautron et al. 2004).
 
 Every basis follows the :class:`Basis` protocol::
 
-    Basis.kind                   class constant: 'srbf', 'sh' or 'pca'
+    Basis.kind                   class constant: 'srbf', 'sh', 'pca', 'ptm' or 'hsh'
     basis.k                      number of functions (relighting maps)
     basis.frame                  lighting frame
     basis.evaluate(dirs)         (M, 3) unit directions -> (M, k) float32 values
@@ -23,7 +24,7 @@ from scipy.spatial import cKDTree
 from ._errors import SrbfError
 from .sphere import Frame, check_unit, hammersley, mean_nearest_spread
 
-__all__ = ["Basis", "SRBFBasis", "SHBasis", "PCABasis", "basis_from_dict", "sh_index", "interpolate_directions"]
+__all__ = ["Basis", "SRBFBasis", "SHBasis", "PCABasis", "PTMBasis", "HSHBasis", "basis_from_dict", "sh_index", "interpolate_directions"]
 
 
 @runtime_checkable
@@ -110,6 +111,32 @@ def sh_index(l: int, m: int) -> int:
     return l * l + l + m
 
 
+def _real_sh(x, y, z, L: int, area: float) -> np.ndarray:
+    """Real SH ``(M, (L+1)²)`` float64 at local coordinates (x, y, z = cos θ), normalized
+    over a domain of ``area`` (4π: the sphere) and without the Condon–Shortley phase."""
+    phi = np.arctan2(y, x)
+    out = np.empty((len(z), (L + 1) ** 2), dtype=np.float64)
+    s = np.sqrt(np.maximum(0.0, 1 - z * z))
+    # associated Legendre P_l^m(z) without the Condon-Shortley phase, by recurrence
+    pmm = np.ones_like(z)
+    for m in range(L + 1):
+        if m > 0:
+            pmm = pmm * (2 * m - 1) * s
+        plm_prev, plm = None, pmm
+        for l in range(m, L + 1):
+            if l == m + 1:
+                plm_prev, plm = plm, z * (2 * m + 1) * pmm
+            elif l > m + 1:
+                plm_prev, plm = plm, ((2 * l - 1) * z * plm - (l + m - 1) * plm_prev) / (l - m)
+            K = math.sqrt((2 * l + 1) / area * math.exp(math.lgamma(l - m + 1) - math.lgamma(l + m + 1)))
+            if m == 0:
+                out[:, sh_index(l, 0)] = K * plm
+            else:
+                out[:, sh_index(l, m)] = math.sqrt(2) * K * np.cos(m * phi) * plm
+                out[:, sh_index(l, -m)] = math.sqrt(2) * K * np.sin(m * phi) * plm
+    return out
+
+
 @dataclass
 class SHBasis:
     """Real, orthonormal spherical harmonics up to order ``lmax``: k = (lmax + 1)².
@@ -142,32 +169,77 @@ class SHBasis:
     def evaluate(self, dirs) -> np.ndarray:
         """Basis values ``(M, k)`` float32 at unit directions ``(M, 3)``."""
         loc = self.frame.to_local(np.asarray(dirs, np.float64).reshape(-1, 3))
-        x, y, z = loc[:, 0], loc[:, 1], np.clip(loc[:, 2], -1, 1)
-        phi = np.arctan2(y, x)
-        L = self.lmax
-        out = np.empty((len(z), self.k), dtype=np.float64)
-        s = np.sqrt(np.maximum(0.0, 1 - z * z))
-        # associated Legendre P_l^m(z) without the Condon-Shortley phase, by recurrence
-        pmm = np.ones_like(z)
-        for m in range(L + 1):
-            if m > 0:
-                pmm = pmm * (2 * m - 1) * s
-            plm_prev, plm = None, pmm
-            for l in range(m, L + 1):
-                if l == m + 1:
-                    plm_prev, plm = plm, z * (2 * m + 1) * pmm
-                elif l > m + 1:
-                    plm_prev, plm = plm, ((2 * l - 1) * z * plm - (l + m - 1) * plm_prev) / (l - m)
-                K = math.sqrt((2 * l + 1) / (4 * math.pi) * math.exp(math.lgamma(l - m + 1) - math.lgamma(l + m + 1)))
-                if m == 0:
-                    out[:, sh_index(l, 0)] = K * plm
-                else:
-                    out[:, sh_index(l, m)] = math.sqrt(2) * K * np.cos(m * phi) * plm
-                    out[:, sh_index(l, -m)] = math.sqrt(2) * K * np.sin(m * phi) * plm
-        return out.astype(np.float32)
+        return _real_sh(loc[:, 0], loc[:, 1], np.clip(loc[:, 2], -1, 1), self.lmax, 4 * math.pi).astype(np.float32)
 
     def to_dict(self) -> dict:
         return {"kind": "sh", "k": self.k, "lmax": self.lmax, **_frame_dict(self.frame)}
+
+
+# -- the RTI family ---------------------------------------------------------------------
+#: PTM's six biquadratic terms in the projected light (lu, lv), Malzbender et al. 2001
+PTM_TERMS = ("lu^2", "lv^2", "lu*lv", "lu", "lv", "1")
+
+
+@dataclass
+class PTMBasis:
+    """Polynomial texture maps (Malzbender, Gelb & Wolters 2001): six biquadratic terms
+    ``lu², lv², lu·lv, lu, lv, 1`` of the light's projection ``(lu, lv)`` on the basis
+    frame's tangent plane (``lu`` along the azimuth axis).  k = 6."""
+
+    frame: Frame = field(default_factory=Frame)
+    kind: ClassVar[str] = "ptm"
+
+    @property
+    def k(self) -> int:
+        return 6
+
+    def evaluate(self, dirs) -> np.ndarray:
+        """Basis values ``(M, 6)`` float32 at unit directions ``(M, 3)``."""
+        loc = self.frame.to_local(np.asarray(dirs, np.float64).reshape(-1, 3))
+        u, v = loc[:, 0], loc[:, 1]
+        return np.stack([u * u, v * v, u * v, u, v, np.ones_like(u)], axis=1).astype(np.float32)
+
+    def to_dict(self) -> dict:
+        return {"kind": "ptm", "k": 6, **_frame_dict(self.frame)}
+
+
+@dataclass
+class HSHBasis:
+    """Hemispherical harmonics (Gautron, Křivánek, Pattanaik & Bouatouch 2004) up to order
+    ``lmax``: k = (lmax + 1)², orthonormal over the upper hemisphere of the basis frame.
+
+    ``H_l^m(θ, φ) = √2 Y_l^m(θ', φ)`` with ``cos θ' = 2 cos θ − 1`` and ``Y`` the real SH of
+    :class:`SHBasis` (so ``K`` carries 2π instead of 4π); directions below the horizon
+    count as on it.  RTI tools use orders 1–3 (k = 4, 9, 16)."""
+
+    lmax: int
+    frame: Frame = field(default_factory=Frame)
+    kind: ClassVar[str] = "hsh"
+
+    def __post_init__(self):
+        if int(self.lmax) < 0 or int(self.lmax) > 12:
+            raise SrbfError(f"HSH order must be in 0..12, got {self.lmax}")
+        self.lmax = int(self.lmax)
+
+    @classmethod
+    def with_k(cls, k: int, frame: Frame | None = None):
+        l = int(round(math.sqrt(k))) - 1
+        if (l + 1) ** 2 != int(k) or l < 0:
+            raise SrbfError(f"HSH needs k to be a square (4, 9, 16, ...), got {k}")
+        return cls(l, frame or Frame())
+
+    @property
+    def k(self) -> int:
+        return (self.lmax + 1) ** 2
+
+    def evaluate(self, dirs) -> np.ndarray:
+        """Basis values ``(M, k)`` float32 at unit directions ``(M, 3)``."""
+        loc = self.frame.to_local(np.asarray(dirs, np.float64).reshape(-1, 3))
+        z = 2.0 * np.clip(loc[:, 2], 0.0, 1.0) - 1.0  # cos θ' (φ is unchanged)
+        return _real_sh(loc[:, 0], loc[:, 1], z, self.lmax, 2 * math.pi).astype(np.float32)
+
+    def to_dict(self) -> dict:
+        return {"kind": "hsh", "k": self.k, "lmax": self.lmax, **_frame_dict(self.frame)}
 
 
 # -- PCA ------------------------------------------------------------------------------
@@ -245,6 +317,14 @@ def basis_from_dict(d: dict):
             return SRBFBasis(np.array(d["centres"]), float(d["spread"]), frame)
         if kind == "sh":
             return SHBasis(int(d["lmax"]), frame)
+        if kind == "ptm":
+            return PTMBasis(frame)
+        if kind == "hsh":
+            return HSHBasis(int(d["lmax"]), frame)
+        if kind == "neural":
+            from .neural import NeuralBasis
+
+            return NeuralBasis.from_dict(d)
         if kind == "pca":
             return PCABasis(np.array(d["sample_dirs"]), np.array(d["values"]), frame)
     except (KeyError, TypeError, ValueError) as e:

@@ -38,7 +38,7 @@ import numpy as np
 from ._checks import check_unit
 from ._errors import SrbfError
 from ._threads import map_threads, plane_threads
-from .bases import PCABasis, SHBasis, SRBFBasis
+from .bases import HSHBasis, PCABasis, PTMBasis, SHBasis, SRBFBasis
 from .constraint import accumulate_energy as _accumulate_energy
 from .constraint import solve_constrained
 from .quadrature import dataset_weights, voronoi_weights
@@ -49,7 +49,11 @@ log = logging.getLogger("srbf")
 __all__ = ["FitResult", "fit", "make_basis", "solve_constrained", "centre_cap"]
 
 METHODS = ("constrained", "unconstrained", "ridge")
-BASES = ("srbf", "sh", "pca")
+BASES = ("srbf", "sh", "pca", "ptm", "hsh")
+#: the RTI bases, fitted by default with the small ridge the RTI tools use (:data:`RTI_RIDGE`)
+RTI_BASES = ("ptm", "hsh")
+#: ridge λ of the RTI bases, relative to the largest eigenvalue of GᵀG
+RTI_RIDGE = 1e-6
 
 
 @dataclass
@@ -93,7 +97,13 @@ def centre_cap(directions, frame: Frame):
 
 
 def make_basis(kind: str, k: int, directions, frame: Frame):
-    """The SRBF or SH basis of ``k`` functions for lights ``directions`` in ``frame``."""
+    """The SRBF, SH, PTM or HSH basis of ``k`` functions for lights ``directions`` in ``frame``."""
+    if kind == "ptm":
+        if int(k) != 6:
+            raise SrbfError(f"PTM has k = 6 terms, not {k}")
+        return PTMBasis(frame)
+    if kind == "hsh":
+        return HSHBasis.with_k(k, frame)
     if kind == "srbf":
         hemi, tmax = centre_cap(directions, frame)
         return SRBFBasis.hammersley(k, frame, hemi, tmax)
@@ -187,9 +197,9 @@ def fit(
         The reference images (a dataset is streamed from disk in batches of ``batch``).
     directions : ndarray, shape (M, 3), optional
         Unit light directions (taken from the dataset when ``data`` is one).
-    basis : {'srbf', 'sh', 'pca'} or a basis object
+    basis : {'srbf', 'sh', 'pca', 'ptm', 'hsh'} or a basis object
     k : int
-        Number of basis functions (SH: a square).
+        Number of basis functions (SH, HSH: a square; PTM: 6).
     method : {'constrained', 'unconstrained', 'ridge'}
     weights : ndarray, shape (M,), optional
         Quadrature weights (solid angles); default from the dataset's sampling, else
@@ -197,7 +207,8 @@ def fit(
     frame : Frame, optional
         Lighting frame (default: the dataset's, else pole +z).
     ridge : float, optional
-        λ for ``method='ridge'`` (default ``1e-3 · max eig(GᵀG)``).
+        λ for ``method='ridge'`` (default ``1e-3 · max eig(GᵀG)``; PTM and HSH:
+        ``1e-6 · max eig(GᵀG)``, the small ridge RTI tools fit with).
     tol : float
         Relative tolerance on λ of the constrained fit.
     solver : {'newton', 'bisection'}
@@ -267,7 +278,7 @@ def fit(
                     " (the unconstrained fit has no unique solution)" if method == "unconstrained" else "; the constraint decides the weights")
     prob = _Problem(basis, directions, weights)
     if method == "ridge" and ridge is None:
-        ridge = 1e-3 * float(prob.s.max())
+        ridge = (RTI_RIDGE if basis.kind in RTI_BASES else 1e-3) * float(prob.s.max())
     if method == "ridge" and not (ridge >= 0 and np.isfinite(ridge)):
         raise SrbfError(f"ridge lambda must be finite and >= 0, got {ridge}")
 

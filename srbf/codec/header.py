@@ -96,10 +96,14 @@ def basis_from_header(d: dict):
 
 
 def build_header(k: int, height: int, width: int, basis, lights: dict, frame: Frame, irradiance, *, fit_info: dict | None = None,
-                 source: str | None = None, n_lights: int) -> dict:
-    """Every header field but ``colour`` and ``codec`` (the map codec adds those)."""
+                 source: str | None = None, n_lights: int, held_out: dict | None = None) -> dict:
+    """Every header field but ``colour`` and ``codec`` (the map codec adds those).
+    ``held_out``: ``{"every": n, "of": M}`` when the file was fitted without every n-th
+    of the source dataset's M lights (``srbf encode --hold-out``)."""
     fit_info = fit_info or {}
     src = {"n_lights": int(n_lights)} if source is None else {"dataset": source, "n_lights": int(n_lights)}
+    if held_out:
+        src["held_out"] = {"every": int(held_out["every"]), "of": int(held_out["of"])}
     return {
         "format": "srbf",
         "generator": GENERATOR,
@@ -197,6 +201,21 @@ def _check_basis(h: dict, k: int, where: str) -> None:
         lmax = get_int(b, "lmax", 0, 63, w, FormatError)
         if (lmax + 1) ** 2 != k:
             raise FormatError(f"{w}: SH order {lmax} gives {(lmax + 1) ** 2} functions, not k = {k}")
+    elif kind == "hsh":
+        lmax = get_int(b, "lmax", 0, 12, w, FormatError)
+        if (lmax + 1) ** 2 != k:
+            raise FormatError(f"{w}: HSH order {lmax} gives {(lmax + 1) ** 2} functions, not k = {k}")
+    elif kind == "neural":
+        code = get_int(b, "code", 3, 96, w, FormatError)
+        if code != 3 * k:
+            raise FormatError(f"{w}: a neural code of {code} values needs {code // 3} maps, not k = {k}")
+        try:
+            basis_from_dict(b)
+        except SrbfError as e:
+            raise FormatError(f"{w}: {e}") from None
+    elif kind == "ptm":
+        if k != 6:
+            raise FormatError(f"{w}: PTM has 6 terms, not k = {k}")
     elif kind == "pca":
         s = b.get("sample_dirs_f32")
         m = (len(s) * 3 // 4) // 12 if isinstance(s, str) else 0
@@ -205,7 +224,7 @@ def _check_basis(h: dict, k: int, where: str) -> None:
         _check_unit_rows(_b64_floats(b, "sample_dirs_f32", 3 * m, w), w, "PCA sample direction")
         _b64_floats(b, "values_f32", m * k, w)
     else:
-        raise FormatError(f"{w}: unknown basis kind {kind!r} (this reader knows srbf, sh, pca)")
+        raise FormatError(f"{w}: unknown basis kind {kind!r} (this reader knows srbf, sh, pca, ptm, hsh, neural)")
 
 
 def check_header(info) -> tuple:

@@ -69,6 +69,8 @@ class Relighter:
             raise SrbfError(f"maps must have shape (k, H, W, 3), got {maps.shape}")
         if basis is None or basis.k != maps.shape[0]:
             raise SrbfError("a basis with k matching the maps is required")
+        if not getattr(basis, "linear", True):
+            raise SrbfError("a neural representation is relit by srbf.relight.NeuralRelighter (Relighter.from_decoded picks it)")
         if dtype not in ("float32", "float16"):
             raise SrbfError(f"dtype must be float32 or float16, not {dtype!r}")
         if mode not in MODES:
@@ -120,8 +122,8 @@ class Relighter:
             # t = L · (scale C) + offset: the change of variable folded into the dot product
             self._cs = self._centres * self.poly.scale
             self._poff = self.poly.offset
-        elif self.kind == "sh":
-            self._lmax = int(basis.lmax)
+        elif self.kind in ("sh", "hsh", "ptm"):
+            self._lmax = int(getattr(basis, "lmax", 0))
             fr = basis.frame
             self._frame = np.stack([fr.azimuth_axis, fr.b, fr.pole])  # rows: local x, y, z in world coordinates
         dr.eval(self._state)
@@ -147,6 +149,10 @@ class Relighter:
         if not dec.complete:
             raise SrbfError("relighting needs all k maps: decode the file without indices")
         options.setdefault("irradiance", dec.irradiance)
+        if dec.basis.kind == "neural":  # not a weighted sum: the decoder MLP (numpy)
+            from .neural import NeuralRelighter
+
+            return NeuralRelighter(dec.maps, dec.basis, positions=positions, coverage=coverage, **options)
         rl = cls(dec.maps, dec.basis, positions=positions, coverage=coverage, **options)
         rl.cone = sampled_cone(dec.header["lights"], dec.directions, dec.basis.frame)
         return rl
@@ -196,6 +202,31 @@ class Relighter:
             return dr.select(act, g, 0.0), act
         return g, None
 
+    def _frame_values(self, Lw):
+        """The k basis values (SH, HSH, PTM) at per-pixel unit vectors ``Lw``, in the basis frame."""
+        dr, m = self.dr, self.m
+        F = self._frame
+        x, y, z = (dr.fma(Lw.x, float(F[r, 0]), dr.fma(Lw.y, float(F[r, 1]), Lw.z * float(F[r, 2]))) for r in range(3))
+        if self.kind == "ptm":
+            return [x * x, y * y, x * y, x, y, m.Float(1.0)]
+        scale = 1.0
+        if self.kind == "hsh":
+            # H_l^m(θ, φ) = √2 Y_l^m(θ', φ), cos θ' = 2 cos θ − 1: the same azimuth, a new polar angle
+            zc = dr.clip(z, 0.0, 1.0)
+            z2 = dr.fma(zc, 2.0, -1.0)
+            s_old = dr.sqrt(dr.maximum(dr.fma(x, x, y * y), 1e-30))
+            f = dr.sqrt(dr.maximum(1.0 - z2 * z2, 0.0)) / s_old
+            x, y, z = x * f, y * f, z2
+            scale = math.sqrt(2.0)
+        Y = dr.sh_eval(m.Array3f(x, y, z), self._lmax)
+        out = []
+        for l in range(self._lmax + 1):
+            for mm in range(-l, l + 1):
+                i = l * l + l + mm
+                # drjit includes the Condon-Shortley phase; our bases do not
+                out.append(Y[i] * (scale if mm % 2 == 0 else -scale))
+        return out
+
     def _accumulate(self, st, Lw):
         """Σ_i G_i(L) W_i for per-pixel unit vectors ``Lw`` (Array3f); returns (r, g, b).
 
@@ -210,20 +241,12 @@ class Relighter:
                 for i, g, act in vals:
                     for c in range(3):
                         acc[c] = dr.fma(g, self._load(st, i, c, act), acc[c])
-        elif self.kind == "sh":
-            F = self._frame
-            loc = m.Array3f(dr.fma(Lw.x, float(F[0, 0]), dr.fma(Lw.y, float(F[0, 1]), Lw.z * float(F[0, 2]))),
-                            dr.fma(Lw.x, float(F[1, 0]), dr.fma(Lw.y, float(F[1, 1]), Lw.z * float(F[1, 2]))),
-                            dr.fma(Lw.x, float(F[2, 0]), dr.fma(Lw.y, float(F[2, 1]), Lw.z * float(F[2, 2]))))
-            Y = dr.sh_eval(loc, self._lmax)
-            for l in range(self._lmax + 1):
-                for mm in range(-l, l + 1):
-                    i = l * l + l + mm
-                    y = Y[i] if mm % 2 == 0 else -Y[i]  # drjit includes the Condon-Shortley phase; our basis does not
-                    for c in range(3):
-                        acc[c] = dr.fma(y, self._load(st, i, c), acc[c])
+        elif self.kind in ("sh", "hsh", "ptm"):
+            for i, y in enumerate(self._frame_values(Lw)):
+                for c in range(3):
+                    acc[c] = dr.fma(y, self._load(st, i, c), acc[c])
         else:
-            raise SrbfError(f"point and spot lights need an SRBF or SH basis, not {self.kind!r}")
+            raise SrbfError(f"point and spot lights need an SRBF, SH, HSH or PTM basis, not {self.kind!r}")
         return acc
 
     def _accumulate_const(self, st, g):
