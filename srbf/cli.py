@@ -37,9 +37,15 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("encode", help="fit a dataset and write a .srbf file")
     e.add_argument("dataset")
     e.add_argument("-o", "--output", required=True)
-    e.add_argument("--basis", default="srbf", choices=["srbf", "sh", "pca"])
-    e.add_argument("--k", type=k, default=25)
-    e.add_argument("--fit", default="constrained", choices=["constrained", "unconstrained", "ridge"])
+    e.add_argument("--basis", default="srbf", choices=["srbf", "sh", "pca", "ptm", "hsh", "neural"],
+                   help="srbf (the paper), sh, pca; the RTI family: ptm (k=6), hsh (k=4, 9, 16), neural (a NeuralRTI-style "
+                        "code of --k values per pixel, default 9, and a decoder MLP; needs the [neural] extra)")
+    e.add_argument("--k", type=k, default=None, help="number of maps (default 25; ptm 6; hsh 9; neural 9)")
+    e.add_argument("--fit", default=None, choices=["constrained", "unconstrained", "ridge"],
+                   help="default: constrained (srbf, sh); ridge (ptm, hsh, with a 1e-6 relative λ)")
+    e.add_argument("--hold-out", type=int_in("--hold-out", 2, 1 << 20), default=None, metavar="N",
+                   help="fit and code without every N-th light (0, N, 2N, ...); srbf eval then scores those held-out lights")
+    e.add_argument("--epochs", type=int_in("--epochs", 1, 100000), default=60, help="neural: training epochs (default 60)")
     e.add_argument("--spread-scale", default="1",
                    help="SRBF spread as a multiple of the paper's (mean nearest-centre distance), 0.1..4, "
                         "or 'auto' (chosen by hold-out on a pixel sample; default 1)")
@@ -112,9 +118,15 @@ def _cmd_encode(a):
     check_output(a.output, [a.dataset])
     if a.half and not a.raw:
         raise SrbfError("--half only applies with --raw")
-    bar = progress_bar(ds.n_lights, "fit")
+    if a.basis in ("ptm", "hsh", "neural", "pca") and a.spread_scale != "1":
+        raise SrbfError(f"--spread-scale applies to --basis srbf only, not {a.basis}")
+    if a.fit is not None and a.basis == "neural":
+        raise SrbfError("--fit does not apply to --basis neural (it is trained)")
+    k = a.k if a.k is not None else {"ptm": 6, "hsh": 9, "neural": 9}.get(a.basis, 25)
+    n_fit = ds.held_out_split(a.hold_out)[0] if a.hold_out is not None else range(ds.n_lights)
+    bar = progress_bar(a.epochs if a.basis == "neural" else len(n_fit), "train" if a.basis == "neural" else "fit")
     try:
-        r = encode(ds, a.output, basis=a.basis, k=a.k, fit_method=a.fit, bpp=a.bpp if a.bpp is not None else 0.05,
+        r = encode(ds, a.output, basis=a.basis, k=k, fit_method=a.fit, hold_out=a.hold_out, epochs=a.epochs, bpp=a.bpp if a.bpp is not None else 0.05,
                    raw=a.raw, raw_dtype="float16" if a.half else "float32", allocation=a.allocation, progress=bar.update,
                    chroma_floor=not a.strict_split,
                    spread_scale=a.spread_scale if a.spread_scale == "auto" else _spread_arg(a.spread_scale))
@@ -173,6 +185,9 @@ def _cmd_eval(a):
     else:
         print(f"PSNR {r['psnr_db']:.2f} dB (clamped), {r['psnr_hdr_db']:.2f} dB (HDR, peak {r['hdr_peak']:.3g}); "
               f"{r['bpp']:.4f} bpp ({r['file_bytes']} bytes); {r['basis']} k={r['k']} {r['codec']}")
+        if "held_out" in r:
+            h = r["held_out"]
+            print(f"  held out (every {h['every']}-th light, {h['n']}): PSNR {h['psnr_db']:.2f} dB, SSIM {h['ssim']:.4f}")
         for g in r.get("groundtruth", []):
             print(f"  groundtruth {g['light']}: PSNR {g['psnr_db']:.2f} dB, control {g.get('control_psnr_db', float('nan')):.2f} dB")
     return 0

@@ -216,6 +216,27 @@ class Dataset:
                 progress(1)
         return out
 
+    # -- held-out splits ----------------------------------------------------------------
+    def subset(self, indices) -> Dataset:
+        """The same dataset restricted to the lights ``indices`` (in that order): its images,
+        geometry and ground truth stay where they are; the sampling becomes a list."""
+        idx = [int(i) for i in indices]
+        if not idx or any(not 0 <= i < self.n_lights for i in idx):
+            raise SrbfError(f"a subset needs light indices in 0..{self.n_lights - 1}")
+        m = dict(self.manifest)
+        m["lights"] = [{**self.manifest["lights"][i], "image": os.path.relpath(self.image_path(i), self.path)} for i in idx]
+        m.pop("sampling", None)
+        return Dataset(self.path, m)
+
+    def held_out_split(self, every: int) -> tuple[list, list]:
+        """``(kept, held)`` light indices: every ``every``-th light (0, every, 2·every, …) is
+        held out (the split of ``srbf encode --hold-out`` and ``srbf bench relit``)."""
+        n = int(every)
+        if not 2 <= n <= self.n_lights:
+            raise SrbfError(f"--hold-out must be in 2..{self.n_lights} (every n-th light held out), got {every}")
+        held = list(range(0, self.n_lights, n))
+        return [i for i in range(self.n_lights) if i % n], held
+
     # -- geometry ----------------------------------------------------------------------
     @property
     def has_geometry(self) -> bool:

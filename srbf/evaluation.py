@@ -18,7 +18,7 @@ from .metrics import PSNRAccumulator, bits_per_pixel, psnr, psnr_hdr
 from .quadrature import voronoi_weights
 from .relight import Relighter, control_environment, control_image
 
-__all__ = ["reconstruct", "iter_reconstruct", "score_file", "evaluate_file", "eval_groundtruth", "relight_groundtruth", "control_groundtruth",
+__all__ = ["held_out_of", "reconstruct", "iter_reconstruct", "score_file", "evaluate_file", "eval_groundtruth", "relight_groundtruth", "control_groundtruth",
            "leave_one_out"]
 
 
@@ -43,6 +43,8 @@ def reconstruct(source, directions, basis=None, tile: int = 1 << 16) -> np.ndarr
     ``source`` is maps ``(k, H, W, 3)`` with their ``basis``, a :class:`~srbf.FitResult`
     or a :class:`~srbf.Decoded` (all maps)."""
     maps, basis = _maps_and_basis(source, basis)
+    if not getattr(basis, "linear", True):  # a neural decoder
+        return basis.render(maps, check_unit(directions, "light direction").reshape(-1, 3))
     B = basis.evaluate(check_unit(directions, "light direction"))  # (M, k)
     k, H, W, _ = maps.shape
     flat = maps.reshape(k, -1)
@@ -90,8 +92,11 @@ def evaluate_file(path, dataset, progress=None, groundtruth: bool = True) -> dic
     """Quality and size of a ``.srbf`` file against a dataset (``srbf eval``).
 
     Returns a dict with ``psnr_db`` (clamped, DESIGN §2), ``psnr_hdr_db``, ``bpp``,
-    ``file_bytes``, ``k``, ``basis``, ``n_lights``, ``width``, ``height`` and, where the
-    dataset has ground truth, ``groundtruth`` (one row per light, see :func:`eval_groundtruth`).
+    ``file_bytes``, ``k``, ``basis``, ``n_lights``, ``width``, ``height``; for a file
+    encoded with ``hold_out`` (``srbf encode --hold-out N``), ``held_out``: ``{every, n,
+    psnr_db, psnr_hdr_db, ssim}`` at the lights it was not fitted on (``psnr_db`` itself
+    is over all the dataset's lights); where the dataset has ground truth,
+    ``groundtruth`` (one row per light, see :func:`eval_groundtruth`).
     """
     ds = dataset if isinstance(dataset, Dataset) else read_dataset(dataset)
     t0 = time.perf_counter()
@@ -119,9 +124,31 @@ def evaluate_file(path, dataset, progress=None, groundtruth: bool = True) -> dic
         "seconds_decode": dec.seconds,
         "seconds_reconstruct": t1 - t0 - dec.seconds,
     }
+    held = held_out_of(dec.header, ds, path)
+    if held:
+        acc = PSNRAccumulator(with_ssim=True)
+        refs = ds.iter_images(held[1])
+        for _, rec in iter_reconstruct(dec, ds.directions[held[1]]):
+            for img in rec:
+                acc.add(img, next(refs)[1])
+        out["held_out"] = {"every": held[0], "n": len(held[1]), "psnr_db": acc.psnr(), "psnr_hdr_db": acc.psnr_hdr(), "ssim": acc.ssim()}
     if groundtruth and ds.groundtruth():
         out["groundtruth"] = eval_groundtruth(dec, ds)
     return out
+
+
+def held_out_of(header: dict, ds: Dataset, path) -> tuple | None:
+    """``(every, held indices)`` of a file encoded with ``--hold-out`` from ``ds`` (None otherwise)."""
+    h = header.get("source", {}).get("held_out")
+    if h is None:
+        return None
+    try:
+        every, of = int(h["every"]), int(h["of"])
+    except (KeyError, TypeError, ValueError):
+        raise SrbfError(f"{path}: bad 'held_out' in the header's source") from None
+    if of != ds.n_lights:
+        raise SrbfError(f"{path} was fitted without every {every}-th of {of} lights, but {ds.path} has {ds.n_lights}")
+    return every, ds.held_out_split(every)[1]
 
 
 def relight_groundtruth(rl, ds, g) -> np.ndarray:

@@ -5,7 +5,7 @@ import numpy as np
 
 from ._errors import SrbfError
 
-__all__ = ["psnr", "psnr_hdr", "mse", "bits_per_pixel", "PSNRAccumulator"]
+__all__ = ["psnr", "psnr_hdr", "ssim", "mse", "bits_per_pixel", "PSNRAccumulator"]
 
 
 def mse(a, b) -> float:
@@ -29,14 +29,31 @@ def psnr_hdr(test, reference, peak: float | None = None) -> float:
     return float("inf") if m == 0 else float(10 * np.log10(pk * pk / m))
 
 
+def ssim(test, reference) -> float:
+    """SSIM (scikit-image's, Wang et al. 2004: 7×7 windows, the usual constants) of two
+    images ``(H, W, 3)``, both clamped to [0, 1] like the headline PSNR, data range 1, mean
+    over the three channels.  Held-out scores average it over the images."""
+    from skimage.metrics import structural_similarity
+
+    t = np.clip(np.asarray(test, np.float64), 0, 1)
+    r = np.clip(np.asarray(reference, np.float64), 0, 1)
+    if t.shape != r.shape or t.ndim != 3 or t.shape[-1] != 3:
+        raise SrbfError(f"SSIM compares two (H, W, 3) images, got {t.shape} and {r.shape}")
+    if min(t.shape[:2]) < 7:
+        raise SrbfError(f"SSIM needs images of at least 7x7 pixels, got {t.shape[1]}x{t.shape[0]}")
+    return float(structural_similarity(t, r, data_range=1.0, channel_axis=-1))
+
+
 class PSNRAccumulator:
     """Streaming clamped and HDR PSNR over many images (sums squared errors)."""
 
-    def __init__(self):
+    def __init__(self, with_ssim: bool = False):
         self.se_clamped = 0.0
         self.se = 0.0
         self.n = 0
         self.peak = 0.0
+        self.with_ssim = with_ssim
+        self.ssims = []
 
     def add(self, test, reference) -> None:
         t = np.asarray(test, np.float64)
@@ -47,6 +64,12 @@ class PSNRAccumulator:
         self.se += float(np.sum((t - r) ** 2))
         self.n += t.size
         self.peak = max(self.peak, float(r.max()))
+        if self.with_ssim:
+            self.ssims.append(ssim(t, r))
+
+    def ssim(self) -> float:
+        """Mean SSIM of the images added (``with_ssim=True``)."""
+        return float(np.mean(self.ssims)) if self.ssims else float("nan")
 
     def psnr(self) -> float:
         m = self.se_clamped / max(self.n, 1)

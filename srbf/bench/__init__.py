@@ -50,10 +50,18 @@ def add_parser(sub) -> None:
     bl.add_argument("--repeats", type=int_in("--repeats", 1, 1000), default=3, help="timings per configuration; the best is reported")
     bl.add_argument("--steps", action="store_true", help="what each step of the SRBF kernel gains (k from --ks, default 25)")
     bl.add_argument("--json", action="store_true")
-    bt = bs.add_parser("relit", help="relit images against the dataset's Mitsuba ground truth: SRBF, SH and the control estimate")
+    bt = bs.add_parser("relit", help="relighting quality at held-out lights and against Mitsuba ground truth, every method at "
+                                     "matched file sizes (--per-light: raw SRBF/SH/control per ground-truth light)")
     bt.add_argument("dataset")
-    bt.add_argument("--k", type=k, default=25)
-    bt.add_argument("--plot", help="PNG: Mitsuba | control | SRBF | SH | error for each envmap and area light")
+    bt.add_argument("--hold-out", type=int_in("--hold-out", 2, 1 << 20), default=8, metavar="N", help="hold out every N-th light (default 8)")
+    bt.add_argument("--bpps", type=positive_float, nargs="+", help="target bit rates (default 0.01 0.03 0.05 0.1 0.3)")
+    bt.add_argument("--methods", nargs="+", help="srbf sh pca ptm hsh neural jpeg jpeg2000 mpeg2 h264 hevc (default all but mpeg2)")
+    bt.add_argument("--ks", type=k, nargs="+", default=[25, 49, 81], help="SRBF k to try (with the spread search)")
+    bt.add_argument("--epochs", type=int_in("--epochs", 1, 100000), default=60, help="neural: training epochs")
+    bt.add_argument("--picture", help="PNG: one held-out light, reference | SRBF | best RTI basis | neural | HEVC + interpolation, with error maps")
+    bt.add_argument("--per-light", action="store_true", help="the ground-truth report per light (raw maps, --k) instead")
+    bt.add_argument("--k", type=k, default=25, help="--per-light: SRBF k")
+    bt.add_argument("--plot", help="PNG: PSNR against rate (--per-light: Mitsuba | control | SRBF | SH | error per envmap and area light)")
     bt.add_argument("--json", action="store_true")
     bo = bs.add_parser("loo", help="leave-one-out prediction PSNR per basis (for captured data)")
     bo.add_argument("dataset")
@@ -94,6 +102,8 @@ def _run(a):
 def main(a) -> int:
     if getattr(a, "plot", None):
         check_output(a.plot, [getattr(a, "dataset", None)], "--plot")
+    if getattr(a, "picture", None):
+        check_output(a.picture, [getattr(a, "dataset", None)], "--picture")
     res, printer = _run(a)
     if a.json:
         print_json(res)

@@ -65,8 +65,9 @@ class Codec:
     def params(self, bpps) -> list:
         return list(bpps) if self.rate_controlled else list(self.sweep)
 
-    def code(self, ds, imgs, param, workdir) -> tuple[int, PSNRAccumulator]:
-        """Code the images ``(M, H, W, 3)`` at ``param`` in ``workdir``: ``(file bytes, PSNR accumulator)``."""
+    def code(self, ds, imgs, param, workdir, keep=None) -> tuple[int, PSNRAccumulator]:
+        """Code the images ``(M, H, W, 3)`` at ``param`` in ``workdir``: ``(file bytes, PSNR accumulator)``;
+        ``keep``: an ``(M, H, W, 3)`` float32 array that receives the decoded images."""
         raise NotImplementedError
 
 
@@ -78,14 +79,17 @@ class _PerImage(Codec):
     def save(self, rgb8, path, param) -> None:
         raise NotImplementedError
 
-    def code(self, ds, imgs, param, workdir):
+    def code(self, ds, imgs, param, workdir, keep=None):
         total = 0
         acc = PSNRAccumulator()
         for i in range(len(imgs)):
             p = os.path.join(workdir, f"{i:04d}{self.suffix}")
             self.save(to_srgb8(imgs[i]), p, param)
             total += os.path.getsize(p)
-            acc.add(srgb8_to_linear(np.asarray(Image.open(p).convert("RGB"))), imgs[i])
+            dec = srgb8_to_linear(np.asarray(Image.open(p).convert("RGB")))
+            acc.add(dec, imgs[i])
+            if keep is not None:
+                keep[i] = dec
         return total, acc
 
 
@@ -141,7 +145,7 @@ class Video(Codec):
             return {"crf": str(q), "preset": "medium"}
         return {"crf": str(q), "preset": "medium", "x265-params": "log-level=error"}
 
-    def code(self, ds, imgs, q, workdir):
+    def code(self, ds, imgs, q, workdir, keep=None):
         encoder, fmt = self._ENCODERS[self.name]
         order = paper_order(ds)
         p = os.path.join(workdir, f"stream.{fmt}")
@@ -161,7 +165,10 @@ class Video(Codec):
         n = 0
         with av.open(p) as inp:
             for j, fr in enumerate(inp.decode(video=0)):
-                acc.add(srgb8_to_linear(fr.to_ndarray(format="rgb24")[:H, :W]), imgs[order[j]])
+                dec = srgb8_to_linear(fr.to_ndarray(format="rgb24")[:H, :W])
+                acc.add(dec, imgs[order[j]])
+                if keep is not None:
+                    keep[order[j]] = dec
                 n += 1
         if n != len(imgs):
             raise SrbfError(f"{self.name}: decoded {n} frames of {len(imgs)}")
@@ -177,7 +184,7 @@ class Ours(Codec):
         self.name = basis
         self.fitted = fitted
 
-    def code(self, ds, imgs, bpp, workdir):
+    def code(self, ds, imgs, bpp, workdir, keep=None):
         p = os.path.join(workdir, f"{self.name}.srbf")
         encode(ds, p, bpp=bpp, fitted=self.fitted)
         _, acc = score_file(p, ds, images=imgs)

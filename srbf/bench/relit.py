@@ -1,6 +1,7 @@
-"""``srbf bench relit``: relit images against a dataset's Mitsuba ground truth (point,
-spot, environment-map and area lights), SRBF beside SH and the control estimate, from
-raw (first level only) maps, with a picture per light."""
+"""``srbf bench relit --per-light``: relit images against a dataset's Mitsuba ground truth
+(point, spot, environment-map and area lights), SRBF beside SH and the control estimate,
+from raw (first level only) maps, with a picture per light.  Without ``--per-light``,
+``srbf bench relit`` is the held-out comparison of :mod:`.heldout`."""
 from __future__ import annotations
 
 import os
@@ -93,4 +94,8 @@ def print_relit(res) -> None:
 
 
 def run_cli(a):
-    return bench_relit(a.dataset, a.k, a.plot), print_relit
+    if a.per_light:
+        return bench_relit(a.dataset, a.k, a.plot), print_relit
+    from .heldout import bench_heldout, print_heldout
+
+    return bench_heldout(a.dataset, a.hold_out, a.bpps, a.methods, a.ks, a.epochs, a.plot, a.picture), print_heldout

@@ -86,7 +86,8 @@ def _spread_fields(basis):
 def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, raw: bool = False, raw_dtype: str = "float32",
                 sampling: dict | None = None, frame: Frame | None = None, irradiance=math.pi, fit_info: dict | None = None,
                 source: str | None = None, allocation: str = "equal", split=(2, 1, 1), levels: int | None = None,
-                chroma_floor: bool = True, workers: int | None = None, processes: int | None = None) -> EncodeResult:
+                chroma_floor: bool = True, workers: int | None = None, processes: int | None = None,
+                held_out: dict | None = None) -> EncodeResult:
     """Write relighting maps as a ``.srbf`` file (atomically).
 
     Parameters
@@ -121,6 +122,9 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
     workers : int, optional
         Threads that code the planes (default: one per core for large maps; the bytes
         do not depend on it).  ``processes`` is its old name.
+    held_out : dict, optional
+        ``{"every": n, "of": M}``: the lights are the source dataset's without every n-th
+        (recorded in the header; ``srbf eval`` then scores the held-out lights).
 
     Returns
     -------
@@ -141,7 +145,7 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
     M = len(dirs)
     frame = frame or basis.frame
     header = build_header(k, H, W, basis, lights_header(dirs, frame, sampling), frame, irradiance, fit_info=fit_info,
-                          source=source, n_lights=M)
+                          source=source, n_lights=M, held_out=held_out)
     if raw:
         name, code, dt = _RAW[raw_dtype]
         if raw_dtype == "float16" and np.abs(maps).max() > np.finfo(np.float16).max:
@@ -169,18 +173,20 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
                         seconds_code=time.perf_counter() - t0, rate_control=rc)
 
 
-def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str = "constrained", bpp: float | None = 0.05,
+def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str | None = None, bpp: float | None = 0.05,
            raw: bool = False, raw_dtype: str = "float32", allocation: str = "equal", yuv_split=(2, 1, 1), levels: int | None = None,
-           fitted: FitResult | None = None, progress=None, chroma_floor: bool = True, spread_scale: float = 1.0) -> EncodeResult:
+           fitted: FitResult | None = None, progress=None, chroma_floor: bool = True, spread_scale: float = 1.0,
+           hold_out: int | None = None, epochs: int = 60) -> EncodeResult:
     """Fit a dataset (:func:`srbf.fit`) and write it as a ``.srbf`` file (:func:`encode_maps`).
 
     Parameters
     ----------
     data : srbf.Dataset
     path : path of the output file (written atomically)
-    basis : {'srbf', 'sh', 'pca'}
+    basis : {'srbf', 'sh', 'pca', 'ptm', 'hsh'}
     k : int
-    fit_method : {'constrained', 'unconstrained', 'ridge'}
+    fit_method : {'constrained', 'unconstrained', 'ridge'}, optional
+        Default: 'ridge' for PTM and HSH (as RTI tools fit them), else 'constrained'.
     bpp, raw, raw_dtype, allocation, levels, chroma_floor
         As in :func:`encode_maps` (``yuv_split`` is its ``split``).
     fitted : FitResult, optional
@@ -189,6 +195,12 @@ def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str = "c
         Called with 1 per image read by the fit.
     spread_scale : float or 'auto'
         SRBF: the spread as a multiple of the paper's (see :func:`srbf.fit`).
+    hold_out : int, optional
+        Fit and code the dataset without every ``hold_out``-th light
+        (:meth:`Dataset.held_out_split`); the bit rate counts the lights kept.
+    epochs : int
+        ``basis='neural'``: training epochs (:func:`srbf.neural.train_neural`; ``k`` is
+        the code size, a multiple of 3; ``progress`` is called once per epoch).
 
     Returns
     -------
@@ -200,12 +212,27 @@ def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str = "c
         raise SrbfError("encode needs a dataset (srbf.read_dataset); use srbf.encode_maps for maps already fitted")
     if not raw and (bpp is None or not (np.isfinite(bpp) and 0 < bpp <= 64)):
         raise SrbfError(f"--bpp must be in (0, 64], got {bpp}")
-    res = fitted or fit(data, basis=basis, k=k, method=fit_method, progress=progress, spread_scale=spread_scale)
+    if fit_method is None:
+        fit_method = "ridge" if basis in ("ptm", "hsh") else "constrained"
+    held = None
+    name = os.path.basename(os.path.normpath(str(data.path)))
+    if hold_out is not None:
+        held = {"every": int(hold_out), "of": data.n_lights}
+        data = data.subset(data.held_out_split(hold_out)[0])
+    if fitted is not None:
+        res = fitted
+    elif basis == "neural":
+        from ..neural import train_neural
+
+        maps, nb, info = train_neural(data, code=k, epochs=epochs, progress=progress)
+        res = FitResult(maps, nb, np.zeros(0, np.float32), np.zeros(0, np.float32), info)
+    else:
+        res = fit(data, basis=basis, k=k, method=fit_method, progress=progress, spread_scale=spread_scale)
     t1 = time.perf_counter()
     out = encode_maps(res.maps, res.basis, data.directions, path, bpp=bpp, raw=raw, raw_dtype=raw_dtype, sampling=data.sampling,
                       frame=data.frame, irradiance=data.irradiance, fit_info=res.info,
                       # the dataset's name, not its path: the same data coded anywhere gives the same bytes
-                      source=os.path.basename(os.path.normpath(str(data.path))),
+                      source=name, held_out=held,
                       allocation=allocation, split=yuv_split, levels=levels, chroma_floor=chroma_floor)
     return dataclasses.replace(out, seconds_fit=t1 - t0, spread_search=res.info.get("spread_search"), fit_result=res)
 

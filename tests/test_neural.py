@@ -1,0 +1,66 @@
+"""The NeuralRTI-style representation: training, its file, decoding and relighting."""
+import numpy as np
+import pytest
+
+import srbf
+from srbf.relight import Relighter
+
+from .conftest import run_module
+
+jax = pytest.importorskip("jax", reason="the [neural] extra (JAX, optax) is not installed")
+
+
+@pytest.fixture(scope="module")
+def neural_file(analytic_dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("neural") / "n.srbf"
+    ds = srbf.read_dataset(analytic_dataset)
+    r = srbf.encode(ds, out, basis="neural", k=9, bpp=0.2, epochs=6)
+    return out, r
+
+
+def test_neural_trains_codes_and_decodes(analytic_dataset, neural_file):
+    """The trained representation beats the best light-independent image (the mean) by a
+    wide margin, its file decodes to a decoder that gives exactly what the numpy render of
+    the decoded codes gives, and its weights survive the header as float16."""
+    out, r = neural_file
+    ds = srbf.read_dataset(analytic_dataset)
+    dec = srbf.decode(out)
+    assert dec.basis.kind == "neural" and dec.k == 3 and dec.basis.code == 9
+    assert r.fit_result.basis.shapes == dec.basis.shapes
+    for (W0, b0), (W1, b1) in zip(r.fit_result.basis.layers, dec.basis.layers):
+        np.testing.assert_array_equal(W0, W1)  # rounded to float16 when training ended: what is scored is what is stored
+        np.testing.assert_array_equal(b0, b1)
+    imgs = ds.load_images()
+    rec = srbf.reconstruct(dec, ds.directions)
+    mean = np.broadcast_to(imgs.mean(0), imgs.shape)
+    assert srbf.psnr(rec, imgs) > srbf.psnr(mean, imgs) + 6
+    one = dec.basis.render(dec.maps, ds.directions[7])
+    np.testing.assert_allclose(one, rec[7], rtol=1e-5, atol=1e-6)
+
+
+def test_neural_relights_point_lights_per_pixel(analytic_dataset, neural_file, tmp_path):
+    out, _ = neural_file
+    ds = srbf.read_dataset(analytic_dataset)
+    dec = srbf.decode(out)
+    rl = Relighter.from_decoded(dec, positions=ds.positions(), coverage=ds.coverage())
+    S = np.array([0.5, -0.4, 2.0])
+    img = rl.point(S, 4.0)
+    # by hand: each pixel's own light vector through the decoder, times I / (d² E)
+    v = S - ds.positions()
+    d = np.linalg.norm(v, axis=-1, keepdims=True)
+    L = v / d
+    codes = dec.maps.transpose(1, 2, 0, 3).reshape(-1, 9)
+    x = np.concatenate([codes, dec.basis.frame.to_local(L.reshape(-1, 3))], 1)
+    for i, (W, b) in enumerate(dec.basis.layers):
+        x = x @ W + b
+        if i < len(dec.basis.layers) - 1:
+            x = np.where(x > 0, x, np.expm1(np.minimum(x, 0)))
+    ref = x.reshape(img.shape) * 4.0 / (d * d * np.pi)
+    np.testing.assert_allclose(img, ref, rtol=1e-4, atol=1e-6)
+    p = run_module("srbf", "relight", out, "--point", "0.5,-0.4,2", "--positions", analytic_dataset, "-o", tmp_path / "n.exr")
+    assert p.returncode == 0, p.stderr
+    np.testing.assert_allclose(srbf.read_rgb(tmp_path / "n.exr"), rl.point(S, 1.0), rtol=1e-4, atol=1e-6)
+    e = run_module("srbf", "relight", out, "--envmap", "sky", "-o", tmp_path / "e.exr")
+    assert e.returncode == 2 and "linear basis" in e.stderr
+
+

@@ -1,0 +1,136 @@
+"""The RTI family (PTM, HSH, the NeuralRTI-style representation), held-out encoding and
+scoring, and ``srbf bench relit``'s held-out comparison."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+import srbf
+from srbf.bases import HSHBasis, PTMBasis, SHBasis
+from srbf.codec.header import basis_from_header, basis_header
+from srbf.relight import Relighter, relight_reference
+from srbf.sphere import Frame, hammersley
+
+from .conftest import run_module
+
+
+def test_hsh_is_orthonormal_over_the_hemisphere():
+    """∫ H_i H_j dω over the upper hemisphere = δ_ij (a fine Hammersley quadrature); in a
+    tilted frame too.  SH restricted to the hemisphere is not (the point of HSH)."""
+    for frame in (Frame(), Frame([0.3, -0.2, 1.0])):
+        d, _, _ = hammersley(40000, "upper", frame)
+        w = 2 * math.pi / len(d)
+        G = HSHBasis(3, frame).evaluate(d).astype(np.float64)
+        np.testing.assert_allclose(G.T @ G * w, np.eye(16), atol=0.01)
+    S = SHBasis(3).evaluate(hammersley(40000, "upper")[0]).astype(np.float64)
+    assert np.abs(S.T @ S * (2 * math.pi / 40000) - 0.5 * np.eye(16)).max() > 0.05
+
+
+def test_ptm_terms_are_the_biquadratic_of_the_projected_light():
+    frame = Frame([0, 0.2, 1.0])
+    d = hammersley(50, "upper", frame)[0]
+    loc = frame.to_local(d)
+    u, v = loc[:, 0], loc[:, 1]
+    np.testing.assert_allclose(PTMBasis(frame).evaluate(d), np.stack([u * u, v * v, u * v, u, v, np.ones_like(u)], 1), atol=1e-6)
+
+
+@pytest.mark.parametrize("basis", [PTMBasis(Frame([0.1, 0, 1])), HSHBasis(2, Frame([0, 0.1, 1])), HSHBasis(3)])
+def test_kernels_relight_rti_bases_like_numpy(basis):
+    """The drjit kernels (point, spot, directional) give the numpy reference's image for PTM and HSH."""
+    rng = np.random.default_rng(1)
+    H, W = 12, 16
+    maps = rng.normal(0, 0.3, (basis.k, H, W, 3)).astype(np.float32)
+    ys, xs = np.mgrid[0:H, 0:W]
+    P = np.stack([(xs - W / 2) / W, (ys - H / 2) / H, 0.05 * np.sin(xs)], -1).astype(np.float32)
+    rl = Relighter(maps, basis, positions=P, backend="llvm")
+    S = [0.4, -0.7, 1.6]
+    np.testing.assert_allclose(rl.point(S, 3.0), relight_reference(maps, basis, P, point=S, intensity=3.0), rtol=2e-4, atol=2e-5)
+    spot = {"position": [0.1, 0.2, 2.0], "target": [0, 0, 0], "cutoff_angle": 30.0, "beam_width": 20.0}
+    np.testing.assert_allclose(rl.spot(spot["position"], spot["target"], 30.0, 20.0, 2.0),
+                               relight_reference(maps, basis, P, spot=spot, intensity=2.0), rtol=2e-4, atol=2e-5)
+    L = np.array([0.3, 0.2, 0.93]) / np.linalg.norm([0.3, 0.2, 0.93])
+    np.testing.assert_allclose(rl.directional(L), relight_reference(maps, basis, direction=L), rtol=2e-4, atol=2e-5)
+
+
+def test_rti_bases_through_encode_decode_and_header(analytic_dataset, tmp_path):
+    """PTM and HSH fit (ridge by default), code, decode and come back as the same basis; PTM
+    with 6 terms cannot match the sphere's specular lobe as well as HSH order 3."""
+    ds = srbf.read_dataset(analytic_dataset)
+    scores = {}
+    for basis, k in (("ptm", 6), ("hsh", 16)):
+        r = srbf.encode(ds, tmp_path / f"{basis}.srbf", basis=basis, k=k, raw=True)
+        assert r.fit_method == "ridge" and r.basis == basis
+        dec = srbf.decode(tmp_path / f"{basis}.srbf")
+        assert dec.basis.kind == basis and dec.k == k
+        np.testing.assert_allclose(dec.basis.evaluate(ds.directions[:5]), r.fit_result.basis.evaluate(ds.directions[:5]))
+        scores[basis] = srbf.evaluate_file(tmp_path / f"{basis}.srbf", ds)["psnr_db"]
+    assert scores["hsh"] > scores["ptm"] > 15, scores
+    with pytest.raises(srbf.SrbfError, match="PTM has k = 6"):
+        srbf.encode(ds, tmp_path / "x.srbf", basis="ptm", k=9, raw=True)
+    with pytest.raises(srbf.SrbfError, match="square"):
+        srbf.encode(ds, tmp_path / "x.srbf", basis="hsh", k=10, raw=True)
+    h = basis_header(HSHBasis(2))
+    assert basis_from_header(h).k == 9
+
+
+def test_hold_out_encode_and_eval(analytic_dataset, tmp_path):
+    """``srbf encode --hold-out 8`` fits without lights 0, 8, 16, ... and records it; ``srbf
+    eval`` then scores exactly those lights (its figure equals a direct reconstruction's),
+    and the bit rate counts the lights kept."""
+    ds = srbf.read_dataset(analytic_dataset)
+    out = tmp_path / "h.srbf"
+    p = run_module("srbf", "encode", analytic_dataset, "-o", out, "--hold-out", "8", "--bpp", "0.2", "--k", "16", "--json")
+    assert p.returncode == 0, p.stderr
+    kept, held = ds.held_out_split(8)
+    assert held == list(range(0, ds.n_lights, 8)) and len(kept) + len(held) == ds.n_lights
+    dec = srbf.decode(out)
+    assert len(dec.directions) == len(kept)
+    np.testing.assert_allclose(dec.directions, ds.directions[kept], atol=1e-6)
+    e = run_module("srbf", "eval", out, analytic_dataset, "--json")
+    assert e.returncode == 0, e.stderr
+    r = json.loads(e.stdout)
+    assert r["held_out"]["every"] == 8 and r["held_out"]["n"] == len(held)
+    assert abs(r["bpp"] - r["file_bytes"] * 8 / (len(kept) * 64 * 64)) < 1e-9
+    rec = srbf.reconstruct(dec, ds.directions[held])
+    assert abs(r["held_out"]["psnr_db"] - srbf.psnr(rec, ds.load_images(held))) < 1e-6
+    assert 0 < r["held_out"]["ssim"] <= 1
+    # a file fitted on all lights scores no held-out block; a held-out file against another dataset is refused
+    sub = ds.subset(kept[:50])
+    with pytest.raises(srbf.SrbfError, match="without every 8-th of"):
+        srbf.evaluate_file(out, sub)
+    bad = run_module("srbf", "encode", analytic_dataset, "-o", tmp_path / "b.srbf", "--hold-out", "1")
+    assert bad.returncode == 2 and "--hold-out" in bad.stderr
+
+
+def test_subset_reads_the_original_images(analytic_dataset):
+    ds = srbf.read_dataset(analytic_dataset)
+    sub = ds.subset([5, 2, 9])
+    np.testing.assert_array_equal(sub.load_image(1), ds.load_image(2))
+    np.testing.assert_allclose(sub.directions, ds.directions[[5, 2, 9]])
+    assert sub.sampling == {}
+    with pytest.raises(srbf.SrbfError):
+        ds.subset([ds.n_lights])
+
+
+def test_bench_relit_heldout_matches_encode_and_eval(analytic_dataset, tmp_path):
+    """``srbf bench relit --json``: real file sizes for every method asked, and its SRBF
+    held-out PSNR is what srbf encode --hold-out + srbf eval give for the same configuration."""
+    p = run_module("srbf", "bench", "relit", analytic_dataset, "--methods", "srbf", "ptm", "hsh", "jpeg", "--ks", "16",
+                   "--bpps", "0.05", "0.2", "--json", "--picture", tmp_path / "pic.png", "--plot", tmp_path / "rd.png")
+    assert p.returncode == 0, p.stderr
+    r = json.loads(p.stdout)
+    assert set(r["methods"]) == {"srbf", "ptm", "hsh", "jpeg"} and r["held_out"]["every"] == 8
+    for m, pts in r["methods"].items():
+        assert pts and all(q["file_bytes"] > 0 and 0 < q["ssim"] <= 1 and math.isfinite(q["psnr_db"]) for q in pts), m
+    s = r["methods"]["srbf"][0]
+    scale = r["extra"]["srbf k=16"]["spread_scale"]
+    out = tmp_path / "s.srbf"
+    e = run_module("srbf", "encode", analytic_dataset, "-o", out, "--hold-out", "8", "--k", "16", "--spread-scale", "auto", "--bpp", "0.05")
+    assert e.returncode == 0, e.stderr
+    ev = json.loads(run_module("srbf", "eval", out, analytic_dataset, "--json").stdout)
+    assert ev["file_bytes"] == s["file_bytes"]
+    assert abs(ev["held_out"]["psnr_db"] - s["psnr_db"]) < 1e-6, (ev["held_out"], s, scale)
+    # the interpolated codec predicts from every decoded reference: it needs them resident
+    assert r["methods"]["jpeg"][0]["resident_bytes"] == r["held_out"]["kept"] * 64 * 64 * 3 * 4
+    assert (tmp_path / "pic.png").stat().st_size > 1000 and (tmp_path / "rd.png").stat().st_size > 1000
