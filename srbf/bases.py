@@ -22,6 +22,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ._errors import SrbfError
+from .neural import NeuralBasis
 from .sphere import Frame, check_unit, hammersley, mean_nearest_spread
 
 __all__ = ["Basis", "SRBFBasis", "SHBasis", "PCABasis", "PTMBasis", "HSHBasis", "basis_from_dict", "sh_index", "interpolate_directions"]
@@ -322,8 +323,6 @@ def basis_from_dict(d: dict):
         if kind == "hsh":
             return HSHBasis(int(d["lmax"]), frame)
         if kind == "neural":
-            from .neural import NeuralBasis
-
             return NeuralBasis.from_dict(d)
         if kind == "pca":
             return PCABasis(np.array(d["sample_dirs"]), np.array(d["values"]), frame)

@@ -45,7 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="default: constrained (srbf, sh); ridge (ptm, hsh, with a 1e-6 relative λ)")
     e.add_argument("--hold-out", type=int_in("--hold-out", 2, 1 << 20), default=None, metavar="N",
                    help="fit and code without every N-th light (0, N, 2N, ...); srbf eval then scores those held-out lights")
-    e.add_argument("--epochs", type=int_in("--epochs", 1, 100000), default=60, help="neural: training epochs (default 60)")
+    e.add_argument("--epochs", type=int_in("--epochs", 1, 100000), default=None,
+                   help="neural: training epochs (default: about 61,000 steps of 16 pixels, 60 epochs of 128x128)")
     e.add_argument("--spread-scale", default="1",
                    help="SRBF spread as a multiple of the paper's (mean nearest-centre distance), 0.1..4, "
                         "or 'auto' (chosen by hold-out on a pixel sample; default 1)")
@@ -124,7 +125,7 @@ def _cmd_encode(a):
         raise SrbfError("--fit does not apply to --basis neural (it is trained)")
     k = a.k if a.k is not None else {"ptm": 6, "hsh": 9, "neural": 9}.get(a.basis, 25)
     n_fit = ds.held_out_split(a.hold_out)[0] if a.hold_out is not None else range(ds.n_lights)
-    bar = progress_bar(a.epochs if a.basis == "neural" else len(n_fit), "train" if a.basis == "neural" else "fit")
+    bar = progress_bar(None if a.basis == "neural" else len(n_fit), "train (epochs)" if a.basis == "neural" else "fit")
     try:
         r = encode(ds, a.output, basis=a.basis, k=k, fit_method=a.fit, hold_out=a.hold_out, epochs=a.epochs, bpp=a.bpp if a.bpp is not None else 0.05,
                    raw=a.raw, raw_dtype="float16" if a.half else "float32", allocation=a.allocation, progress=bar.update,

@@ -180,8 +180,13 @@ def _init(rng, sizes):
     return layers
 
 
-def train_neural(data, directions=None, frame: Frame | None = None, code: int = 9, epochs: int = 60, batch: int = 16,
-                 lights_per_step: int = 128, lr: float = 3e-3, seed: int = 0, progress=None, max_seconds: float | None = None):
+#: training steps when ``epochs`` is not given (60 epochs of a 128×128 image)
+DEFAULT_STEPS = 61440
+
+
+def train_neural(data, directions=None, frame: Frame | None = None, code: int = 9, epochs: int | None = None, batch: int = 16,
+                 lights_per_step: int = 128, lr: float = 3e-3, seed: int = 0, progress=None, max_seconds: float | None = None,
+                 mask=None):
     """Train encoder and decoder on a light stack; return ``(maps (code/3, H, W, 3), NeuralBasis, info)``.
 
     Parameters
@@ -190,9 +195,13 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
     directions : ndarray (M, 3), with an image array
     code : int
         Code values per pixel (a multiple of 3; NeuralRTI uses 9).
-    epochs : int
+    epochs : int, optional
         Passes over the pixels; each step takes ``batch`` pixels, encodes them from all
         M lights and scores the decoder at ``lights_per_step`` random lights of each.
+        Default: as many as make :data:`DEFAULT_STEPS` steps (at least 2, at most 60).
+    mask : ndarray (H, W) bool, optional
+        Pixels to train on (default: the dataset's coverage > 0, else all); every pixel
+        gets a code.
     lr : float
         Adam's learning rate (cosine decay to 5 % over the run).
     progress : callable, optional
@@ -213,6 +222,8 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
     t0 = time.perf_counter()
     if hasattr(data, "load_images"):
         imgs, directions, frame = data.load_images(), data.directions, frame or data.frame
+        if mask is None:
+            mask = data.coverage() > 0
     else:
         imgs = np.asarray(data, np.float32)
         if imgs.ndim != 4 or imgs.shape[-1] != 3:
@@ -221,10 +232,15 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
     code = int(code)
     if code < 3 or code % 3 or code > 96:
         raise SrbfError(f"--k for the neural basis is its code size: a multiple of 3 in 3..96, got {code}")
-    if not all(int(x) >= 1 for x in (epochs, batch, lights_per_step)):
-        raise SrbfError("epochs, batch and lights per step must be >= 1")
     M, H, W, _ = imgs.shape
     P = H * W
+    train = np.flatnonzero(np.ones(P, bool) if mask is None else np.asarray(mask, bool).reshape(-1))
+    if len(train) < batch:
+        train = np.arange(P)
+    if epochs is None:
+        epochs = int(min(60, max(2, round(DEFAULT_STEPS / max(1, len(train) // max(1, int(batch)))))))
+    if not all(int(x) >= 1 for x in (epochs, batch, lights_per_step)):
+        raise SrbfError("epochs, batch and lights per step must be >= 1")
     L = frame.to_local(np.asarray(directions, np.float64)).astype(np.float32)  # (M, 3)
     # the display range [0, 1], as NeuralRTI learns 8-bit photographs: the few highlights
     # above 1 (a third of a percent of ding's values) would otherwise dominate the loss
@@ -233,7 +249,7 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
     del imgs
     rng = np.random.default_rng(seed)
     params = {"enc": _init(rng, (3 * M, *ENCODER_HIDDEN, code)), "dec": _init(rng, (code + 3, *DECODER_HIDDEN, 3))}
-    n_steps = max(1, int(epochs) * max(1, P // int(batch)))
+    n_steps = max(1, int(epochs) * max(1, len(train) // int(batch)))
     opt = optax.adam(optax.cosine_decay_schedule(lr, n_steps, alpha=0.05))
     state = opt.init(params)
     Lj = jnp.asarray(L)
@@ -259,8 +275,8 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
 
     losses, done = [], 0
     for ep in range(int(epochs)):
-        perm = rng.permutation(P)
-        for b0 in range(0, P - int(batch) + 1, int(batch)):
+        perm = rng.permutation(train)
+        for b0 in range(0, len(train) - int(batch) + 1, int(batch)):
             sel = rng.choice(M, ml, replace=False) if ml < M else np.arange(M)
             params, state, v = step(params, state, jnp.asarray(obs[perm[b0 : b0 + int(batch)]]), jnp.asarray(sel))
         losses.append(float(v))
@@ -280,7 +296,8 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
         codes[b0 : b0 + 4096] = np.asarray(enc(jnp.asarray(obs[b0 : b0 + 4096].reshape(-1, 3 * M))))
     maps = codes.reshape(H, W, code // 3, 3).transpose(2, 0, 1, 3).copy()
     seconds = time.perf_counter() - t0
-    info = {"method": "neural", "seconds": seconds, "epochs": done, "loss": losses[-1], "losses": [round(x, 6) for x in losses], "code": code, "scale": scale,
+    info = {"method": "neural", "seconds": seconds, "epochs": done, "steps": done * (len(train) // int(batch)),
+            "pixels": int(len(train)), "loss": losses[-1], "losses": [round(x, 6) for x in losses], "code": code, "scale": scale,
             "encoder": list(ENCODER_HIDDEN), "decoder": list(DECODER_HIDDEN), "lights_per_step": ml, "batch": int(batch)}
     log.info("neural: %d epochs in %.1f s, last loss %.3g", done, seconds, losses[-1])
     return maps, NeuralBasis(code, dec, scale, frame, info), info

@@ -64,3 +64,41 @@ def test_neural_relights_point_lights_per_pixel(analytic_dataset, neural_file, t
     assert e.returncode == 2 and "linear basis" in e.stderr
 
 
+
+
+def test_bench_relit_every_method_on_an_unseen_scene_with_groundtruth(small_dataset, tmp_path):
+    """The issue's check on a scene the project has not seen, with Mitsuba point and spot
+    ground truth: every method reports real file sizes, PSNR and SSIM at the held-out
+    lights and against the ground truth; SRBF's held-out figure is what srbf encode
+    --hold-out + srbf eval give."""
+    import json
+    import shutil
+
+    from pipeline import render_groundtruth
+
+    from .conftest import TEST_SCENE
+
+    ds_dir = tmp_path / "unseen"
+    shutil.copytree(small_dataset, ds_dir)
+    scene = tmp_path / "unseen.xml"
+    scene.write_text(TEST_SCENE)
+    render_groundtruth(scene, ds_dir, points=[[0.6, -1.0, 2.6]], spots=[{"type": "spot", "position": [0.3, -1.5, 2.5], "target": [0, 0, 0.4],
+                       "cutoff_angle": 25.0, "beam_width": 18.0}], intensity=20.0, progress=False)
+    p = run_module("srbf", "bench", "relit", ds_dir, "--hold-out", "6", "--ks", "9", "16", "--bpps", "0.2", "1.0", "--epochs", "3",
+                   "--methods", "srbf", "sh", "pca", "ptm", "hsh", "neural", "jpeg", "jpeg2000", "h264", "hevc", "--json", timeout=900)
+    assert p.returncode == 0, p.stderr[-2000:]
+    r = json.loads(p.stdout)
+    assert r["groundtruth"] == ["point", "spot"]
+    for m in ("srbf", "sh", "pca", "ptm", "hsh", "neural", "jpeg", "jpeg2000", "h264", "hevc"):
+        pts = r["methods"][m]
+        assert pts, m
+        for q in pts:
+            assert q["file_bytes"] > 0 and 0 < q["ssim"] <= 1 and np.isfinite(q["psnr_db"]) and np.isfinite(q["gt_psnr_db"]), (m, q)
+    best = r["methods"]["srbf"][0]
+    k = int(best["config"].split("=")[1])
+    out = tmp_path / "s.srbf"
+    e = run_module("srbf", "encode", ds_dir, "-o", out, "--hold-out", "6", "--k", k, "--spread-scale", "auto", "--bpp", best["target_bpp"])
+    assert e.returncode == 0, e.stderr
+    ev = json.loads(run_module("srbf", "eval", out, ds_dir, "--json").stdout)
+    assert ev["file_bytes"] == best["file_bytes"]
+    assert abs(ev["held_out"]["psnr_db"] - best["psnr_db"]) < 0.3

@@ -57,7 +57,7 @@ def add_parser(sub) -> None:
     bt.add_argument("--bpps", type=positive_float, nargs="+", help="target bit rates (default 0.01 0.03 0.05 0.1 0.3)")
     bt.add_argument("--methods", nargs="+", help="srbf sh pca ptm hsh neural jpeg jpeg2000 mpeg2 h264 hevc (default all but mpeg2)")
     bt.add_argument("--ks", type=k, nargs="+", default=[25, 49, 81], help="SRBF k to try (with the spread search)")
-    bt.add_argument("--epochs", type=int_in("--epochs", 1, 100000), default=60, help="neural: training epochs")
+    bt.add_argument("--epochs", type=int_in("--epochs", 1, 100000), default=None, help="neural: training epochs (default: srbf encode's)")
     bt.add_argument("--picture", help="PNG: one held-out light, reference | SRBF | best RTI basis | neural | HEVC + interpolation, with error maps")
     bt.add_argument("--per-light", action="store_true", help="the ground-truth report per light (raw maps, --k) instead")
     bt.add_argument("--k", type=k, default=25, help="--per-light: SRBF k")

@@ -33,8 +33,9 @@ from ..codec import decode, encode
 from ..colour import to_srgb8
 from ..dataset import read_dataset
 from ..evaluation import reconstruct, relight_groundtruth
-from ..fitting import fit
+from ..fitting import FitResult, fit
 from ..metrics import PSNRAccumulator, bits_per_pixel
+from ..neural import train_neural
 from ..relight import Relighter, control_image
 from .baselines import codec_for
 from .rd import interp_at
@@ -95,11 +96,7 @@ def _ours(ds, sub, every, kw, bpps, scorer, td, epochs, show):
     kw = dict(kw)
     basis = kw.pop("basis")
     if basis == "neural":
-        from ..neural import train_neural
-
         maps, nb, info = train_neural(sub, code=kw["k"], epochs=epochs)
-        from ..fitting import FitResult
-
         fitted = FitResult(maps, nb, np.zeros(0, np.float32), np.zeros(0, np.float32), info)
     else:
         method = "ridge" if basis in ("ptm", "hsh") else "constrained"
@@ -150,7 +147,7 @@ def _codec(ds, sub, method, imgs_kept, scorer, td, show, bpps):
     return pts, pics
 
 
-def bench_heldout(dataset, every: int = 8, bpps=None, methods=None, ks=(25, 49, 81), epochs: int = 60, plot=None,
+def bench_heldout(dataset, every: int = 8, bpps=None, methods=None, ks=(25, 49, 81), epochs: int | None = None, plot=None,
                   picture=None, show_progress: bool = True) -> dict:
     """Every method at held-out lights (and ground truth) at matched rates; see the module doc.
 

@@ -14,6 +14,7 @@ from ..colour import to_srgb8
 from ..dataset import read_dataset
 from ..evaluation import control_groundtruth, eval_groundtruth, relight_groundtruth
 from ..relight import Relighter
+from .heldout import bench_heldout, print_heldout
 from .report import progress, table
 
 __all__ = ["bench_relit", "print_relit", "run_cli"]
@@ -96,6 +97,4 @@ def print_relit(res) -> None:
 def run_cli(a):
     if a.per_light:
         return bench_relit(a.dataset, a.k, a.plot), print_relit
-    from .heldout import bench_heldout, print_heldout
-
     return bench_heldout(a.dataset, a.hold_out, a.bpps, a.methods, a.ks, a.epochs, a.plot, a.picture), print_heldout

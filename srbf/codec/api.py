@@ -20,6 +20,7 @@ from ..bases import Basis
 from ..dataset import Dataset
 from ..fitting import FitResult, fit
 from ..metrics import bits_per_pixel
+from ..neural import train_neural
 from ..sphere import Frame
 from . import wavelet
 from .container import file_size, read_chunks, read_header, write_file
@@ -176,7 +177,7 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
 def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str | None = None, bpp: float | None = 0.05,
            raw: bool = False, raw_dtype: str = "float32", allocation: str = "equal", yuv_split=(2, 1, 1), levels: int | None = None,
            fitted: FitResult | None = None, progress=None, chroma_floor: bool = True, spread_scale: float = 1.0,
-           hold_out: int | None = None, epochs: int = 60) -> EncodeResult:
+           hold_out: int | None = None, epochs: int | None = None) -> EncodeResult:
     """Fit a dataset (:func:`srbf.fit`) and write it as a ``.srbf`` file (:func:`encode_maps`).
 
     Parameters
@@ -198,8 +199,8 @@ def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str | No
     hold_out : int, optional
         Fit and code the dataset without every ``hold_out``-th light
         (:meth:`Dataset.held_out_split`); the bit rate counts the lights kept.
-    epochs : int
-        ``basis='neural'``: training epochs (:func:`srbf.neural.train_neural`; ``k`` is
+    epochs : int, optional
+        ``basis='neural'``: training epochs (default: about 61,000 steps' worth) (:func:`srbf.neural.train_neural`; ``k`` is
         the code size, a multiple of 3; ``progress`` is called once per epoch).
 
     Returns
@@ -222,8 +223,6 @@ def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str | No
     if fitted is not None:
         res = fitted
     elif basis == "neural":
-        from ..neural import train_neural
-
         maps, nb, info = train_neural(data, code=k, epochs=epochs, progress=progress)
         res = FitResult(maps, nb, np.zeros(0, np.float32), np.zeros(0, np.float32), info)
     else:

@@ -13,6 +13,7 @@ Pixels without geometry (coverage 0) come out black.
 from __future__ import annotations
 
 import gc
+import logging
 import math
 import time
 
@@ -23,8 +24,11 @@ from .._env import load_drjit
 from .._errors import SrbfError
 from ..codec import Decoded
 from .environment import EnvironmentIntegrals, area_samples, sampled_cone
+from .neural import NeuralRelighter
 from .poly import fit_lobe_polynomial
-from .reference import check_falloff, check_intensity, spot_axis
+from .reference import check_falloff, check_intensity, relight_reference, spot_axis
+
+log = logging.getLogger("srbf")
 
 __all__ = ["Relighter", "MODES", "relight_directional", "relight_point", "relight_spot"]
 
@@ -102,6 +106,9 @@ class Relighter:
         # everything a kernel reads lives in this dict, the frozen kernels' one array argument
         self._state = {"maps": self._maps, "mask": mod.Bool(cov.reshape(-1) > 0), "idx": dr.arange(mod.UInt32, self.P)}
         self._has_pos = positions is not None
+        # PCA's eigen-functions interpolate over the samples per pixel: its point and spot
+        # lights are relit by the numpy reference (the drjit kernels evaluate closed forms)
+        self._pca = (maps, None if positions is None else np.asarray(positions, np.float32), cov) if self.kind == "pca" else None
         if positions is not None:
             P = np.asarray(positions, np.float32)
             if P.shape != (self.H, self.W, 3):
@@ -117,11 +124,20 @@ class Relighter:
             self._state["table"] = mod.Float(tab)
             self._tsize = int(table_size)
             self._cos_cut = float(np.cos(min(np.pi, self.cull * self._spread)))
-            self.poly = fit_lobe_polynomial(self._spread, poly_tol)
-            self._cheb = self.poly.coef
-            # t = L · (scale C) + offset: the change of variable folded into the dot product
-            self._cs = self._centres * self.poly.scale
-            self._poff = self.poly.offset
+            try:
+                self.poly = fit_lobe_polynomial(self._spread, poly_tol)
+            except SrbfError:
+                # a lobe wider than ~π/5 reaches c = −1, where acos has a square-root
+                # singularity no low-degree polynomial follows: evaluate it exactly
+                self.poly = None
+                if self.mode == "poly":
+                    log.info("SRBF spread %.3g rad: no lobe polynomial within %g, relighting with mode='exact'", self._spread, poly_tol)
+                    self.mode = "exact"
+            if self.poly is not None:
+                self._cheb = self.poly.coef
+                # t = L · (scale C) + offset: the change of variable folded into the dot product
+                self._cs = self._centres * self.poly.scale
+                self._poff = self.poly.offset
         elif self.kind in ("sh", "hsh", "ptm"):
             self._lmax = int(getattr(basis, "lmax", 0))
             fr = basis.frame
@@ -150,8 +166,6 @@ class Relighter:
             raise SrbfError("relighting needs all k maps: decode the file without indices")
         options.setdefault("irradiance", dec.irradiance)
         if dec.basis.kind == "neural":  # not a weighted sum: the decoder MLP (numpy)
-            from .neural import NeuralRelighter
-
             return NeuralRelighter(dec.maps, dec.basis, positions=positions, coverage=coverage, **options)
         rl = cls(dec.maps, dec.basis, positions=positions, coverage=coverage, **options)
         rl.cone = sampled_cone(dec.header["lights"], dec.directions, dec.basis.frame)
@@ -334,7 +348,16 @@ class Relighter:
     def point(self, position, intensity=1.0, falloff="inverse_square", to_numpy=True):
         """Relit image under a point light at ``position`` of radiant intensity ``intensity`` (W/sr)."""
         S, I = self._point_args(position, intensity, falloff)
+        if self._pca is not None:
+            return self._reference(point=position, intensity=intensity, falloff=falloff)
         return self._run(self._k_point, S, I, falloff, to_numpy=to_numpy)
+
+    def _reference(self, **light):
+        t = time.perf_counter()
+        maps, P, cov = self._pca
+        out = relight_reference(maps, self.basis, P, cov, irradiance=self.E, **light)
+        self.last_seconds = time.perf_counter() - t
+        return out
 
     def spot(self, position, target, cutoff_angle=20.0, beam_width=None, intensity=1.0, falloff="inverse_square", to_numpy=True):
         """Relit image under Mitsuba's ``spot`` light (angles in degrees)."""
@@ -343,6 +366,9 @@ class Relighter:
             raise SrbfError(f"spot needs 0 < beam_width <= cutoff_angle <= 90 degrees, got {cutoff_angle}, {beam_width}")
         dr, m = self.dr, self.m
         S, I = self._point_args(position, intensity, falloff)
+        if self._pca is not None:
+            spot = {"position": position, "target": target, "cutoff_angle": cutoff_angle, "beam_width": beam_width}
+            return self._reference(spot=spot, intensity=intensity, falloff=falloff)
         cut, beam = math.radians(cutoff_angle), math.radians(beam_width)
         spot = (self._opaque3(spot_axis(position, target)), dr.opaque(m.Float, cut), dr.opaque(m.Float, beam),
                 dr.opaque(m.Float, 1.0 / max(cut - beam, 1e-9)))
@@ -375,6 +401,8 @@ class Relighter:
         stratified point lights with the cosine at the emitter and the 1/d² falloff."""
         if not self._has_pos:
             raise SrbfError("area lights need per-pixel positions (a dataset with aov.exr: --positions DATASET)")
+        if self._pca is not None:
+            raise SrbfError("area lights need a closed-form basis (srbf, sh, ptm, hsh), not PCA")
         pts, n, dA = area_samples(centre, edge_u, edge_v, samples)
         I = check_intensity(radiance) * dA / self.E
         dr, m = self.dr, self.m

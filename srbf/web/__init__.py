@@ -57,6 +57,17 @@ def u8_round_trip(maps) -> np.ndarray:
     return (lo[:, None, None, :] + scale[:, None, None, :] * (q / 255.0)).astype(np.float32)
 
 
+def _viewer_lobe(spread: float):
+    """The shader's lobe polynomial: within 4e-6 where a low degree reaches it, else the
+    tightest of 1e-4 and 1e-3 (wide lobes reach c = −1, where acos is singular)."""
+    for tol in (4e-6, 1e-4, 1e-3):
+        try:
+            return fit_lobe_polynomial(spread, tol, max_degree=23)  # the shader holds 24 coefficients
+        except SrbfError:
+            continue
+    raise SrbfError(f"the viewer's lobe polynomial cannot follow an SRBF spread of {spread:.3g} rad (within 1e-3); relight this file with srbf relight")
+
+
 def build_bundle(dec: Decoded, positions=None, coverage=None, maps: str = "f16", title: str = "srbf viewer") -> dict:
     """The files of a viewer bundle, ``{name: bytes}``, for a decoded file (all maps).
 
@@ -82,7 +93,7 @@ def build_bundle(dec: Decoded, positions=None, coverage=None, maps: str = "f16",
     fr = dec.basis.frame
     basis = {"kind": kind, "k": k, "frame": {"pole": fr.pole.tolist(), "azimuth_axis": fr.azimuth_axis.tolist(), "b": fr.b.tolist()}}
     if kind == "srbf":
-        p = fit_lobe_polynomial(dec.basis.spread)
+        p = _viewer_lobe(dec.basis.spread)
         basis.update(centres=dec.basis.centres.tolist(), spread=dec.basis.spread,
                      poly={"coef": p.coef.tolist(), "power": p.power, "c_min": p.c_min, "scale": p.scale})
     else:
