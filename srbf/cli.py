@@ -302,7 +302,17 @@ def _cmd_info(a):
         return 0
     b = h.get("basis", {})
     print(f"{info.path}: .srbf {info.major}.{info.minor}, {info.file_bytes} bytes (header {info.header_bytes})")
-    print(f"  basis {b.get('kind')} k={h.get('k')} spread={b.get('spread', '-')}  size {h.get('width')}x{h.get('height')}")
+    if b.get("kind") == "neural":
+        layers = "-".join(str(x[0]) for x in b.get("shapes", [])) + "-3"
+        what = f"code={b.get('code')} ({h.get('k')} RGB maps), decoder MLP {layers}"
+    elif b.get("kind") in ("sh", "hsh"):
+        what = f"k={h.get('k')} order {b.get('lmax')}"
+    else:
+        what = f"k={h.get('k')} spread={b.get('spread', '-')}" if b.get("kind") == "srbf" else f"k={h.get('k')}"
+    print(f"  basis {b.get('kind')} {what}  size {h.get('width')}x{h.get('height')}")
+    src = h.get("source", {})
+    if src.get("held_out"):
+        print(f"  fitted without every {src['held_out'].get('every')}-th of {src['held_out'].get('of')} lights (srbf eval scores those)")
     print(f"  colour {h.get('colour', {}).get('space')}  codec {h.get('codec', {})}")
     print(f"  lights {h.get('lights', {}).get('n')} (pole {h.get('frame', {}).get('pole')})  irradiance {h.get('irradiance')}")
     print(f"  fit {h.get('fit')}")

@@ -165,6 +165,8 @@ class NeuralBasis:
 
 # -- training ----------------------------------------------------------------------------
 def _jax():
+    # JAX probes for a TPU runtime and logs a warning when there is none: not news on a CPU machine
+    logging.getLogger("jax._src.xla_bridge").setLevel(logging.ERROR)
     try:
         import jax
         import optax
@@ -200,8 +202,8 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
         M lights and scores the decoder at ``lights_per_step`` random lights of each.
         Default: as many as make :data:`DEFAULT_STEPS` steps (at least 2, at most 60).
     mask : ndarray (H, W) bool, optional
-        Pixels to train on (default: the dataset's coverage > 0, else all); every pixel
-        gets a code.
+        Pixels to train on (default all: background pixels must learn to stay dark, as
+        reconstructions are scored there too); every pixel gets a code.
     lr : float
         Adam's learning rate (cosine decay to 5 % over the run).
     progress : callable, optional
@@ -222,8 +224,6 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
     t0 = time.perf_counter()
     if hasattr(data, "load_images"):
         imgs, directions, frame = data.load_images(), data.directions, frame or data.frame
-        if mask is None:
-            mask = data.coverage() > 0
     else:
         imgs = np.asarray(data, np.float32)
         if imgs.ndim != 4 or imgs.shape[-1] != 3:

@@ -2,6 +2,7 @@
 scoring, and ``srbf bench relit``'s held-out comparison."""
 import json
 import math
+import os
 
 import numpy as np
 import pytest
@@ -134,3 +135,13 @@ def test_bench_relit_heldout_matches_encode_and_eval(analytic_dataset, tmp_path)
     # the interpolated codec predicts from every decoded reference: it needs them resident
     assert r["methods"]["jpeg"][0]["resident_bytes"] == r["held_out"]["kept"] * 64 * 64 * 3 * 4
     assert (tmp_path / "pic.png").stat().st_size > 1000 and (tmp_path / "rd.png").stat().st_size > 1000
+    # the README's tables come from these JSON files
+    import subprocess
+    import sys
+
+    (tmp_path / "r.json").write_text(p.stdout)
+    t = subprocess.run([sys.executable, "tools/relit_tables.py", tmp_path / "r.json", "--bpp", "0.05"], capture_output=True, text=True,
+                       cwd=os.path.dirname(os.path.dirname(__file__)))
+    assert t.returncode == 0, t.stderr
+    row = next(x for x in r["matched"] if x["bpp"] == 0.05)
+    assert f"| SRBF | {row['srbf']:.2f} / {row['srbf_ssim']:.3f} |" in t.stdout
