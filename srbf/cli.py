@@ -190,6 +190,9 @@ def _cmd_eval(a):
             h = r["held_out"]
             print(f"  held out (every {h['every']}-th light, {h['n']}): PSNR {h['psnr_db']:.2f} dB, SSIM {h['ssim']:.4f}")
         for g in r.get("groundtruth", []):
+            if g.get("skipped"):
+                print(f"  groundtruth {g['light']} ({g['type']}): skipped, {g['skipped']}")
+                continue
             print(f"  groundtruth {g['light']}: PSNR {g['psnr_db']:.2f} dB, control {g.get('control_psnr_db', float('nan')):.2f} dB")
     return 0
 

@@ -186,6 +186,11 @@ def eval_groundtruth(dec, ds, with_control: bool = True) -> list:
     out = []
     for i, g in enumerate(gts):
         ref = ds.load_groundtruth(g)
+        if g["type"] in ("envmap", "area") and not _takes_integrated_lights(dec.basis, g["type"]):
+            # a neural decoder (and PCA, for area lights) has no closed form to integrate
+            out.append({"light": i, "type": g["type"], "image": g["image"], "psnr_db": None, "psnr_hdr_db": None,
+                        "skipped": f"{dec.basis.kind} files cannot be relit under {g['type']} lights"})
+            continue
         img = relight_groundtruth(rl, ds, g)
         row = {"light": i, "type": g["type"], "image": g["image"], "psnr_db": psnr(img, ref), "psnr_hdr_db": psnr_hdr(img, ref),
                "mean_ratio": float(img.mean() / max(ref.mean(), 1e-30))}
@@ -197,6 +202,12 @@ def eval_groundtruth(dec, ds, with_control: bool = True) -> list:
             row["control_mean_ratio"] = float(ctl.mean() / max(ref.mean(), 1e-30))
         out.append(row)
     return out
+
+
+def _takes_integrated_lights(basis, kind: str) -> bool:
+    if basis.kind == "neural":
+        return False
+    return not (basis.kind == "pca" and kind == "area")
 
 
 def leave_one_out(ds, basis: str = "srbf", k: int = 25, stride: int = 1, method: str = "constrained", progress=None) -> dict:

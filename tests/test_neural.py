@@ -83,7 +83,8 @@ def test_bench_relit_every_method_on_an_unseen_scene_with_groundtruth(small_data
     scene = tmp_path / "unseen.xml"
     scene.write_text(TEST_SCENE)
     render_groundtruth(scene, ds_dir, points=[[0.6, -1.0, 2.6]], spots=[{"type": "spot", "position": [0.3, -1.5, 2.5], "target": [0, 0, 0.4],
-                       "cutoff_angle": 25.0, "beam_width": 18.0}], intensity=20.0, progress=False)
+                       "cutoff_angle": 25.0, "beam_width": 18.0}], intensity=20.0, progress=False,
+                       areas=[{"centre": [0.5, -1.5, 2.5], "edge_u": [0.5, 0, 0], "edge_v": [0, 0.4, 0.3], "radiance": 30.0}])
     p = run_module("srbf", "bench", "relit", ds_dir, "--hold-out", "6", "--ks", "9", "16", "--bpps", "0.2", "1.0", "--epochs", "3",
                    "--methods", "srbf", "sh", "pca", "ptm", "hsh", "neural", "jpeg", "jpeg2000", "h264", "hevc", "--json", timeout=900)
     assert p.returncode == 0, p.stderr[-2000:]
@@ -102,3 +103,9 @@ def test_bench_relit_every_method_on_an_unseen_scene_with_groundtruth(small_data
     ev = json.loads(run_module("srbf", "eval", out, ds_dir, "--json").stdout)
     assert ev["file_bytes"] == best["file_bytes"]
     assert abs(ev["held_out"]["psnr_db"] - best["psnr_db"]) < 0.3
+    # srbf eval of a neural file: the area light it cannot integrate is skipped, with the reason
+    n = tmp_path / "n.srbf"
+    assert run_module("srbf", "encode", ds_dir, "-o", n, "--basis", "neural", "--epochs", "1", "--bpp", "4").returncode == 0
+    rows = json.loads(run_module("srbf", "eval", n, ds_dir, "--json").stdout)["groundtruth"]
+    assert [g["type"] for g in rows] == ["point", "spot", "area"]
+    assert rows[2]["psnr_db"] is None and "area" in rows[2]["skipped"] and all(np.isfinite(g["psnr_db"]) for g in rows[:2])
