@@ -28,6 +28,12 @@ def _cell(row, m, key=""):
     return "–" if v is None else f"{v:.2f}"
 
 
+def _top(r, m):
+    """A method's measured point of the highest rate (None without points)."""
+    pts = [p for p in r["methods"].get(m, []) if "bpp" in p]
+    return max(pts, key=lambda p: p["bpp"]) if pts else None
+
+
 def _at(r, bpp):
     return next((x for x in r["matched"] if abs(x["bpp"] - bpp) < 1e-12), None)
 
@@ -49,7 +55,13 @@ def main(argv=None) -> int:
         cells = []
         for r in res:
             row = _at(r, a.bpp)
-            cells.append("–" if row is None or row.get(m) is None else f"{row[m]:.2f} / {row[m + '_ssim']:.3f}")
+            top = _top(r, m)
+            if row is not None and row.get(m) is not None:
+                cells.append(f"{row[m]:.2f} / {row[m + '_ssim']:.3f}")
+            elif top is not None and top["bpp"] < a.bpp:
+                cells.append(f"*{top['psnr_db']:.2f} / {top['ssim']:.3f} at {top['bpp']:.3f}*")
+            else:
+                cells.append("–")
         print(f"| {LABEL.get(m, m)} | " + " | ".join(cells) + " |")
     gt = [r for r in res if r.get("groundtruth")]
     if gt:
@@ -57,7 +69,14 @@ def main(argv=None) -> int:
         print("| method | " + " | ".join(_name(r) for r in gt) + " |")
         print("|---|" + "---|" * len(gt))
         for m in methods:
-            print(f"| {LABEL.get(m, m)} | " + " | ".join(_cell(_at(r, a.bpp) or {}, m, "_gt") for r in gt) + " |")
+            cells = []
+            for r in gt:
+                top, row = _top(r, m), _at(r, a.bpp) or {}
+                if row.get(m + "_gt") is None and top is not None and top["bpp"] < a.bpp:
+                    cells.append(f"*{top['gt_psnr_db']:.2f} at {top['bpp']:.3f}*")
+                else:
+                    cells.append(_cell(row, m, "_gt"))
+            print(f"| {LABEL.get(m, m)} | " + " | ".join(cells) + " |")
     for r in res:
         h = r["held_out"]
         print(f"\n**{_name(r)}** ({r['width']}×{r['height']}, files from {h['kept']} of {r['n_lights']} lights, "
@@ -67,8 +86,7 @@ def main(argv=None) -> int:
         print("|---|" + "---|" * (len(bpps) + 1))
         for m in r["methods"]:
             cells = []
-            pts = [p for p in r["methods"][m] if "bpp" in p]
-            top = max(pts, key=lambda p: p["bpp"]) if pts else None
+            top = _top(r, m)
             for row in r["matched"]:
                 c = _cell(row, m)
                 if r.get("groundtruth") and row.get(m + "_gt") is not None:
