@@ -138,8 +138,31 @@ def _real_sh(x, y, z, L: int, area: float) -> np.ndarray:
     return out
 
 
+class _Harmonics:
+    """What SH and HSH share: an order ``lmax`` and k = (lmax + 1)² functions."""
+
+    kind: ClassVar[str]
+    _max_order: ClassVar[int]
+
+    def __post_init__(self):
+        if not 0 <= int(self.lmax) <= self._max_order:
+            raise SrbfError(f"{self.kind.upper()} order must be in 0..{self._max_order}, got {self.lmax}")
+        self.lmax = int(self.lmax)
+
+    @classmethod
+    def with_k(cls, k: int, frame: Frame | None = None):
+        l = int(round(math.sqrt(max(int(k), 1)))) - 1
+        if (l + 1) ** 2 != int(k):
+            raise SrbfError(f"{cls.kind.upper()} needs k to be a square (1, 4, 9, 16, 25, ...), got {k}")
+        return cls(l, frame or Frame())
+
+    @property
+    def k(self) -> int:
+        return (self.lmax + 1) ** 2
+
+
 @dataclass
-class SHBasis:
+class SHBasis(_Harmonics):
     """Real, orthonormal spherical harmonics up to order ``lmax``: k = (lmax + 1)².
 
     ``Y_l^m = √2 K_l^m cos(mφ) P_l^m(cos θ)`` (m > 0), ``K_l^0 P_l^0`` (m = 0),
@@ -150,22 +173,7 @@ class SHBasis:
     lmax: int
     frame: Frame = field(default_factory=Frame)
     kind: ClassVar[str] = "sh"
-
-    def __post_init__(self):
-        if int(self.lmax) < 0 or int(self.lmax) > 40:
-            raise SrbfError(f"SH order must be in 0..40, got {self.lmax}")
-        self.lmax = int(self.lmax)
-
-    @classmethod
-    def with_k(cls, k: int, frame: Frame | None = None):
-        l = int(round(math.sqrt(k))) - 1
-        if (l + 1) ** 2 != int(k):
-            raise SrbfError(f"SH needs k to be a square (1, 4, 9, 16, 25, 36, 49, ...), got {k}")
-        return cls(l, frame or Frame())
-
-    @property
-    def k(self) -> int:
-        return (self.lmax + 1) ** 2
+    _max_order: ClassVar[int] = 40
 
     def evaluate(self, dirs) -> np.ndarray:
         """Basis values ``(M, k)`` float32 at unit directions ``(M, 3)``."""
@@ -205,7 +213,7 @@ class PTMBasis:
 
 
 @dataclass
-class HSHBasis:
+class HSHBasis(_Harmonics):
     """Hemispherical harmonics (Gautron, Křivánek, Pattanaik & Bouatouch 2004) up to order
     ``lmax``: k = (lmax + 1)², orthonormal over the upper hemisphere of the basis frame.
 
@@ -216,22 +224,7 @@ class HSHBasis:
     lmax: int
     frame: Frame = field(default_factory=Frame)
     kind: ClassVar[str] = "hsh"
-
-    def __post_init__(self):
-        if int(self.lmax) < 0 or int(self.lmax) > 12:
-            raise SrbfError(f"HSH order must be in 0..12, got {self.lmax}")
-        self.lmax = int(self.lmax)
-
-    @classmethod
-    def with_k(cls, k: int, frame: Frame | None = None):
-        l = int(round(math.sqrt(k))) - 1
-        if (l + 1) ** 2 != int(k) or l < 0:
-            raise SrbfError(f"HSH needs k to be a square (4, 9, 16, ...), got {k}")
-        return cls(l, frame or Frame())
-
-    @property
-    def k(self) -> int:
-        return (self.lmax + 1) ** 2
+    _max_order: ClassVar[int] = 12
 
     def evaluate(self, dirs) -> np.ndarray:
         """Basis values ``(M, k)`` float32 at unit directions ``(M, 3)``."""
