@@ -21,6 +21,8 @@ point or spot ground truth, against those renders.
 """
 from __future__ import annotations
 
+import importlib.util
+import logging
 import math
 import os
 import tempfile
@@ -40,6 +42,8 @@ from ..relight import Relighter, control_image
 from .baselines import codec_for
 from .rd import interp_at
 from .report import progress, table
+
+log = logging.getLogger("srbf")
 
 __all__ = ["bench_heldout", "print_heldout", "OURS_RELIT", "CODECS_RELIT", "DEFAULT_BPPS_RELIT"]
 
@@ -159,7 +163,13 @@ def bench_heldout(dataset, every: int = 8, bpps=None, methods=None, ks=(25, 49, 
     """
     ds = read_dataset(dataset)
     bpps = tuple(bpps) if bpps else DEFAULT_BPPS_RELIT
-    methods = list(methods) if methods else list(DEFAULT_METHODS)
+    if methods:
+        methods = list(methods)
+    else:
+        methods = list(DEFAULT_METHODS)
+        if importlib.util.find_spec("jax") is None or importlib.util.find_spec("optax") is None:
+            log.warning("bench relit: the neural representation needs the [neural] extra (JAX, optax); running without it")
+            methods.remove("neural")
     bad = [m for m in methods if m not in OURS_RELIT + CODECS_RELIT]
     if bad:
         raise SrbfError(f"unknown method(s) {', '.join(bad)}; choose from {', '.join(OURS_RELIT + CODECS_RELIT)}")
