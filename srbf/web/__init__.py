@@ -85,8 +85,8 @@ def build_bundle(dec: Decoded, positions=None, coverage=None, maps: str = "f16",
     if maps not in MAPS:
         raise SrbfError(f"--maps must be f16 or u8, not {maps!r}")
     kind = dec.basis.kind
-    if kind not in ("srbf", "sh"):
-        raise SrbfError(f"the viewer relights SRBF and SH files, not {kind!r}")
+    if kind not in ("srbf", "sh", "hsh", "ptm"):
+        raise SrbfError(f"the viewer relights SRBF, SH, HSH and PTM files, not {kind!r}")
     k, H, W, _ = dec.maps.shape
     if k > 256:
         raise SrbfError(f"the viewer takes at most 256 maps (a WebGL2 texture array), the file has {k}")
@@ -96,7 +96,7 @@ def build_bundle(dec: Decoded, positions=None, coverage=None, maps: str = "f16",
         p = _viewer_lobe(dec.basis.spread)
         basis.update(centres=dec.basis.centres.tolist(), spread=dec.basis.spread,
                      poly={"coef": p.coef.tolist(), "power": p.power, "c_min": p.c_min, "scale": p.scale})
-    else:
+    elif kind in ("sh", "hsh"):
         basis["lmax"] = dec.basis.lmax
     files = {name: _static(name) for name in _STATIC}
     meta = {"format": "srbf-web", "version": BUNDLE_VERSION, "title": title, "width": W, "height": H, "basis": basis,

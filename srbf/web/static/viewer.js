@@ -38,8 +38,14 @@ float lobe(vec3 L, int i) {
   return acc;
 }
 
-vec3 shSum(vec3 L, ivec2 p) {  // real SH without the Condon-Shortley phase, as srbf.SHBasis
+vec3 ptmSum(vec3 L, ivec2 p) {  // PTM: lu², lv², lu·lv, lu, lv, 1 of the light in the basis frame, as srbf.PTMBasis
+  float u = dot(L, frameA), v = dot(L, frameB);
+  return u * u * mapAt(p, 0) + v * v * mapAt(p, 1) + u * v * mapAt(p, 2) + u * mapAt(p, 3) + v * mapAt(p, 4) + mapAt(p, 5);
+}
+
+vec3 shSum(vec3 L, ivec2 p) {  // real SH without the Condon-Shortley phase, as srbf.SHBasis; HSH (kind 2): cos θ' = 2 cos θ − 1
   float x = dot(L, frameA), y = dot(L, frameB), z = clamp(dot(L, frameP), -1.0, 1.0);
+  if (kind == 2) z = 2.0 * max(z, 0.0) - 1.0;
   float phi = atan(y, x), s = sqrt(max(0.0, 1.0 - z * z));
   vec3 acc = vec3(0.0);
   float pmm = 1.0;
@@ -78,6 +84,7 @@ void main() {
   vec3 c = vec3(0.0);
   if (lightType == 0) { for (int i = 0; i < K; ++i) c += texelFetch(params, ivec2(i, 4), 0).r * mapAt(p, i); }  // eq. 24
   else if (kind == 0) { for (int i = 0; i < K; ++i) c += lobe(L, i) * mapAt(p, i); }
+  else if (kind == 3) c = ptmSum(L, p);
   else c = shSum(L, p);
   outColor = vec4(c * att, 1.0);
 }`;
@@ -230,10 +237,11 @@ async function load() {
   const put = (row, i, v) => P.set(v, (row * k + i) * 4);
   if (meta.basis.kind === "srbf") meta.basis.centres.forEach((c, i) => put(0, i, c));
   if (meta.maps.encoding === "u8") for (let i = 0; i < k; ++i) { put(1, i, meta.maps.offset[i]); put(2, i, meta.maps.scale[i]); }
-  if (meta.basis.kind === "sh") {
+  if (meta.basis.kind === "sh" || meta.basis.kind === "hsh") {
     const lg = (n) => { let s = 0; for (let j = 2; j <= n; ++j) s += Math.log(j); return s; };  // log n!
+    const area = meta.basis.kind === "hsh" ? 2 * Math.PI : 4 * Math.PI;  // HSH: orthonormal over the hemisphere
     for (let l = 0; l <= meta.basis.lmax; ++l)
-      for (let m = 0; m <= l; ++m) put(3, l * l + l + m, [Math.sqrt((2 * l + 1) / (4 * Math.PI) * Math.exp(lg(l - m) - lg(l + m))), 0, 0, 0]);
+      for (let m = 0; m <= l; ++m) put(3, l * l + l + m, [Math.sqrt((2 * l + 1) / area * Math.exp(lg(l - m) - lg(l + m))), 0, 0, 0]);
   }
   paramsTex = texture2D(gl.TEXTURE2, gl.RGBA32F, k, 5, gl.RGBA, gl.FLOAT, P);
   Klm = new Float64Array(k);
@@ -270,7 +278,7 @@ function staticUniforms() {
   gl.useProgram(p);
   gl.uniform1i(p.u("maps"), 0); gl.uniform1i(p.u("geom"), 1); gl.uniform1i(p.u("params"), 2);
   gl.uniform1i(p.u("K"), b.k);
-  gl.uniform1i(p.u("kind"), b.kind === "srbf" ? 0 : 1);
+  gl.uniform1i(p.u("kind"), { srbf: 0, sh: 1, hsh: 2, ptm: 3 }[b.kind]);
   gl.uniform1i(p.u("hasGeom"), meta.geometry ? 1 : 0);
   gl.uniform1i(p.u("u8"), meta.maps.encoding === "u8" ? 1 : 0);
   gl.uniform3fv(p.u("frameA"), b.frame.azimuth_axis); gl.uniform3fv(p.u("frameB"), b.frame.b); gl.uniform3fv(p.u("frameP"), b.frame.pole);
@@ -282,7 +290,7 @@ function staticUniforms() {
     gl.uniform1i(p.u("ppow"), b.poly.power);
     gl.uniform1f(p.u("pscale"), b.poly.scale);
     gl.uniform1f(p.u("poff"), -1.0 - b.poly.c_min * b.poly.scale);
-  } else gl.uniform1i(p.u("lmax"), b.lmax);
+  } else gl.uniform1i(p.u("lmax"), b.lmax || 0);
   gl.useProgram(progDisplay);
   gl.uniform1i(progDisplay.u("img"), 3);
   gl.uniform2i(progDisplay.u("imgSize"), W, H);
@@ -336,7 +344,10 @@ function basisValues(L) {  // G_i(L): SRBF exp(-acos(L·C_i)²/2Δ²), or real S
     const s2 = 2 * b.spread * b.spread;
     return b.centres.map((C) => { const a = Math.acos(Math.min(1, Math.max(-1, dot(L, C)))); return Math.exp(-a * a / s2); });
   }
-  const l0 = toLocal(L), z = Math.min(1, Math.max(-1, l0[2])), phi = Math.atan2(l0[1], l0[0]), s = Math.sqrt(Math.max(0, 1 - z * z));
+  const l0 = toLocal(L);
+  if (b.kind === "ptm") return [l0[0] * l0[0], l0[1] * l0[1], l0[0] * l0[1], l0[0], l0[1], 1];
+  const zc = Math.min(1, Math.max(-1, l0[2])), z = b.kind === "hsh" ? 2 * Math.max(zc, 0) - 1 : zc;  // HSH: cos θ' = 2 cos θ − 1
+  const phi = Math.atan2(l0[1], l0[0]), s = Math.sqrt(Math.max(0, 1 - z * z));
   const out = new Array(b.k).fill(0);
   let pmm = 1;
   for (let m = 0; m <= b.lmax; ++m) {
