@@ -187,8 +187,7 @@ DEFAULT_STEPS = 61440
 
 
 def train_neural(data, directions=None, frame: Frame | None = None, code: int = 9, epochs: int | None = None, batch: int = 16,
-                 lights_per_step: int = 128, lr: float = 3e-3, seed: int = 0, progress=None, max_seconds: float | None = None,
-                 mask=None):
+                 lights_per_step: int = 128, lr: float = 3e-3, seed: int = 0, progress=None, max_seconds: float | None = None):
     """Train encoder and decoder on a light stack; return ``(maps (code/3, H, W, 3), NeuralBasis, info)``.
 
     Parameters
@@ -201,9 +200,6 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
         Passes over the pixels; each step takes ``batch`` pixels, encodes them from all
         M lights and scores the decoder at ``lights_per_step`` random lights of each.
         Default: as many as make :data:`DEFAULT_STEPS` steps (at least 2, at most 60).
-    mask : ndarray (H, W) bool, optional
-        Pixels to train on (default all: background pixels must learn to stay dark, as
-        reconstructions are scored there too); every pixel gets a code.
     lr : float
         Adam's learning rate (cosine decay to 5 % over the run).
     progress : callable, optional
@@ -225,7 +221,7 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
     if hasattr(data, "load_images"):
         imgs, directions, frame = data.load_images(), data.directions, frame or data.frame
     else:
-        imgs = np.asarray(data, np.float32)
+        imgs = np.array(data, np.float32)  # our own copy: it is clipped in place below
         if imgs.ndim != 4 or imgs.shape[-1] != 3:
             raise SrbfError(f"images must have shape (M, H, W, 3), got {imgs.shape}")
     frame = frame or Frame()
@@ -234,9 +230,9 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
         raise SrbfError(f"--k for the neural basis is its code size: a multiple of 3 in 3..96, got {code}")
     M, H, W, _ = imgs.shape
     P = H * W
-    train = np.flatnonzero(np.ones(P, bool) if mask is None else np.asarray(mask, bool).reshape(-1))
-    if len(train) < batch:
-        train = np.arange(P)
+    # every pixel, background included: reconstructions are scored there too, so it must learn to stay dark
+    train = np.arange(P)
+    batch = min(int(batch), P)
     if epochs is None:
         epochs = int(min(60, max(2, round(DEFAULT_STEPS / max(1, len(train) // max(1, int(batch)))))))
     if not all(int(x) >= 1 for x in (epochs, batch, lights_per_step)):
@@ -245,7 +241,8 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
     # the display range [0, 1], as NeuralRTI learns 8-bit photographs: the few highlights
     # above 1 (a third of a percent of ding's values) would otherwise dominate the loss
     scale = 1.0
-    obs = np.ascontiguousarray(np.clip(imgs.reshape(M, P, 3), 0.0, 1.0).transpose(1, 0, 2))  # (P, M, 3): a pixel's observations together
+    np.clip(imgs, 0.0, 1.0, out=imgs)
+    obs = np.ascontiguousarray(imgs.reshape(M, P, 3).transpose(1, 0, 2))  # (P, M, 3): a pixel's observations together
     del imgs
     rng = np.random.default_rng(seed)
     params = {"enc": _init(rng, (3 * M, *ENCODER_HIDDEN, code)), "dec": _init(rng, (code + 3, *DECODER_HIDDEN, 3))}

@@ -32,12 +32,11 @@ import numpy as np
 from .._errors import SrbfError
 from ..bases import interpolate_directions
 from ..codec import decode, encode
+from ..codec.api import fit_representation
 from ..colour import to_srgb8
 from ..dataset import read_dataset
 from ..evaluation import reconstruct, relight_groundtruth
-from ..fitting import FitResult, fit
 from ..metrics import PSNRAccumulator, bits_per_pixel
-from ..neural import train_neural
 from ..relight import Relighter, control_image
 from .baselines import codec_for
 from .rd import interp_at
@@ -97,14 +96,8 @@ class _Scorer:
 
 def _ours(ds, sub, every, kw, bpps, scorer, td, epochs, show):
     """Points of one configuration of ours: fit once, code at each rate, decode and score."""
-    kw = dict(kw)
-    basis = kw.pop("basis")
-    if basis == "neural":
-        maps, nb, info = train_neural(sub, code=kw["k"], epochs=epochs)
-        fitted = FitResult(maps, nb, np.zeros(0, np.float32), np.zeros(0, np.float32), info)
-    else:
-        method = "ridge" if basis in ("ptm", "hsh") else "constrained"
-        fitted = fit(sub, basis=basis, k=kw["k"], method=method, spread_scale=kw.get("spread_scale", 1.0))
+    basis = kw["basis"]
+    fitted = fit_representation(sub, basis, kw["k"], spread_scale=kw.get("spread_scale", 1.0), epochs=epochs)
     pts, pics = [], []
     pos = ds.positions() if scorer.gts else None
     cov = ds.coverage() if scorer.gts else None
@@ -130,19 +123,27 @@ def _ours(ds, sub, every, kw, bpps, scorer, td, epochs, show):
     return pts, pics, extra
 
 
+def _codec_params(codec, bpps) -> list:
+    """A codec's runs: the target rates (rate-controlled codecs) or its sweep and the first extension."""
+    return codec.params(bpps) if codec.rate_controlled else list(codec.sweep) + list(codec.extend[:1])
+
+
 def _codec(ds, sub, method, imgs_kept, scorer, td, show, bpps):
     """Points of a baseline codec + eq. 4 interpolation of its decoded references."""
+    params = _codec_params(codec_for(method), bpps)
     codec = codec_for(method)
-    params = codec.params(bpps) if codec.rate_controlled else list(codec.sweep) + list(codec.extend[:1])
     M, H, W = imgs_kept.shape[:3]
     dec = np.empty_like(imgs_kept)
     pts, pics = [], []
     for q in params:
         size, _ = codec.code(sub, imgs_kept, q, td, keep=dec)
 
-        def predict(dirs):
+        def predict(dirs):  # eq. 4: the 4 nearest decoded references, inverse squared distance
             idx, w = interpolate_directions(sub.directions, dirs, n=4)
-            return np.einsum("qn,qnhwc->qhwc", w.astype(np.float32), dec[idx])
+            out = np.zeros((len(dirs),) + dec.shape[1:], np.float32)
+            for j in range(idx.shape[1]):
+                out += w[:, j, None, None, None].astype(np.float32) * dec[idx[:, j]]
+            return out
 
         row, pic = scorer.score(predict, lambda g: control_image(sub, g, dec))
         pts.append({"param": q, "bpp": bits_per_pixel(size, M, W, H), "file_bytes": int(size), **row, "resident_bytes": int(dec.nbytes)})
@@ -183,7 +184,7 @@ def bench_heldout(dataset, every: int = 8, bpps=None, methods=None, ks=(25, 49, 
     scorer = _Scorer(ds, held, imgs_held, gts, pic)
     confs = {m: _configs(m, ks, len(kept)) if m in OURS_RELIT else [(m, None)] for m in methods}
     n = sum(len(c) * len(bpps) for m, c in confs.items() if m in OURS_RELIT)
-    n += sum(len(codec_for(m).params(bpps)) + (0 if codec_for(m).rate_controlled else 1) for m in methods if m in CODECS_RELIT)
+    n += sum(len(_codec_params(codec_for(m), bpps)) for m in methods if m in CODECS_RELIT)
     bar = progress(n, "bench relit", show_progress)
     res = {"dataset": str(ds.path), "held_out": {"every": every, "n": len(held), "kept": len(kept)}, "n_lights": ds.n_lights,
            "width": ds.width, "height": ds.height, "bpps": list(bpps), "groundtruth": [g["type"] for g in gts],

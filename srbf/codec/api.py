@@ -18,7 +18,7 @@ import numpy as np
 from .._errors import FormatError, SrbfError
 from ..bases import Basis
 from ..dataset import Dataset
-from ..fitting import FitResult, fit
+from ..fitting import RTI_BASES, FitResult, fit
 from ..metrics import bits_per_pixel
 from ..neural import train_neural
 from ..sphere import Frame
@@ -26,7 +26,7 @@ from . import wavelet
 from .container import file_size, read_chunks, read_header, write_file
 from .header import build_header, check_header, header_directions, header_irradiance, lights_header
 
-__all__ = ["encode", "encode_maps", "decode", "Decoded", "EncodeResult"]
+__all__ = ["encode", "encode_maps", "fit_representation", "decode", "Decoded", "EncodeResult"]
 
 _RAW = {"float32": ("raw-f32", 0, "<f4"), "float16": ("raw-f16", 1, "<f2")}
 
@@ -174,6 +174,19 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
                         seconds_code=time.perf_counter() - t0, rate_control=rc)
 
 
+def fit_representation(data, basis: str = "srbf", k: int = 25, method: str | None = None, *, spread_scale=1.0,
+                       epochs: int | None = None, progress=None) -> FitResult:
+    """The first level :func:`encode` codes: :func:`srbf.fit` (``method`` default 'ridge'
+    for PTM and HSH, as RTI tools fit them, else 'constrained') or, for ``basis='neural'``,
+    :func:`srbf.neural.train_neural` (``k`` is the code size).  Returns a FitResult."""
+    if basis == "neural":
+        maps, nb, info = train_neural(data, code=k, epochs=epochs, progress=progress)
+        return FitResult(maps, nb, np.zeros(0, np.float32), np.zeros(0, np.float32), info)
+    if method is None:
+        method = "ridge" if basis in RTI_BASES else "constrained"
+    return fit(data, basis=basis, k=k, method=method, progress=progress, spread_scale=spread_scale)
+
+
 def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str | None = None, bpp: float | None = 0.05,
            raw: bool = False, raw_dtype: str = "float32", allocation: str = "equal", yuv_split=(2, 1, 1), levels: int | None = None,
            fitted: FitResult | None = None, progress=None, chroma_floor: bool = True, spread_scale: float = 1.0,
@@ -213,20 +226,12 @@ def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str | No
         raise SrbfError("encode needs a dataset (srbf.read_dataset); use srbf.encode_maps for maps already fitted")
     if not raw and (bpp is None or not (np.isfinite(bpp) and 0 < bpp <= 64)):
         raise SrbfError(f"--bpp must be in (0, 64], got {bpp}")
-    if fit_method is None:
-        fit_method = "ridge" if basis in ("ptm", "hsh") else "constrained"
     held = None
     name = os.path.basename(os.path.normpath(str(data.path)))
     if hold_out is not None:
         held = {"every": int(hold_out), "of": data.n_lights}
         data = data.subset(data.held_out_split(hold_out)[0])
-    if fitted is not None:
-        res = fitted
-    elif basis == "neural":
-        maps, nb, info = train_neural(data, code=k, epochs=epochs, progress=progress)
-        res = FitResult(maps, nb, np.zeros(0, np.float32), np.zeros(0, np.float32), info)
-    else:
-        res = fit(data, basis=basis, k=k, method=fit_method, progress=progress, spread_scale=spread_scale)
+    res = fitted or fit_representation(data, basis, k, fit_method, spread_scale=spread_scale, epochs=epochs, progress=progress)
     t1 = time.perf_counter()
     out = encode_maps(res.maps, res.basis, data.directions, path, bpp=bpp, raw=raw, raw_dtype=raw_dtype, sampling=data.sampling,
                       frame=data.frame, irradiance=data.irradiance, fit_info=res.info,
