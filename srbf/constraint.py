@@ -6,18 +6,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["solve_constrained", "accumulate_energy"]
-
-
-@njit(cache=True, nogil=True)
-def accumulate_energy(X, w, e):
-    """``e += Σ_m w_m X[m]²`` (float32 products added in float64), one vectorized pass."""
-    for m in range(X.shape[0]):
-        wm = w[m]
-        row = X[m]
-        for p in range(row.size):
-            v = row[p]
-            e[p] += wm * (v * v)
+__all__ = ["solve_constrained"]
 
 
 @njit(cache=True, nogil=True)

@@ -23,7 +23,7 @@ import numpy as np
 
 from ._checks import get_int, get_irradiance, get_number, get_vec3, memory_budget
 from ._errors import DatasetError, SrbfError
-from .exr import atomic_path, read_channels, read_rgb, remove_stale_temporaries, write_channels, write_rgb
+from .exr import atomic_path, read_channels, read_planar_into, read_rgb, read_rgb_into, remove_stale_temporaries, write_channels, write_rgb
 from .sphere import Frame, check_unit, grid_directions, hammersley
 
 __all__ = ["FORMAT", "VERSION", "Dataset", "read_dataset", "DatasetWriter", "write_json_atomic", "image_name"]
@@ -164,21 +164,30 @@ class Dataset:
 
     def load_image(self, i: int) -> np.ndarray:
         """Reference image ``i`` as ``(H, W, 3)`` float32 (validated: shape and finiteness)."""
-        img = read_rgb(self.image_path(i))
-        if img.shape != (self.height, self.width, 3):
-            raise DatasetError(f"{self.image_path(i)}: shape {img.shape[:2]} differs from the manifest's {self.height}x{self.width}")
-        if not np.all(np.isfinite(img)):
-            raise DatasetError(f"{self.image_path(i)}: contains NaN or Inf")
-        return img
+        out = np.empty((self.height, self.width, 3), np.float32)
+        self.read_image_into(i, out)
+        return out
+
+    def read_image_into(self, i: int, out: np.ndarray, planar: bool = False) -> float:
+        """Decode reference image ``i`` into ``out`` (``(H, W, 3)`` float32, C-contiguous; with
+        ``planar``, ``(H, 3, W)`` in the files' scanline layout, :func:`~srbf.exr.read_planar_into`),
+        validated like :meth:`load_image`; returns its largest |value| (the check's by-product)."""
+        path = self.image_path(i)
+        amax = (read_planar_into if planar else read_rgb_into)(path, out, "the manifest's")
+        if not math.isfinite(amax):
+            raise DatasetError(f"{path}: contains NaN or Inf")
+        return amax
+
+    def _workers(self, workers) -> int:
+        # one per core, at most 4: the decoding (libdeflate, compiled filter, or OpenEXR) runs without the GIL
+        return max(1, min(int(workers or min(4, os.cpu_count() or 1)), 16))
 
     def iter_images(self, indices=None, workers: int | None = None, ahead: int | None = None):
         """Yield ``(i, image (H, W, 3) float32)`` in order, read by ``workers`` threads (default:
-        one per core, at most 4; OpenEXR decodes without holding the GIL) at most ``ahead``
-        images ahead (default ``2 × workers``), so memory stays bounded whatever the
-        dataset's size.  A consumer that works in batches should read a batch ahead, so
-        that the readers keep going while it computes."""
+        one per core, at most 4) at most ``ahead`` images ahead (default ``2 × workers``), so
+        memory stays bounded whatever the dataset's size."""
         idx = list(range(self.n_lights) if indices is None else indices)
-        n = max(1, min(int(workers or min(4, os.cpu_count() or 1)), 16))
+        n = self._workers(workers)
         depth = max(n, int(ahead)) if ahead else 2 * n
         if n == 1 or len(idx) < 2:
             for i in idx:
@@ -196,6 +205,52 @@ class Dataset:
                     pending.append((nxt, pool.submit(self.load_image, nxt)))
                 yield i, fut.result()
 
+    def iter_batches(self, batch: int, indices=None, workers: int | None = None, lines: bool = False):
+        """Yield ``(start, images, max |value|)`` for consecutive batches of ``batch`` images,
+        in order, validated like :meth:`load_image`: ``images`` is ``(nb, H, W, 3)`` float32,
+        or with ``lines`` ``(H, nb, 3, W)``: line-major, each image's lines in the files' own
+        scanline layout (B, G, R; :func:`~srbf.exr.read_planar_into`), so that one line of
+        all the batch's images is one contiguous block and nothing is reordered (the fit's
+        projections work line by line).
+
+        ``workers`` threads decode the images straight into two alternating buffers: the
+        next batch is read while the consumer works on this one, and nothing is copied.
+        The yielded array is overwritten two batches later, so a consumer must be done
+        with it when it asks for the next (memory: two batches)."""
+        idx = list(range(self.n_lights) if indices is None else indices)
+        batch = max(1, min(int(batch), len(idx) or 1))
+        starts = list(range(0, len(idx), batch))
+        if not starts:
+            return
+        nbuf = min(batch, len(idx))
+        shape = (self.height, nbuf, 3, self.width) if lines else (nbuf, self.height, self.width, 3)
+        bufs = [np.empty(shape, np.float32) for _ in range(min(2, len(starts)))]
+        n = self._workers(workers)
+
+        def read(j, buf, s):
+            return self.read_image_into(idx[j], buf[:, s] if lines else buf[s], lines)
+
+        with ThreadPoolExecutor(n) as pool:
+            def submit(b):
+                b0 = starts[b]
+                buf = bufs[b % len(bufs)]
+                return [pool.submit(read, b0 + j, buf, j) for j in range(min(batch, len(idx) - b0))]
+
+            pending = collections.deque(submit(b) for b in range(len(bufs)))
+            for b, b0 in enumerate(starts):
+                futs = pending.popleft()
+                try:
+                    amax = max((f.result() for f in futs), default=0.0)
+                except BaseException:
+                    for fs in pending:
+                        for f in fs:
+                            f.cancel()
+                    raise
+                buf = bufs[b % len(bufs)]
+                yield b0, (buf[:, : len(futs)] if lines else buf[: len(futs)]), amax
+                if b + len(bufs) < len(starts):
+                    pending.append(submit(b + len(bufs)))
+
     def load_images(self, indices=None, progress=None, workers: int | None = None) -> np.ndarray:
         """Stack of reference images ``(M, H, W, 3)`` float32, in manifest order.
 
@@ -210,10 +265,24 @@ class Dataset:
         """
         idx = list(range(self.n_lights) if indices is None else indices)
         out = np.empty((len(idx), self.height, self.width, 3), dtype=np.float32)
-        for j, (_, img) in enumerate(self.iter_images(idx, workers)):
-            out[j] = img
-            if progress:
-                progress(1)
+        n = self._workers(workers)
+        if n == 1 or len(idx) < 2:
+            for j, i in enumerate(idx):
+                self.read_image_into(i, out[j])
+                if progress:
+                    progress(1)
+            return out
+        with ThreadPoolExecutor(n) as pool:  # decoded straight into the stack
+            futs = [pool.submit(self.read_image_into, i, out[j]) for j, i in enumerate(idx)]
+            try:
+                for f in futs:
+                    f.result()
+                    if progress:
+                        progress(1)
+            except BaseException:
+                for f in futs:
+                    f.cancel()
+                raise
         return out
 
     # -- held-out splits ----------------------------------------------------------------

@@ -10,9 +10,10 @@ import tempfile
 
 import numpy as np
 
+from . import _exrzip
 from ._errors import SrbfError
 
-__all__ = ["read_rgb", "write_rgb", "read_channels", "write_channels", "atomic_path", "remove_stale_temporaries"]
+__all__ = ["read_rgb", "read_rgb_into", "read_planar_into", "planar_to_rgb", "write_rgb", "read_channels", "write_channels", "atomic_path", "remove_stale_temporaries"]
 
 
 _TMP = ".tmp-"
@@ -145,6 +146,9 @@ def read_channels(path) -> dict:
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise SrbfError(f"{path}: no such EXR file")
+    fast = _exrzip.read_channels_fast(path)  # srbf's own files: libdeflate + compiled ZIP filter
+    if fast is not None:
+        return fast
     OpenEXR = _openexr()
     try:
         with OpenEXR.File(path, separate_channels=True) as f:
@@ -153,8 +157,7 @@ def read_channels(path) -> dict:
         raise SrbfError(f"{path}: not a readable EXR file ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
 
 
-def read_rgb(path) -> np.ndarray:
-    """Read an RGB EXR as ``(H, W, 3)`` float32 (a one-channel file is replicated)."""
+def _read_rgb_openexr(path) -> np.ndarray:
     path = os.fspath(path)
     if os.path.isfile(path):
         OpenEXR = _openexr()
@@ -175,3 +178,52 @@ def read_rgb(path) -> np.ndarray:
     if len(names) == 1:
         return np.repeat(ch[names[0]][..., None], 3, axis=-1)
     raise SrbfError(f"{os.fspath(path)}: EXR has no R, G, B channels (has {', '.join(names)})")
+
+
+def read_rgb(path) -> np.ndarray:
+    """Read an RGB EXR as ``(H, W, 3)`` float32 (a one-channel file is replicated)."""
+    fast = _exrzip.read_rgb_fast(os.fspath(path))
+    if fast is not None:
+        return fast[0]
+    return _read_rgb_openexr(path)
+
+
+def read_rgb_into(path, out: np.ndarray, expected: str = "the expected") -> float:
+    """Read an RGB EXR into ``out`` (``(H, W, 3)`` float32, C-contiguous) and return its
+    largest |value| (NaN if a value is NaN, inf if one is infinite), so that callers check
+    finiteness and range without another pass.  srbf's own files decode straight into
+    ``out``; others go through OpenEXR and are copied.
+
+    Raises
+    ------
+    SrbfError
+        If the file is missing, undecodable, or its size is not ``out``'s.
+    """
+    fast = _exrzip.read_rgb_fast(os.fspath(path), out)
+    if fast is not None:
+        return fast[1]
+    img = _read_rgb_openexr(path)
+    if img.shape != out.shape:
+        raise SrbfError(f"{os.fspath(path)}: shape {img.shape[:2]} differs from {expected} {out.shape[0]}x{out.shape[1]}")
+    out[...] = img
+    return float(np.max(np.abs(img))) if img.size else 0.0
+
+
+def read_planar_into(path, out: np.ndarray, expected: str = "the expected") -> float:
+    """:func:`read_rgb_into` in the scanline layout of srbf's files: ``out`` is
+    ``(H, 3, W)`` float32, each line W blue values, then W green, then W red
+    (:func:`planar_to_rgb` turns it back).  srbf's own files decode with no reordering;
+    others are read by :func:`read_rgb` and rearranged."""
+    fast = _exrzip.read_planar_fast(os.fspath(path), out)
+    if fast is not None:
+        return fast[1]
+    img = read_rgb(path)
+    if img.shape != (out.shape[0], out.shape[2], 3):
+        raise SrbfError(f"{os.fspath(path)}: shape {img.shape[:2]} differs from {expected} {out.shape[0]}x{out.shape[2]}")
+    out[...] = img[:, :, ::-1].transpose(0, 2, 1)
+    return float(np.max(np.abs(img))) if img.size else 0.0
+
+
+def planar_to_rgb(a: np.ndarray) -> np.ndarray:
+    """``(..., H, 3, W)`` in :func:`read_planar_into`'s layout (B, G, R) as ``(..., H, W, 3)`` RGB (a view)."""
+    return a[..., ::-1, :].swapaxes(-1, -2)

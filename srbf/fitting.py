@@ -34,13 +34,16 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
+from threadpoolctl import threadpool_limits
 
+from ._blas import accumulate_at_b
 from ._checks import check_unit
 from ._errors import SrbfError
 from ._threads import map_threads, plane_threads
 from .bases import HSHBasis, PCABasis, PTMBasis, SHBasis, SRBFBasis
-from .constraint import accumulate_energy as _accumulate_energy
 from .constraint import solve_constrained
+from .exr import planar_to_rgb
 from .quadrature import dataset_weights, voronoi_weights
 from .sphere import Frame
 
@@ -146,6 +149,25 @@ class _Problem:
         self.s_inv = np.where(s > cut, 1.0 / np.where(s > cut, s, 1.0), 0.0)
 
 
+@njit(cache=True, nogil=True)
+def _constrained_coef(z, s, s_inv, lam):
+    """``z / (s + λ)`` where λ > 0, else ``s⁺ z``, and 0 where ``s + λ`` is not finite
+    (eq. 21), in place over ``z`` (k, T) in one pass: the numpy expression
+    ``where(isfinite(den), where(λ > 0, z / den, s_inv z), 0)`` element for element."""
+    k, T = z.shape
+    for i in range(k):
+        si, sv = s[i], s_inv[i]
+        for j in range(T):
+            den = si + lam[j]
+            if not np.isfinite(den):
+                z[i, j] = 0.0
+            elif lam[j] > 0:
+                z[i, j] = z[i, j] / den
+            else:
+                z[i, j] = sv * z[i, j]
+    return z
+
+
 def _solve_tile(prob: _Problem, z, energy, method, tol, solver, ridge):
     """Weights (k, T) float32, λ (T,), N_o (T,) for one tile of projections."""
     T = z.shape[1]
@@ -160,16 +182,81 @@ def _solve_tile(prob: _Problem, z, energy, method, tol, solver, ridge):
     else:
         n_o = energy / prob.rho
         lam, _ = solve_constrained(z, prob.s, n_o, tol=tol, solver=solver)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            den = prob.s[:, None] + lam[None, :]
-            coef = np.where(lam[None, :] > 0, z / den, prob.s_inv[:, None] * z)
-            coef = np.where(np.isfinite(den), coef, 0.0)
+        coef = _constrained_coef(z, prob.s, prob.s_inv, lam)  # in place, over the tile's copy
     w = (prob.U @ coef).astype(np.float32)
     return w, lam, n_o
 
 
-#: the most bytes of images a streamed fit holds at once (besides the read-ahead)
-STREAM_BATCH_BYTES = 256 << 20
+#: the most bytes of images in one batch of a streamed fit (it holds two: one read while one is computed on)
+STREAM_BATCH_BYTES = 128 << 20
+
+
+@njit(cache=True, nogil=True)
+def _energy_line(X, w, e):
+    """``e += Σ_m w_m X[m]²`` for one scanline of a batch: float32 products added in float64,
+    light by light in order, so the energies do not depend on the batching."""
+    for m in range(X.shape[0]):
+        wm = w[m]
+        for p in range(X.shape[1]):
+            v = X[m, p]
+            e[p] += wm * (v * v)
+
+
+@njit(cache=True, nogil=True)
+def _swap_blocks(a, rows, cols):
+    """Transpose in place the ``rows × cols`` matrix of blocks ``a`` (``(rows·cols, T)``,
+    row-major) into ``cols × rows``: cycle by cycle, one block of scratch."""
+    n = rows * cols
+    done = np.zeros(n, np.bool_)
+    tmp = np.empty(a.shape[1], a.dtype)
+    for start in range(n):
+        if done[start]:
+            continue
+        tmp[:] = a[start]
+        cur = start
+        while True:
+            done[cur] = True
+            src = (cur % rows) * cols + cur // rows  # the block that belongs at cur
+            if src == start:
+                a[cur] = tmp
+                break
+            a[cur] = a[src]
+            cur = src
+
+
+def _project_stream(data, prob, wq32, batch, progress):
+    """The projections ``z = Aᵀ X`` (k, H·W·3) float32 and energies ``Σ w X²`` (H·W·3)
+    float64 of a dataset's images, in the maps' (H, W, RGB) order.
+
+    The images come in batches, line-major in the files' own scanline layout
+    (:meth:`~srbf.Dataset.iter_batches`), so each scanline of a batch is one contiguous
+    block: its energy and its ``k × 3W`` projections are computed while it is in cache,
+    by one BLAS call that accumulates in place.  The projections gather line-major,
+    ``(H, k, 3W)``, and are rearranged in place at the end."""
+    H, W = data.height, data.width
+    T = 3 * W
+    k = prob.A.shape[1]
+    z = np.zeros((H, k, T), np.float32)
+    e = np.zeros((H, T), np.float64)
+    for b0, imgs, amax in data.iter_batches(batch, lines=True):
+        nb = imgs.shape[1]
+        if progress:
+            progress(nb)
+        if not amax <= MAX_VALUE:  # the readers' by-product: no pass over the batch
+            raise SrbfError(f"{data.path}: images {b0}..{b0 + nb - 1}: values reach {amax:.3g}; the fit takes |value| <= {MAX_VALUE:g} (its squares are summed in float32)")
+        Ab = np.ascontiguousarray(prob.A[b0 : b0 + nb])
+        wb = wq32[b0 : b0 + nb]
+        for y in range(H):
+            Xy = imgs[y].reshape(nb, T)
+            _energy_line(Xy, wb, e[y])
+            accumulate_at_b(z[y], Ab, Xy)
+    z = z.reshape(H * k, T)
+    _swap_blocks(z, H, k)  # (H, k, 3W) -> (k, H, 3W)
+    z = z.reshape(k, H, 3, W)
+    for j in range(k):  # B G R planes of each line -> (W, RGB), one map of scratch
+        z[j] = planar_to_rgb(z[j]).reshape(H, 3, W)
+    energy = np.ascontiguousarray(planar_to_rgb(e.reshape(H, 3, W))).reshape(-1)
+    return z.reshape(k, -1), energy
 
 
 def fit(
@@ -184,7 +271,7 @@ def fit(
     ridge: float | None = None,
     tol: float = 1e-3,
     solver: str = "newton",
-    tile: int = 1 << 16,
+    tile: int = 1 << 14,
     batch: int = 64,
     progress=None,
     spread_scale: float = 1.0,
@@ -287,27 +374,14 @@ def fit(
     wq32 = weights.astype(np.float32)
     if is_ds:
         # streamed: the projections accumulate in float32 (k × P, the size of the maps;
-        # each batch's sum is float32 BLAS anyway), the batch of images is bounded by
-        # STREAM_BATCH_BYTES, so memory stays near twice the maps whatever M is
-        zacc = np.zeros((k, P), np.float32)
-        eacc = np.zeros(P, np.float64)
+        # each batch's sum is float32 BLAS anyway); two batches of images, each bounded
+        # by STREAM_BATCH_BYTES, one read (decoded straight into it) while one is computed
+        # on, so memory stays near the maps plus 2 × 128 MB whatever M is
         batch = max(1, min(batch, M, STREAM_BATCH_BYTES // (4 * P)))
-        buf = np.empty((batch, P), np.float32)
-        images = data.iter_images(ahead=batch)  # a batch read ahead in threads while the projections run
-        for b0 in range(0, M, batch):
-            nb = min(M, b0 + batch) - b0
-            for j in range(nb):
-                buf[j] = next(images)[1].reshape(-1)
-                if progress:
-                    progress(1)
-            _check_range(buf[:nb], f"{data.path}: images {b0}..{b0 + nb - 1}")
-            _accumulate_energy(buf[:nb], wq32[b0 : b0 + nb], eacc)  # one pass, no temporaries
-            Ab = prob.A[b0 : b0 + nb]
-            for c0 in range(0, P, tile * 4):
-                c1 = min(P, c0 + tile * 4)
-                zacc[:, c0:c1] += Ab.T @ buf[:nb, c0:c1]
-        z, energy = zacc, eacc
-        del buf
+        # the readers keep every core busy decoding: BLAS in one thread (OpenBLAS's own
+        # threads would spin-wait for cores the readers hold: 2 s more on 2 cores)
+        with threadpool_limits(1, user_api="blas"):
+            z, energy = _project_stream(data, prob, wq32, batch, progress)
     else:
         z = np.empty((k, P), np.float64)
         energy = np.empty(P, np.float64)
