@@ -13,8 +13,8 @@ __all__ = ["solve_constrained"]
 def _g(z, j, s, x, k):
     g = 0.0
     for i in range(k):
-        d = s[i] + x
-        g += z[i, j] * z[i, j] / (d * d)
+        r = 1.0 / (s[i] + x)
+        g += z[i, j] * z[i, j] * (r * r)
     return g
 
 
@@ -45,22 +45,24 @@ def _newton_columns(z, s, n_o, tol, max_iter, lam):
         lo = 0.0
         hi = np.sqrt(zn) / np.sqrt(max(no, 1e-300))
         x = min(1e-12 * smax, 0.5 * hi)
+        rno = 1.0 / np.sqrt(no)
         it = 0
         while it < max_iter:
             it += 1
             g = 0.0
             dg = 0.0
-            for i in range(k):
-                d = s[i] + x
-                z2 = z[i, j] * z[i, j]
-                g += z2 / (d * d)
-                dg += z2 / (d * d * d)
+            for i in range(k):  # one reciprocal per term (a division costs as much as ten products)
+                r = 1.0 / (s[i] + x)
+                z2r2 = z[i, j] * z[i, j] * (r * r)
+                g += z2r2
+                dg += z2r2 * r
             dg = -2.0 * dg
             if g <= no:
                 hi = min(hi, x)
             else:
                 lo = max(lo, x)
-            step = x + (no**-0.5 - g**-0.5) / (0.5 * g**-1.5 * -dg)
+            rg = 1.0 / np.sqrt(g)  # g^-1/2, and g^-3/2 = rg³
+            step = x + (rno - rg) / (0.5 * (rg * rg * rg) * -dg)
             inside = step > lo and step < hi and np.isfinite(step)
             nxt = step if inside else 0.5 * (lo + hi)
             trial = nxt * (1 + 0.5 * tol)

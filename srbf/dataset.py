@@ -422,6 +422,10 @@ class DatasetWriter:
         m = dict(manifest)
         m.setdefault("format", FORMAT)
         m.setdefault("version", VERSION)
+        # each light its own dict: ``[{...}] * n`` would otherwise give every light the
+        # first image's name (and every write_image the same file), and the caller's
+        # manifest is not ours to modify
+        m["lights"] = [dict(l) if isinstance(l, dict) else l for l in m["lights"]]
         for i, l in enumerate(m["lights"]):
             l.setdefault("image", image_name(i))
         self.manifest = m

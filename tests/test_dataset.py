@@ -72,3 +72,18 @@ def test_atomic_write_leaves_nothing_on_failure(tmp_path):
             raise RuntimeError("boom")
     np.testing.assert_array_equal(read_rgb(p), np.ones((2, 2, 3)))
     assert os.listdir(tmp_path) == ["x.exr"]
+
+
+def test_shared_light_dicts_get_their_own_images(tmp_path):
+    """``[{...}] * n`` repeats one dict: each light must still get its own image file,
+    and the caller's manifest is left as it was."""
+    man = _manifest(n=3)
+    man["lights"] = [{"direction": [0, 0, 1]}] * 3
+    w = DatasetWriter(tmp_path / "d", man)
+    imgs = np.random.default_rng(2).random((3, 4, 8, 3)).astype(np.float32)
+    for i in range(3):
+        w.write_image(i, imgs[i])
+    assert "image" not in man["lights"][0]
+    ds = read_dataset(tmp_path / "d")
+    assert [ds.image_path(i) for i in range(3)] == [os.path.join(ds.path, "images", f"{i:04d}.exr") for i in range(3)]
+    np.testing.assert_array_equal(ds.load_images(), imgs)
