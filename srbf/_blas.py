@@ -1,11 +1,11 @@
-"""``sgemm`` with an accumulating ``C`` and leading dimensions of our choosing, through
-SciPy's ``cython_blas`` table (the BLAS SciPy links against) called by ctypes, which
-releases the GIL for the call.
+"""The fit's projections and energies per scanline: ``sgemm`` from SciPy's ``cython_blas``
+table (the BLAS SciPy links against) as a ctypes function, called from compiled code.
 
 numpy's ``z[:, a:b] += A.T @ X[:, a:b]`` writes a temporary product and adds it in a
 second pass over ``z``; ``scipy.linalg.blas.sgemm(beta=1)`` accumulates in place but only
-into Fortran-contiguous arrays.  The streamed fit accumulates ``k × 3W`` projections per
-scanline and batch (:func:`srbf.fitting._project_stream`), for which neither fits.
+into Fortran-contiguous arrays and holds the GIL around each call.  The streamed fit
+accumulates ``k × 3W`` projections per scanline and batch
+(:func:`srbf.projection.project_stream`): one compiled call per batch, one sgemm per line.
 """
 from __future__ import annotations
 
@@ -13,8 +13,9 @@ import ctypes
 
 import numpy as np
 import scipy.linalg.cython_blas as _cython_blas
+from numba import njit
 
-__all__ = ["accumulate_at_b"]
+__all__ = ["SGEMM", "project_lines"]
 
 
 def _function(name: str):
@@ -28,21 +29,29 @@ def _function(name: str):
 
 _P = ctypes.c_void_p
 _SGEMM = ctypes.CFUNCTYPE(None, *([_P] * 13))(_function("sgemm"))
-_N, _T = ctypes.c_char(b"N"), ctypes.c_char(b"T")
-_ONE = ctypes.c_float(1.0)
-
-
-def accumulate_at_b(c: np.ndarray, a: np.ndarray, b: np.ndarray) -> None:
-    """``c += a.T @ b`` in place, for C-contiguous float32 ``c`` (k, T), ``a`` (n, k) and
-    ``b`` (n, T): one BLAS call, no temporary."""
-    n, k = a.shape
-    T = b.shape[1]
-    if not (c.shape == (k, T) and b.shape[0] == n and all(x.dtype == np.float32 and x.flags.c_contiguous for x in (a, b, c))):
-        raise ValueError(f"accumulate_at_b: c {c.shape} += a.T {a.shape[::-1]} @ b {b.shape}, C-contiguous float32")
-    if not (n and k and T):
-        return
-    # Fortran's view of the C arrays: c is (T × k), b is (T × n), a is (k × n); c += b · aᵀ
-    m_, n_, k_ = ctypes.c_int(T), ctypes.c_int(k), ctypes.c_int(n)
-    ld_b, ld_a, ld_c = ctypes.c_int(T), ctypes.c_int(k), ctypes.c_int(T)
-    r = ctypes.byref
-    _SGEMM(r(_N), r(_T), r(m_), r(n_), r(k_), r(_ONE), _P(b.ctypes.data), r(ld_b), _P(a.ctypes.data), r(ld_a), r(_ONE), _P(c.ctypes.data), r(ld_c))
+#: the sgemm as a ctypes function, for compiled callers (:func:`project_lines`)
+SGEMM = _SGEMM
+@njit(cache=True, nogil=True)
+def project_lines(sgemm, X, A, w, z, e):
+    """For each line ``y`` of a line-major batch ``X`` (H, n, T) (``X[y]`` one contiguous
+    (n, T) block): ``e[y] += Σ_m w_m X[y, m]²`` (float32 products added in float64, light
+    by light) and ``z[y] += Aᵀ X[y]`` (``z`` (H, k, T), ``A`` (n, k), float32) by one
+    sgemm each, all in one compiled call that holds no GIL (``sgemm`` is :data:`SGEMM`)."""
+    H, n, T = X.shape
+    k = A.shape[1]
+    dims = np.empty(6, np.int32)  # Fortran's view: z[y] (T × k) += X[y] (T × n) · Aᵀ
+    dims[0], dims[1], dims[2], dims[3], dims[4], dims[5] = T, k, n, T, k, T
+    trans = np.empty(2, np.uint8)
+    trans[0], trans[1] = 78, 84  # 'N', 'T'
+    one = np.ones(1, np.float32)
+    for y in range(H):
+        Xy = X[y]
+        ey = e[y]
+        for m in range(n):
+            wm = w[m]
+            for p in range(T):
+                v = Xy[m, p]
+                ey[p] += wm * (v * v)
+        sgemm(trans[0:].ctypes.data, trans[1:].ctypes.data, dims[0:].ctypes.data, dims[1:].ctypes.data, dims[2:].ctypes.data,
+              one.ctypes.data, Xy.ctypes.data, dims[3:].ctypes.data, A.ctypes.data, dims[4:].ctypes.data,
+              one.ctypes.data, z[y].ctypes.data, dims[5:].ctypes.data)

@@ -18,13 +18,16 @@ its raw size is stored raw).
 from __future__ import annotations
 
 import struct
+import sys
 
 import numpy as np
 from numba import njit
 
-try:  # libdeflate; without it every file goes through OpenEXR
+try:  # libdeflate; without it (or on a big-endian machine) every file goes through OpenEXR
     import deflate as _deflate
 except ImportError:  # pragma: no cover - deflate is a core dependency
+    _deflate = None
+if sys.byteorder != "little":  # pragma: no cover - the words below are EXR's little-endian ones
     _deflate = None
 
 __all__ = ["read_channels_fast", "read_rgb_fast", "read_planar_fast", "available"]

@@ -26,6 +26,9 @@ paper's plain binary search, for comparison.
 Work is done in tiles of pixel-channels, so memory stays bounded; from a
 :class:`~srbf.Dataset` the images are streamed in batches and the (M, H, W, 3) stack
 is never held whole (except for PCA, which needs the light-by-light Gram matrix).
+Projections and energies are summed batch by batch in the same order for an array and a
+dataset (float32 sgemm per batch, float64 energies light by light), so the two agree
+exactly.
 """
 from __future__ import annotations
 
@@ -37,13 +40,12 @@ import numpy as np
 from numba import njit
 from threadpoolctl import threadpool_limits
 
-from ._blas import accumulate_at_b
 from ._checks import check_unit
 from ._errors import SrbfError
 from ._threads import map_threads, plane_threads
 from .bases import HSHBasis, PCABasis, PTMBasis, SHBasis, SRBFBasis
 from .constraint import solve_constrained
-from .exr import planar_to_rgb
+from .projection import MAX_VALUE, batch_size, max_abs, project_array, project_stream
 from .quadrature import dataset_weights, voronoi_weights
 from .sphere import Frame
 
@@ -124,14 +126,6 @@ def _check_images(images) -> np.ndarray:
     return a
 
 
-#: the largest |value| a reference image may hold: the fit sums squares in float32
-MAX_VALUE = 1e15
-
-
-def _check_range(X, what: str) -> None:
-    amax = float(max(-X.min(), X.max())) if X.size else 0.0  # no |X| temporary
-    if not amax <= MAX_VALUE:
-        raise SrbfError(f"{what}: values reach {amax:.3g}; the fit takes |value| <= {MAX_VALUE:g} (its squares are summed in float32)")
 
 
 class _Problem:
@@ -187,78 +181,6 @@ def _solve_tile(prob: _Problem, z, energy, method, tol, solver, ridge):
     return w, lam, n_o
 
 
-#: the most bytes of images in one batch of a streamed fit (it holds two: one read while one is computed on)
-STREAM_BATCH_BYTES = 128 << 20
-
-
-@njit(cache=True, nogil=True)
-def _energy_line(X, w, e):
-    """``e += Σ_m w_m X[m]²`` for one scanline of a batch: float32 products added in float64,
-    light by light in order, so the energies do not depend on the batching."""
-    for m in range(X.shape[0]):
-        wm = w[m]
-        for p in range(X.shape[1]):
-            v = X[m, p]
-            e[p] += wm * (v * v)
-
-
-@njit(cache=True, nogil=True)
-def _swap_blocks(a, rows, cols):
-    """Transpose in place the ``rows × cols`` matrix of blocks ``a`` (``(rows·cols, T)``,
-    row-major) into ``cols × rows``: cycle by cycle, one block of scratch."""
-    n = rows * cols
-    done = np.zeros(n, np.bool_)
-    tmp = np.empty(a.shape[1], a.dtype)
-    for start in range(n):
-        if done[start]:
-            continue
-        tmp[:] = a[start]
-        cur = start
-        while True:
-            done[cur] = True
-            src = (cur % rows) * cols + cur // rows  # the block that belongs at cur
-            if src == start:
-                a[cur] = tmp
-                break
-            a[cur] = a[src]
-            cur = src
-
-
-def _project_stream(data, prob, wq32, batch, progress):
-    """The projections ``z = Aᵀ X`` (k, H·W·3) float32 and energies ``Σ w X²`` (H·W·3)
-    float64 of a dataset's images, in the maps' (H, W, RGB) order.
-
-    The images come in batches, line-major in the files' own scanline layout
-    (:meth:`~srbf.Dataset.iter_batches`), so each scanline of a batch is one contiguous
-    block: its energy and its ``k × 3W`` projections are computed while it is in cache,
-    by one BLAS call that accumulates in place.  The projections gather line-major,
-    ``(H, k, 3W)``, and are rearranged in place at the end."""
-    H, W = data.height, data.width
-    T = 3 * W
-    k = prob.A.shape[1]
-    z = np.zeros((H, k, T), np.float32)
-    e = np.zeros((H, T), np.float64)
-    for b0, imgs, amax in data.iter_batches(batch, lines=True):
-        nb = imgs.shape[1]
-        if progress:
-            progress(nb)
-        if not amax <= MAX_VALUE:  # the readers' by-product: no pass over the batch
-            raise SrbfError(f"{data.path}: images {b0}..{b0 + nb - 1}: values reach {amax:.3g}; the fit takes |value| <= {MAX_VALUE:g} (its squares are summed in float32)")
-        Ab = np.ascontiguousarray(prob.A[b0 : b0 + nb])
-        wb = wq32[b0 : b0 + nb]
-        for y in range(H):
-            Xy = imgs[y].reshape(nb, T)
-            _energy_line(Xy, wb, e[y])
-            accumulate_at_b(z[y], Ab, Xy)
-    z = z.reshape(H * k, T)
-    _swap_blocks(z, H, k)  # (H, k, 3W) -> (k, H, 3W)
-    z = z.reshape(k, H, 3, W)
-    for j in range(k):  # B G R planes of each line -> (W, RGB), one map of scratch
-        z[j] = planar_to_rgb(z[j]).reshape(H, 3, W)
-    energy = np.ascontiguousarray(planar_to_rgb(e.reshape(H, 3, W))).reshape(-1)
-    return z.reshape(k, -1), energy
-
-
 def fit(
     data,
     directions=None,
@@ -281,7 +203,9 @@ def fit(
     Parameters
     ----------
     data : ndarray (M, H, W, 3) float32, or srbf.Dataset
-        The reference images (a dataset is streamed from disk in batches of ``batch``).
+        The reference images.  A dataset is streamed from disk in batches of ``batch``
+        lights (at most ``STREAM_BATCH_BYTES`` each); an array is projected with the
+        same batches, so both give the same weights bit for bit.
     directions : ndarray, shape (M, 3), optional
         Unit light directions (taken from the dataset when ``data`` is one).
     basis : {'srbf', 'sh', 'pca', 'ptm', 'hsh'} or a basis object
@@ -300,7 +224,7 @@ def fit(
         Relative tolerance on λ of the constrained fit.
     solver : {'newton', 'bisection'}
     tile : int
-        Pixel-channels per tile.
+        Pixel-channels per tile of the λ search (the results do not depend on it).
     spread_scale : float or 'auto'
         SRBF only: multiply the paper's spread (mean distance to the nearest centre) by
         this, in [0.1, 4].  ``'auto'`` picks it from ``SPREAD_SCALES`` by hold-out on a
@@ -377,27 +301,21 @@ def fit(
         # each batch's sum is float32 BLAS anyway); two batches of images, each bounded
         # by STREAM_BATCH_BYTES, one read (decoded straight into it) while one is computed
         # on, so memory stays near the maps plus 2 × 128 MB whatever M is
-        batch = max(1, min(batch, M, STREAM_BATCH_BYTES // (4 * P)))
         # the readers keep every core busy decoding: BLAS in one thread (OpenBLAS's own
         # threads would spin-wait for cores the readers hold: 2 s more on 2 cores)
         with threadpool_limits(1, user_api="blas"):
-            z, energy = _project_stream(data, prob, wq32, batch, progress)
+            z, energy = project_stream(data, prob.A, wq32, batch_size(batch, M, P), progress)
     else:
-        z = np.empty((k, P), np.float64)
-        energy = np.empty(P, np.float64)
         X = images.reshape(M, P)
-        if not np.all(np.isfinite(X)):
+        amax = max_abs(X)  # one pass: NaN if a value is NaN, inf if one is infinite
+        if not np.isfinite(amax):
             raise SrbfError("images contain NaN or Inf")
-        _check_range(X, "images")
-        pt = max(1, min(tile, 4096))  # narrow column tiles keep the squares in cache
-        sq = np.empty((M, pt), np.float32)
-        for c0 in range(0, P, pt):
-            c1 = min(P, c0 + pt)
-            Xt = X[:, c0:c1]
-            z[:, c0:c1] = prob.A.T @ Xt
-            b = sq[:, : c1 - c0]
-            np.multiply(Xt, Xt, out=b)
-            energy[c0:c1] = wq32 @ b
+        if not amax <= MAX_VALUE:
+            raise SrbfError(f"images: values reach {amax:.3g}; the fit takes |value| <= {MAX_VALUE:g} (its squares are summed in float32)")
+        # the streamed fit's arithmetic on the same batches of lights, so that an array
+        # and a dataset of the same images give the same weights bit for bit
+        with threadpool_limits(1, user_api="blas"):  # the column tiles run in threads instead
+            z, energy = project_array(X, prob.A, wq32, batch_size(batch, M, P))
     t2 = time.perf_counter()
 
     # the streamed fit writes the weights over the float32 projections they replace

@@ -11,9 +11,9 @@ import OpenEXR
 import pytest
 
 from srbf import DatasetWriter, SrbfError, _exrzip, read_dataset
-from srbf._blas import accumulate_at_b
+from srbf._blas import SGEMM, project_lines
 from srbf.exr import planar_to_rgb, read_channels, read_planar_into, read_rgb, read_rgb_into, write_channels, write_rgb
-from srbf.fitting import _swap_blocks
+from srbf.projection import _swap_blocks
 
 
 def _openexr_rgb(path):
@@ -201,13 +201,19 @@ def test_swap_blocks_is_a_transpose(rows, cols):
     np.testing.assert_array_equal(a, ref)
 
 
-def test_accumulate_at_b():
+def test_project_lines():
+    """Per line of a line-major batch (lines of a bigger buffer, as the fit's batches are):
+    z += Aᵀ X and e += Σ w X², against float64 numpy."""
     rng = np.random.default_rng(7)
-    a = rng.random((9, 5), dtype=np.float32)
-    b = rng.random((9, 13), dtype=np.float32)
-    c = rng.random((5, 13), dtype=np.float32)
-    ref = c.astype(np.float64) + a.T.astype(np.float64) @ b.astype(np.float64)
-    accumulate_at_b(c, a, b)
-    np.testing.assert_allclose(c, ref, rtol=1e-6)
-    with pytest.raises(ValueError):
-        accumulate_at_b(c, a, b[:, :4])
+    H, n, k, T = 3, 9, 5, 13
+    buf = rng.random((H, n + 2, T), dtype=np.float32)
+    X = buf[:, :n]  # the batch's first n images: each line's block contiguous, lines apart
+    A = rng.random((n, k), dtype=np.float32)
+    w = rng.random(n, dtype=np.float32)
+    z = rng.random((H, k, T), dtype=np.float32)
+    e = rng.random((H, T))
+    z_ref = z.astype(np.float64) + np.einsum("mk,ymt->ykt", A.astype(np.float64), X.astype(np.float64))
+    e_ref = e + np.einsum("m,ymt->yt", w.astype(np.float64), X.astype(np.float64) ** 2)
+    project_lines(SGEMM, X, A, w, z, e)
+    np.testing.assert_allclose(z, z_ref, rtol=1e-6)
+    np.testing.assert_allclose(e, e_ref, rtol=1e-6)

@@ -143,6 +143,9 @@ def test_tiling_and_streaming_do_not_change_the_result(tmp_path):
         w.write_image(i, imgs[i])
     c = fit(read_dataset(tmp_path / "d"), k=16, batch=7, tile=5, tol=1e-7)
     np.testing.assert_allclose(c.maps, a.maps, rtol=1e-4, atol=1e-6)
+    # the same batches of lights in memory: the streamed sums exactly, whatever the tiling
+    e = fit(imgs, d, k=16, weights=wq, batch=7, tile=5, tol=1e-7)
+    assert np.array_equal(e.maps, c.maps) and np.array_equal(e.lam, c.lam) and np.array_equal(e.n_o, c.n_o)
 
 
 def test_ridge_is_between():
