@@ -34,6 +34,7 @@ __all__ = ["read_channels_fast", "read_rgb_fast", "read_planar_fast", "available
 
 _MAGIC = 20000630
 _CHUNK = struct.Struct("<ii")  # a scanline chunk's first line and data size
+_MAX_RATIO = 1040  # deflate expands at most ~1032:1, so a header claiming more is corrupt
 _LINES = {0: 1, 2: 1, 3: 16}  # NONE, ZIPS, ZIP: scanlines per chunk
 _SIZE = {1: 2, 2: 4}  # HALF, FLOAT
 _DTYPE = {1: np.dtype("<f2"), 2: np.dtype("<f4")}
@@ -298,6 +299,8 @@ def _decode(path, mode: str = "channels", out=None):
     if W <= 0 or H <= 0 or W * H > 1 << 31:
         return None
     line = W * sum(_SIZE[t] for _, t in channels)
+    if H * line > _MAX_RATIO * len(buf):  # more pixels than the file could hold: let OpenEXR judge
+        return None
     lpc = _LINES[comp]
     nchunks = (H + lpc - 1) // lpc
     if p + 8 * nchunks > len(buf):

@@ -217,3 +217,16 @@ def test_project_lines():
     project_lines(SGEMM, X, A, w, z, e)
     np.testing.assert_allclose(z, z_ref, rtol=1e-6)
     np.testing.assert_allclose(e, e_ref, rtol=1e-6)
+
+
+def test_absurd_data_window_allocates_nothing(tmp_path):
+    """A header claiming a huge image in a small file goes to OpenEXR, which refuses it."""
+    write_rgb(tmp_path / "a.exr", np.zeros((4, 4, 3), np.float32))
+    b = bytearray((tmp_path / "a.exr").read_bytes())
+    i = b.find(b"dataWindow\0box2i\0") + len("dataWindow\0box2i\0") + 4
+    b[i + 8 : i + 12] = (1 << 26).to_bytes(4, "little")  # xMax: 4 lines of 2^26 pixels, 3 GB of float32
+    (tmp_path / "b.exr").write_bytes(bytes(b))
+    assert _exrzip.read_channels_fast(str(tmp_path / "b.exr")) is None
+    assert _exrzip.read_rgb_fast(str(tmp_path / "b.exr")) is None
+    with pytest.raises(SrbfError):
+        read_rgb(tmp_path / "b.exr")
