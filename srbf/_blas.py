@@ -3,9 +3,9 @@ table (the BLAS SciPy links against) as a ctypes function, called from compiled 
 
 numpy's ``z[:, a:b] += A.T @ X[:, a:b]`` writes a temporary product and adds it in a
 second pass over ``z``; ``scipy.linalg.blas.sgemm(beta=1)`` accumulates in place but only
-into Fortran-contiguous arrays and holds the GIL around each call.  The streamed fit
-accumulates ``k × 3W`` projections per scanline and batch
-(:func:`srbf.projection.project_stream`): one compiled call per batch, one sgemm per line.
+into Fortran-contiguous arrays, one Python call at a time.  The fit accumulates ``k × 3W``
+projections per scanline and batch (:mod:`srbf.projection`): one compiled call per batch,
+one sgemm per line.
 """
 from __future__ import annotations
 
@@ -27,10 +27,10 @@ def _function(name: str):
     return get_ptr(cap, get_name(cap))
 
 
-_P = ctypes.c_void_p
-_SGEMM = ctypes.CFUNCTYPE(None, *([_P] * 13))(_function("sgemm"))
-#: the sgemm as a ctypes function, for compiled callers (:func:`project_lines`)
-SGEMM = _SGEMM
+#: SciPy's sgemm as a ctypes function (13 pointers, Fortran's convention), for :func:`project_lines`
+SGEMM = ctypes.CFUNCTYPE(None, *([ctypes.c_void_p] * 13))(_function("sgemm"))
+
+
 @njit(cache=True, nogil=True)
 def project_lines(sgemm, X, A, w, z, e):
     """For each line ``y`` of a line-major batch ``X`` (H, n, T) (``X[y]`` one contiguous

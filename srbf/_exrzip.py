@@ -4,8 +4,8 @@ NONE, ZIPS or ZIP compression and HALF or FLOAT channels.
 Decompressing the reference images dominates an end-to-end fit (1200 ZIP files of
 512×512 RGB take ~5 s on two cores through OpenEXR's Python binding).  Here the zlib
 streams go to libdeflate (the ``deflate`` package, which releases the GIL) and the ZIP
-predictor and byte de-interleaving run compiled (numba, ``nogil``), about twice as fast
-as OpenEXR on the same files, bit for bit the same values (``tests/test_exr.py``).
+predictor and byte de-interleaving run compiled (numba, ``nogil``), straight into the
+caller's buffer, bit for bit the same values as OpenEXR (``tests/test_exr.py``).
 
 Anything else — tiles, multi-part or deep files, other compressions, subsampled or UINT
 channels, a file that fails any consistency check — returns ``None`` and the caller
@@ -30,7 +30,7 @@ except ImportError:  # pragma: no cover - deflate is a core dependency
 if sys.byteorder != "little":  # pragma: no cover - the words below are EXR's little-endian ones
     _deflate = None
 
-__all__ = ["read_channels_fast", "read_rgb_fast", "read_planar_fast", "available"]
+__all__ = ["read_channels_fast", "read_rgb_fast", "read_planar_fast", "max_abs"]
 
 _MAGIC = 20000630
 _CHUNK = struct.Struct("<ii")  # a scanline chunk's first line and data size
@@ -38,10 +38,6 @@ _MAX_RATIO = 1040  # deflate expands at most ~1032:1, so a header claiming more 
 _LINES = {0: 1, 2: 1, 3: 16}  # NONE, ZIPS, ZIP: scanlines per chunk
 _SIZE = {1: 2, 2: 4}  # HALF, FLOAT
 _DTYPE = {1: np.dtype("<f2"), 2: np.dtype("<f4")}
-
-
-def available() -> bool:
-    return _deflate is not None
 
 
 _HI = np.uint64(0x8080808080808080)
@@ -132,7 +128,7 @@ def _unzip_post(t, out, o0):
     _interleave(_predict(t), out, o0)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True)
 def _gather_rgb(r32, out, y0, line, offs):
     """Raw FLOAT scanlines ``r32`` (uint32) of channels at byte offsets ``offs`` (R, G, B)
     within a line of ``line`` bytes into the uint32 view ``out[y0:, :, :]``.  Returns the
@@ -160,7 +156,7 @@ def _unzip_rgb(t, out, y0, line, offs):
     return _gather_rgb(raw.view(np.uint32), out, y0, line, offs)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True)
 def _max_mag(u):
     """The largest ``u & 0x7FFFFFFF`` of float32 bits ``u`` (see :func:`_gather_rgb`)."""
     top = np.uint32(0)
@@ -168,14 +164,6 @@ def _max_mag(u):
     for i in range(u.shape[0]):
         top = max(top, u[i] & mag)
     return top
-
-
-@njit(cache=True, nogil=True)
-def _unzip_planar(t, out, o0):
-    """A ZIP chunk of FLOAT channels into ``out[o0:]`` in the file's scanline layout;
-    returns the bits of its largest |value|."""
-    _interleave(_predict(t), out, o0)
-    return _max_mag(out[o0 : o0 + t.shape[0]].view(np.uint32))
 
 
 @njit(cache=True, nogil=True)
@@ -200,15 +188,16 @@ def _unzip_lines(t, flat, y0, stride, per):
     return np.uint32(top)
 
 
-@njit(cache=True, nogil=True)
-def _max_bits(u):
-    return _max_mag(u)
+def _bits_float(bits) -> float:
+    """The float32 whose bits are ``bits`` (a :func:`_max_mag` result) as a Python float."""
+    return float(np.array([bits], np.uint32).view(np.float32)[0])
 
 
-@njit(cache=True, nogil=True)
-def _raw_rgb(r32, out, y0, line, offs):
-    """An uncompressed chunk of FLOAT channels (as uint32) into ``out``."""
-    return _gather_rgb(r32, out, y0, line, offs)
+def max_abs(a) -> float:
+    """The largest |value| of a float32 array in one pass: NaN if a value is NaN, inf if
+    one is infinite (the check the readers make as they decode)."""
+    a = np.ascontiguousarray(a, np.float32)
+    return _bits_float(_max_mag(a.reshape(-1).view(np.uint32))) if a.size else 0.0
 
 
 def _parse_header(buf: bytes):
@@ -319,7 +308,6 @@ def _decode(path, mode: str = "channels", out=None):
         if channels != _BGR:
             return None
         shape = (H, 3, W)
-    lines_apart = False  # planar into rows that are not adjacent: each chunk via a scratch
     if mode == "channels":
         raw = np.empty(H * line, np.uint8)
     else:
@@ -327,23 +315,22 @@ def _decode(path, mode: str = "channels", out=None):
             img = np.empty(shape, np.float32)
         elif out.shape != shape or out.dtype != np.float32:
             return None
-        elif out.flags.c_contiguous:
-            img = out
-        elif mode == "planar" and out[0].flags.c_contiguous:
-            img, lines_apart = out, True
-            if line % 8 == 0 and out.strides[0] % 8 == 0 and out.ctypes.data % 8 == 0 and out.strides[0] >= line:
-                # the memory from the first line to the end of the last, as contiguous words
-                span = ((H - 1) * out.strides[0] + line) // 8
-                rows64 = np.lib.stride_tricks.as_strided(out.reshape(H, 3 * W)[0].view(np.uint64), (span,), (8,))
-                stride64, per = out.strides[0] // 8, line // 8
-            else:
-                rows64 = None
-                scratch = np.empty(lpc * line, np.uint8)
         else:
-            return None
-        if not lines_apart:
+            img = out
+        if mode == "rgb":
+            if not img.flags.c_contiguous:
+                return None
             out32 = img.view(np.uint32)
-            raw = img.reshape(-1).view(np.uint8)
+        elif not img[0].flags.c_contiguous:  # planar: each line contiguous, any stride between lines
+            return None
+        elif line % 8 == 0 and img.strides[0] % 8 == 0 and img.ctypes.data % 8 == 0 and img.strides[0] >= line:
+            # the memory from the first line to the end of the last, as contiguous words
+            span = ((H - 1) * img.strides[0] + line) // 8
+            rows64 = np.lib.stride_tricks.as_strided(img.reshape(H, 3 * W)[0].view(np.uint64), (span,), (8,))
+            stride64, per = img.strides[0] // 8, line // 8
+        else:  # lines not a whole number of words: each chunk through a scratch
+            rows64 = None
+            scratch = np.empty(lpc * line, np.uint8)
     offsets = np.frombuffer(buf, "<u8", nchunks, p)
     seen = bytearray(nchunks)
     size = len(buf)
@@ -363,16 +350,16 @@ def _decode(path, mode: str = "channels", out=None):
         if comp == 0 or n == expect:  # uncompressed, or stored raw because ZIP did not help
             if n != expect:
                 return None
+            chunk = np.frombuffer(data, np.uint8)
+            if mode == "channels":
+                raw[o0 : o0 + expect] = chunk
+                continue
+            chunk = chunk.copy()  # aligned
             if mode == "rgb":
-                top = max(top, int(_raw_rgb(np.frombuffer(data, np.uint8).copy().view(np.uint32), out32, c * lpc, line, offs)))
-            elif lines_apart:
-                chunk = np.frombuffer(data, np.uint8).copy()
-                top = max(top, int(_max_bits(chunk.view(np.uint32))))
-                img[c * lpc : c * lpc + lines] = chunk.view(np.float32).reshape(lines, 3, W)
+                top = max(top, int(_gather_rgb(chunk.view(np.uint32), out32, c * lpc, line, offs)))
             else:
-                raw[o0 : o0 + expect] = np.frombuffer(data, np.uint8)
-                if mode == "planar":
-                    top = max(top, int(_max_bits(raw[o0 : o0 + expect].view(np.uint32))))
+                top = max(top, int(_max_mag(chunk.view(np.uint32))))
+                img[c * lpc : c * lpc + lines] = chunk.view(np.float32).reshape(lines, 3, W)
             continue
         try:
             t = _deflate.zlib_decompress(data, expect)
@@ -383,18 +370,17 @@ def _decode(path, mode: str = "channels", out=None):
         t = np.frombuffer(t, np.uint8)
         if mode == "rgb":
             top = max(top, int(_unzip_rgb(t, out32, c * lpc, line, offs)))
-        elif lines_apart and rows64 is not None:
-            top = max(top, int(_unzip_lines(t, rows64, c * lpc, stride64, per)))
-        elif lines_apart:
-            top = max(top, int(_unzip_planar(t, scratch, 0)))
-            img[c * lpc : c * lpc + lines] = scratch[:expect].view(np.float32).reshape(lines, 3, W)
-        elif mode == "planar":
-            top = max(top, int(_unzip_planar(t, raw, o0)))
-        else:
+        elif mode == "channels":
             _unzip_post(t, raw, o0)
+        elif rows64 is not None:
+            top = max(top, int(_unzip_lines(t, rows64, c * lpc, stride64, per)))
+        else:
+            _unzip_post(t, scratch, 0)
+            top = max(top, int(_max_mag(scratch[:expect].view(np.uint32))))
+            img[c * lpc : c * lpc + lines] = scratch[:expect].view(np.float32).reshape(lines, 3, W)
     if mode == "channels":
         return channels, raw.reshape(H, line), W
-    return img, float(np.array([top], np.uint32).view(np.float32)[0])
+    return img, _bits_float(top)
 
 
 def read_channels_fast(path):

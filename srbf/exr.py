@@ -199,29 +199,30 @@ def read_rgb_into(path, out: np.ndarray, expected: str = "the expected") -> floa
     SrbfError
         If the file is missing, undecodable, or its size is not ``out``'s.
     """
-    fast = _exrzip.read_rgb_fast(os.fspath(path), out)
-    if fast is not None:
-        return fast[1]
-    img = _read_rgb_openexr(path)
-    if img.shape != out.shape:
-        raise SrbfError(f"{os.fspath(path)}: shape {img.shape[:2]} differs from {expected} {out.shape[0]}x{out.shape[1]}")
-    out[...] = img
-    return float(np.max(np.abs(img))) if img.size else 0.0
+    return _read_into(path, out, False, expected)
 
 
 def read_planar_into(path, out: np.ndarray, expected: str = "the expected") -> float:
     """:func:`read_rgb_into` in the scanline layout of srbf's files: ``out`` is
-    ``(H, 3, W)`` float32, each line W blue values, then W green, then W red
-    (:func:`planar_to_rgb` turns it back).  srbf's own files decode with no reordering;
-    others are read by :func:`read_rgb` and rearranged."""
-    fast = _exrzip.read_planar_fast(os.fspath(path), out)
+    ``(H, 3, W)`` float32 (each line contiguous, any stride between lines), each line W
+    blue values, then W green, then W red (:func:`planar_to_rgb` turns it back).  srbf's
+    own files decode with no reordering; others are read by :func:`read_rgb` and
+    rearranged."""
+    return _read_into(path, out, True, expected)
+
+
+def _read_into(path, out, planar: bool, expected: str) -> float:
+    path = os.fspath(path)
+    fast = (_exrzip.read_planar_fast if planar else _exrzip.read_rgb_fast)(path, out)
     if fast is not None:
         return fast[1]
-    img = read_rgb(path)
-    if img.shape != (out.shape[0], out.shape[2], 3):
-        raise SrbfError(f"{os.fspath(path)}: shape {img.shape[:2]} differs from {expected} {out.shape[0]}x{out.shape[2]}")
-    out[...] = img[:, :, ::-1].transpose(0, 2, 1)
-    return float(np.max(np.abs(img))) if img.size else 0.0
+    # a planar read declines every channel set but B, G, R: the RGB fast path may still take it
+    img = read_rgb(path) if planar else _read_rgb_openexr(path)
+    H, W = (out.shape[0], out.shape[2]) if planar else out.shape[:2]
+    if img.shape != (H, W, 3):
+        raise SrbfError(f"{path}: shape {img.shape[:2]} differs from {expected} {H}x{W}")
+    out[...] = img[:, :, ::-1].transpose(0, 2, 1) if planar else img
+    return _exrzip.max_abs(img)
 
 
 def planar_to_rgb(a: np.ndarray) -> np.ndarray:

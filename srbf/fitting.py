@@ -42,10 +42,11 @@ from threadpoolctl import threadpool_limits
 
 from ._checks import check_unit
 from ._errors import SrbfError
+from ._exrzip import max_abs
 from ._threads import map_threads, plane_threads
 from .bases import HSHBasis, PCABasis, PTMBasis, SHBasis, SRBFBasis
 from .constraint import solve_constrained
-from .projection import MAX_VALUE, batch_size, max_abs, project_array, project_stream
+from .projection import MAX_VALUE, batch_size, project_array, project_stream
 from .quadrature import dataset_weights, voronoi_weights
 from .sphere import Frame
 
@@ -124,8 +125,6 @@ def _check_images(images) -> np.ndarray:
     if a.dtype != np.float32:
         a = a.astype(np.float32)
     return a
-
-
 
 
 class _Problem:
@@ -297,12 +296,9 @@ def fit(
     t1 = time.perf_counter()
     wq32 = weights.astype(np.float32)
     if is_ds:
-        # streamed: the projections accumulate in float32 (k × P, the size of the maps;
-        # each batch's sum is float32 BLAS anyway); two batches of images, each bounded
-        # by STREAM_BATCH_BYTES, one read (decoded straight into it) while one is computed
-        # on, so memory stays near the maps plus 2 × 128 MB whatever M is
-        # the readers keep every core busy decoding: BLAS in one thread (OpenBLAS's own
-        # threads would spin-wait for cores the readers hold: 2 s more on 2 cores)
+        # streamed: float32 projections (the size of the maps) and two batches of images
+        # of at most STREAM_BATCH_BYTES each, whatever M is.  The readers keep every core
+        # busy decoding, so BLAS runs on one thread (with two, ding512 took 1.9 s longer)
         with threadpool_limits(1, user_api="blas"):
             z, energy = project_stream(data, prob.A, wq32, batch_size(batch, M, P), progress)
     else:

@@ -17,7 +17,7 @@ from ._errors import SrbfError
 from ._threads import map_threads, plane_threads
 from .exr import planar_to_rgb
 
-__all__ = ["MAX_VALUE", "STREAM_BATCH_BYTES", "batch_size", "max_abs", "project_array", "project_stream"]
+__all__ = ["MAX_VALUE", "STREAM_BATCH_BYTES", "batch_size", "project_array", "project_stream"]
 
 #: the largest |value| a reference image may hold: the fit sums squares in float32
 MAX_VALUE = 1e15
@@ -52,26 +52,6 @@ def _swap_blocks(a, rows, cols):
                 break
             a[cur] = a[src]
             cur = src
-
-
-@njit(cache=True, nogil=True)
-def _max_abs_bits(X):
-    top = np.uint32(0)
-    mag = np.uint32(0x7FFFFFFF)
-    for m in range(X.shape[0]):
-        row = X[m]
-        for p in range(row.shape[0]):
-            top = max(top, row[p] & mag)
-    return top
-
-
-def max_abs(X) -> float:
-    """The largest |value| of a float32 array in one pass (NaN if a value is NaN, inf if
-    one is infinite: non-negative floats order as their bits)."""
-    if X.size == 0:
-        return 0.0
-    bits = _max_abs_bits(np.ascontiguousarray(X).reshape(X.shape[0], -1).view(np.uint32))
-    return float(np.array([bits], np.uint32).view(np.float32)[0])
 
 
 #: pixel-channels per column tile of an in-memory fit's projections

@@ -130,8 +130,8 @@ def _codec_params(codec, bpps) -> list:
 
 def _codec(ds, sub, method, imgs_kept, scorer, td, show, bpps):
     """Points of a baseline codec + eq. 4 interpolation of its decoded references."""
-    params = _codec_params(codec_for(method), bpps)
     codec = codec_for(method)
+    params = _codec_params(codec, bpps)
     M, H, W = imgs_kept.shape[:3]
     dec = np.empty_like(imgs_kept)
     pts, pics = [], []
