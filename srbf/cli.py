@@ -54,8 +54,14 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--bpp", type=positive_float, default=None, help="target overall bit rate (default 0.05)")
     g.add_argument("--raw", action="store_true", help="store float32 maps: the first level only")
     e.add_argument("--half", action="store_true", help="with --raw: float16 maps")
-    e.add_argument("--allocation", default="equal", choices=["equal", "variance"], help="rate per map (paper: equal)")
-    e.add_argument("--strict-split", action="store_true", help="keep the Y:U:V = 2:1:1 byte split even where chroma ends up finer than luma")
+    e.add_argument("--allocation", default="rd", choices=["rd", "equal", "variance"],
+                   help="rd (default): bitstream v2, the maps coded in the orthonormal frame of their basis with one quantizer step "
+                        "(rate-distortion optimal for the relit images); equal (the paper) or variance: bitstream v1, bytes per "
+                        "map and a Y:U:V = 2:1:1 split, each map decodable alone")
+    e.add_argument("--chroma", default="luma-direction", choices=["luma-direction", "planes"],
+                   help="bitstream v2: predict each pixel's chroma from its luma (one base plane per chroma channel plus "
+                        "residuals; default) or code every chroma plane")
+    e.add_argument("--strict-split", action="store_true", help="bitstream v1: keep the Y:U:V = 2:1:1 byte split even where chroma ends up finer than luma")
     e.add_argument("--json", action="store_true")
 
     d = sub.add_parser("decode", help="reconstruct the reference images as EXR (a dataset directory)")
@@ -123,13 +129,17 @@ def _cmd_encode(a):
         raise SrbfError(f"--spread-scale applies to --basis srbf only, not {a.basis}")
     if a.fit is not None and a.basis == "neural":
         raise SrbfError("--fit does not apply to --basis neural (it is trained)")
+    if a.strict_split and a.allocation == "rd":
+        raise SrbfError("--strict-split applies to --allocation equal or variance (bitstream v1), not rd")
+    if a.chroma != "luma-direction" and a.allocation != "rd":
+        raise SrbfError("--chroma applies to --allocation rd (bitstream v2)")
     k = a.k if a.k is not None else {"ptm": 6, "hsh": 9, "neural": 9}.get(a.basis, 25)
     n_fit = ds.held_out_split(a.hold_out)[0] if a.hold_out is not None else range(ds.n_lights)
     bar = progress_bar(None if a.basis == "neural" else len(n_fit), "train (epochs)" if a.basis == "neural" else "fit")
     try:
         r = encode(ds, a.output, basis=a.basis, k=k, fit_method=a.fit, hold_out=a.hold_out, epochs=a.epochs, bpp=a.bpp if a.bpp is not None else 0.05,
                    raw=a.raw, raw_dtype="float16" if a.half else "float32", allocation=a.allocation, progress=bar.update,
-                   chroma_floor=not a.strict_split,
+                   chroma_floor=not a.strict_split, chroma=a.chroma,
                    spread_scale=a.spread_scale if a.spread_scale == "auto" else _spread_arg(a.spread_scale))
     finally:
         bar.close()
@@ -316,7 +326,17 @@ def _cmd_info(a):
     src = h.get("source", {})
     if src.get("held_out"):
         print(f"  fitted without every {src['held_out'].get('every')}-th of {src['held_out'].get('of')} lights (srbf eval scores those)")
-    print(f"  colour {h.get('colour', {}).get('space')}  codec {h.get('codec', {})}")
+    codec = dict(h.get("codec", {}))
+    if codec.get("name") == "wavelet-v1":
+        v = codec.get("version", 1)
+        fr = codec.get("frame") or {}
+        how = (f"allocation {codec.get('allocation')}, frame {fr.get('kind')}" + (f" (ridge {fr.get('ridge'):g})" if "ridge" in fr else "")
+               + f", chroma {codec.get('chroma')}" if v == 2 else
+               f"allocation {codec.get('allocation')}, Y:U:V split {codec.get('split')}, chroma floor {codec.get('chroma_floor')}")
+        print(f"  codec {codec['name']} bitstream version {v}: {how}; {codec.get('levels')} levels, target {codec.get('target_bpp')} bpp")
+        print(f"  colour {h.get('colour', {}).get('space')} {np.round(np.asarray(h.get('colour', {}).get('matrix', [])), 4).tolist()}")
+    else:
+        print(f"  colour {h.get('colour', {}).get('space')}  codec {codec}")
     print(f"  lights {h.get('lights', {}).get('n')} (pole {h.get('frame', {}).get('pole')})  irradiance {h.get('irradiance')}")
     print(f"  fit {h.get('fit')}")
     print("  map ch codec        offset     length  crc32")

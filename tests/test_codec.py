@@ -171,11 +171,10 @@ def test_same_data_elsewhere_codes_to_the_same_bytes(coded, tmp_path):
     assert out.read_bytes() == wav.read_bytes()
 
 
-def test_raw_roundtrip_and_random_access(coded, monkeypatch):
+def test_raw_roundtrip_and_random_access(coded, monkeypatch, tmp_path):
     ds, fitted, raw, wav, info = coded
     d = decode(raw)
     np.testing.assert_array_equal(d.maps, fitted.maps)
-    # one map alone: only its three chunks are read
     import srbf.codec.container as ct
 
     seen = []
@@ -187,10 +186,18 @@ def test_raw_roundtrip_and_random_access(coded, monkeypatch):
         return orig(info, wanted)
 
     monkeypatch.setattr("srbf.codec.api.read_chunks", spy)
-    one = decode(wav, indices=[4])
+    # bitstream v1 (the paper's per-map coding): one map alone reads only its three chunks
+    v1 = tmp_path / "v1.srbf"
+    encode(ds, v1, bpp=0.5, fitted=fitted, allocation="equal")
+    one = decode(v1, indices=[4])
     assert seen == [(4, 0), (4, 1), (4, 2)]
+    np.testing.assert_array_equal(one.maps[0], decode(v1).maps[4])
+    # v2: every map mixes the frame's planes, so it reads them all, and returns the same map
+    seen.clear()
+    one = decode(wav, indices=[4, 1])
+    assert sorted(seen) == sorted([(m, c) for m in range(9) for c in range(3)] + [(9, 1), (9, 2)])
     full = decode(wav)
-    np.testing.assert_array_equal(one.maps[0], full.maps[4])
+    np.testing.assert_array_equal(one.maps, full.maps[[4, 1]])
 
 
 def test_decoding_in_worker_threads_equals_in_one_thread(coded, monkeypatch):
@@ -239,7 +246,8 @@ def test_header_is_self_describing(coded):
     h = read_header(wav).header
     for key in ("basis", "k", "width", "height", "colour", "codec", "frame", "lights", "irradiance"):
         assert key in h
-    assert h["codec"]["wavelet"] and h["codec"]["levels"] >= 1 and h["colour"]["space"] == "yuv"
+    assert h["codec"]["wavelet"] and h["codec"]["levels"] >= 1 and h["colour"]["space"] == "orthonormal"
+    assert h["codec"]["version"] == 2 and h["codec"]["allocation"] == "rd" and h["codec"]["frame"]["kind"] == "cholesky"
     d = decode(wav)
     np.testing.assert_allclose(d.basis.centres, fitted.basis.centres, atol=1e-6)
     np.testing.assert_allclose(d.directions, ds.directions, atol=1e-6)
@@ -252,7 +260,7 @@ def test_cli_encode_info_eval_decode(coded, tmp_path):
     import json
 
     j = json.loads(r.stdout)
-    assert len(j["chunks"]) == 27 and j["file_bytes"] == os.path.getsize(wav)
+    assert len(j["chunks"]) == 29 and j["file_bytes"] == os.path.getsize(wav)  # 3 per map and the two chroma bases
     r = run_module("srbf", "eval", wav, ds.path, "--json")
     assert r.returncode == 0, r.stderr
     e = json.loads(r.stdout)
@@ -323,20 +331,27 @@ def test_each_damage_is_named(coded, tmp_path, mutate, needle):
 
 
 @pytest.mark.slow
-def test_rate_and_quality_on_an_unseen_scene(tmp_path, test_scene):
-    """--bpp 0.05 and 0.1 land within 3 % of the target; PSNR within 1.5 / 0.8 dB of the raw first level."""
+@pytest.mark.parametrize("lights, size", [({"grid": "30x40"}, (64, 48)), ({"lights": "hammersley:240"}, (96, 64))])
+def test_rate_and_quality_on_an_unseen_scene(tmp_path, test_scene, lights, size):
+    """--bpp 0.05 and 0.1 land within 3 % of the target; bitstream v2's PSNR is within 1.0 /
+    0.5 dB of the raw first level (v1's was 0.9 / 0.1 dB below on the 30x40 grid, 2.7 / 1.6 dB
+    on 240 Hammersley lights at 96x64), and never below v1's."""
     from pipeline import render_dataset
 
-    render_dataset(test_scene, tmp_path / "d", grid="30x40", size=(64, 48), spp=8, progress=False)  # the paper's grid
+    render_dataset(test_scene, tmp_path / "d", size=size, spp=8, progress=False, **lights)
     ds = srbf.read_dataset(tmp_path / "d")
     fitted = srbf.fit(ds, k=25)
     encode(ds, tmp_path / "raw.srbf", raw=True, fitted=fitted)
     raw = srbf.evaluate_file(tmp_path / "raw.srbf", ds)["psnr_db"]
-    for bpp, slack in ((0.05, 1.5), (0.1, 0.8)):
-        encode(ds, tmp_path / "c.srbf", bpp=bpp, fitted=fitted)
-        e = srbf.evaluate_file(tmp_path / "c.srbf", ds)
-        assert abs(e["bpp"] - bpp) <= 0.03 * bpp, e
-        assert e["psnr_db"] >= raw - slack, (bpp, e["psnr_db"], raw)
+    for bpp, slack in ((0.05, 1.0), (0.1, 0.5)):
+        got = {}
+        for alloc in ("rd", "equal"):
+            encode(ds, tmp_path / "c.srbf", bpp=bpp, fitted=fitted, allocation=alloc)
+            e = srbf.evaluate_file(tmp_path / "c.srbf", ds)
+            assert abs(e["bpp"] - bpp) <= 0.03 * bpp, e
+            got[alloc] = e["psnr_db"]
+        assert got["rd"] >= raw - slack, (bpp, got, raw)
+        assert got["rd"] >= got["equal"], (bpp, got)
 
 
 def test_bad_cli_input_exit_2(small_dataset, tmp_path):
@@ -387,7 +402,8 @@ def test_recoding_decoded_maps_meets_the_rate(coded, tmp_path):
     h = read_header(wav).header
     bpp = h["codec"]["target_bpp"]
     out = tmp_path / "again.srbf"
-    r = srbf.encode_maps(d.maps, d.basis, d.directions, out, bpp=bpp)
     target = bpp * len(d.directions) * d.maps.shape[1] * d.maps.shape[2] / 8
-    assert abs(r.file_bytes - target) <= 0.03 * target
-    assert np.isfinite(r.rate_control["steps"]).all()
+    for alloc in ("rd", "equal"):
+        r = srbf.encode_maps(d.maps, d.basis, d.directions, out, bpp=bpp, allocation=alloc)
+        assert abs(r.file_bytes - target) <= 0.03 * target
+        assert np.isfinite(r.rate_control["step"] if alloc == "rd" else r.rate_control["steps"]).all()

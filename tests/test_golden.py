@@ -3,9 +3,10 @@
 ``tests/fixtures/golden/`` holds small files (SRBF and SH maps, wavelet-coded and raw),
 the maps they were coded from and the maps the decoder returned.  Two kinds:
 
-* the **reference files** (``file``): written by the version-1 encoder when the format
-  was pinned (the coding walk then ran through constriction's range coder).  They are
-  never regenerated: the decoder must read exactly their maps, and the coder, given the
+* the **reference files** (``file``): written by the encoder of their bitstream version
+  (``version``; version 1's when the format was pinned, the coding walk then running
+  through constriction's range coder; version 2's when it was added).  They are never
+  regenerated: the decoder must read exactly their maps, and the coder, given the
   quantizer steps that encoder chose (``steps``, float64), must write exactly their
   chunk payloads;
 * the **encoder files** (``encoded``): what today's encoder writes for the same maps,
@@ -27,6 +28,8 @@ import srbf
 from srbf.bases import SHBasis, SRBFBasis
 from srbf.codec.coder import encode_planes
 from srbf.codec.container import read_chunks, read_header
+from srbf.codec.frame import forward_planes, frame_matrices, plane_ids
+from srbf.codec.header import basis_from_header, header_directions
 from srbf.codec.transform import fwd97
 from srbf.codec.wavelet import YUV_MATRIX, to_yuv
 from srbf.sphere import grid_directions
@@ -45,7 +48,8 @@ def _write(entry, maps, path):
     raw = entry.get("raw")
     srbf.encode_maps(maps, SRBFBasis.hammersley(9) if kind == "srbf" else SHBasis(2), grid_directions(g["n_theta"], g["n_phi"])[0], path,
                      bpp=entry.get("bpp"), raw=raw is not None, raw_dtype="float16" if raw == "f16" else "float32",
-                     sampling={"grid": g}, irradiance=np.pi, fit_info=entry["fit"], source="golden", workers=1)
+                     sampling={"grid": g}, irradiance=np.pi, fit_info=entry["fit"], source="golden", workers=1,
+                     allocation=entry.get("allocation", "equal"), chroma=entry.get("chroma", "luma-direction"))
 
 
 def _want(entry, maps, decoded_key):
@@ -75,13 +79,21 @@ def test_coder_at_the_reference_steps_writes_the_reference_payloads(entry):
     encoder wrote through constriction (at the steps its rate control chose)."""
     maps = np.load(os.path.join(HERE, entry["maps"]))
     info = read_header(os.path.join(HERE, entry["file"]))
+    h = info.header
     k, H, W, _ = maps.shape
-    L = int(info.header["codec"]["levels"])
-    coef = fwd97(to_yuv(maps, YUV_MATRIX).reshape(3 * k, H, W), L)
-    payloads = encode_planes(coef, np.array(entry["steps"]), L)
-    chunks = read_chunks(info, [(i, c) for i in range(k) for c in range(3)])
+    L = int(h["codec"]["levels"])
+    if entry.get("version", 1) == 1:
+        coef = fwd97(to_yuv(maps, YUV_MATRIX).reshape(3 * k, H, W), L)
+        ids = [(i, c) for i in range(k) for c in range(3)]
+    else:  # the planes of the header's frame, colour and chroma coding (docs/bitstream.md §4a)
+        R, _, order, _ = frame_matrices(h["codec"], basis_from_header(h["basis"]), header_directions(h))
+        predict = h["codec"]["chroma"] == "luma-direction"
+        coef = fwd97(forward_planes(maps, R, np.array(h["colour"]["matrix"]), predict, order=order), L)
+        ids = plane_ids(k, predict)
+    payloads = encode_planes(coef, np.array(entry["steps"]), L, version=entry.get("version", 1))
+    chunks = read_chunks(info, ids)
     for i, p in enumerate(payloads):
-        assert p == chunks[(i // 3, i % 3)], f"{entry['file']}: plane {i} differs from the reference payload"
+        assert p == chunks[ids[i]], f"{entry['file']}: plane {i} differs from the reference payload"
 
 
 @pytest.mark.parametrize("entry", SPEC["fixtures"], ids=[e["file"] for e in SPEC["fixtures"]])
@@ -103,14 +115,32 @@ def test_encoder_writes_the_golden_bytes(entry, tmp_path):
 
 
 def test_golden_wavelet_files_are_close_to_their_maps():
-    """The fixtures are meaningful: coded maps are near the originals (not zero planes)."""
+    """The fixtures are meaningful: the images relit from the coded maps at the reference
+    lights are near those of the original maps (not zero planes), and the files meet their rate."""
+    g = SPEC["lights"]["grid"]
+    dirs = grid_directions(g["n_theta"], g["n_phi"])[0]
     for e in SPEC["fixtures"]:
         if "raw" in e:
             continue
         maps = np.load(os.path.join(HERE, e["maps"]))
-        for f, d in ((e["file"], e["decoded"]), (e["encoded"], e["encoded_decoded"])):
+        basis = srbf.decode(os.path.join(HERE, e["file"])).basis
+        ref = srbf.reconstruct(maps, dirs, basis).astype(np.float64)
+        pairs = [(e["file"], e["decoded"])] + ([(e["encoded"], e["encoded_decoded"])] if "encoded" in e else [])
+        for f, d in pairs:
             dec = np.load(os.path.join(HERE, d))
-            snr = 10 * np.log10(np.mean(maps.astype(np.float64) ** 2) / np.mean((dec - maps).astype(np.float64) ** 2))
+            img = srbf.reconstruct(dec, dirs, basis).astype(np.float64)
+            snr = 10 * np.log10(np.mean(ref**2) / np.mean((img - ref) ** 2))
             assert 10 < snr < 80, (f, snr)
             size = os.path.getsize(os.path.join(HERE, f))
             assert abs(size - e["bpp"] * SPEC["lights"]["n"] * maps.shape[1] * maps.shape[2] / 8) <= 0.03 * size, (f, size)
+
+
+def test_v2_reference_files_are_version_2():
+    """The v2 fixtures are what they claim: codec version 2, the frame and chroma they name,
+    one quantizer step for every plane."""
+    v2 = [e for e in SPEC["fixtures"] if e.get("version") == 2]
+    assert {e["chroma"] for e in v2} == {"luma-direction", "planes"}
+    for e in v2:
+        h = read_header(os.path.join(HERE, e["file"])).header
+        assert h["codec"]["version"] == 2 and h["codec"]["chroma"] == e["chroma"] and h["colour"]["space"] == "orthonormal"
+        assert h["codec"]["frame"]["kind"] == "cholesky" and len(set(e["steps"])) == 1

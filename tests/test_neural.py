@@ -26,6 +26,9 @@ def test_neural_trains_codes_and_decodes(analytic_dataset, neural_file):
     ds = srbf.read_dataset(analytic_dataset)
     dec = srbf.decode(out)
     assert dec.basis.kind == "neural" and dec.k == 3 and dec.basis.code == 9
+    # bitstream v2 codes the code maps as they are: no light frame (not a linear basis), no chroma prediction
+    assert dec.header["codec"]["version"] == 2 and dec.header["codec"]["frame"] == {"kind": "identity"}
+    assert dec.header["codec"]["chroma"] == "planes"
     assert r.fit_result.basis.shapes == dec.basis.shapes
     for (W0, b0), (W1, b1) in zip(r.fit_result.basis.layers, dec.basis.layers):
         np.testing.assert_array_equal(W0, W1)  # rounded to float16 when training ended: what is scored is what is stored
@@ -72,6 +75,7 @@ def test_bench_relit_every_method_on_an_unseen_scene_with_groundtruth(small_data
     lights and against the ground truth; SRBF's held-out figure is what srbf encode
     --hold-out + srbf eval give."""
     import json
+    import re
     import shutil
 
     from pipeline import render_groundtruth
@@ -96,9 +100,11 @@ def test_bench_relit_every_method_on_an_unseen_scene_with_groundtruth(small_data
         for q in pts:
             assert q["file_bytes"] > 0 and 0 < q["ssim"] <= 1 and np.isfinite(q["psnr_db"]) and np.isfinite(q["gt_psnr_db"]), (m, q)
     best = r["methods"]["srbf"][0]
-    k = int(best["config"].split("=")[1])
+    k = int(re.search(r"k=(\d+)", best["config"]).group(1))
+    spread = re.search(r"spread=([\d.]+)", best["config"])  # the paper's spread, or the hold-out search
     out = tmp_path / "s.srbf"
-    e = run_module("srbf", "encode", ds_dir, "-o", out, "--hold-out", "6", "--k", k, "--spread-scale", "auto", "--bpp", best["target_bpp"])
+    e = run_module("srbf", "encode", ds_dir, "-o", out, "--hold-out", "6", "--k", k, "--spread-scale", spread.group(1) if spread else "auto",
+                   "--bpp", best["target_bpp"])
     assert e.returncode == 0, e.stderr
     ev = json.loads(run_module("srbf", "eval", out, ds_dir, "--json").stdout)
     assert ev["file_bytes"] == best["file_bytes"]

@@ -24,7 +24,8 @@ from ..neural import train_neural
 from ..sphere import Frame
 from . import wavelet
 from .container import file_size, read_chunks, read_header, write_file
-from .header import build_header, check_header, header_directions, header_irradiance, lights_header
+from .frame import basis_values, energy_order, frame_matrices, gram, klt_colour, n_planes, plane_ids
+from .header import basis_from_header, build_header, check_header, header_directions, header_irradiance, lights_header
 
 __all__ = ["encode", "encode_maps", "fit_representation", "decode", "Decoded", "EncodeResult"]
 
@@ -86,9 +87,9 @@ def _spread_fields(basis):
 
 def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, raw: bool = False, raw_dtype: str = "float32",
                 sampling: dict | None = None, frame: Frame | None = None, irradiance=math.pi, fit_info: dict | None = None,
-                source: str | None = None, allocation: str = "equal", split=(2, 1, 1), levels: int | None = None,
+                source: str | None = None, allocation: str = "rd", split=(2, 1, 1), levels: int | None = None,
                 chroma_floor: bool = True, workers: int | None = None, processes: int | None = None,
-                held_out: dict | None = None) -> EncodeResult:
+                held_out: dict | None = None, chroma: str = "luma-direction") -> EncodeResult:
     """Write relighting maps as a ``.srbf`` file (atomically).
 
     Parameters
@@ -114,12 +115,18 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
         ``method``, ``tol``, ``rho`` of the fit, recorded in the header.
     source : str, optional
         Name of the source dataset, recorded in the header.
-    allocation : {'equal', 'variance'}
-        Rate per map: equal (paper) or the variance-based optimal allocation.
+    allocation : {'rd', 'equal', 'variance'}
+        'rd' (default): bitstream version 2 — the maps in the orthonormal frame of their
+        basis over ``lights`` and an orthonormal colour space, all planes with one quantizer
+        step (rate–distortion optimal).  'equal' (the paper) or 'variance' (the optimal
+        allocation the paper compares against): version 1, bytes per map and Y:U:V split.
     split : (3,) numbers
-        Y:U:V byte split (the paper's 2:1:1).
+        Version 1: Y:U:V byte split (the paper's 2:1:1).
     chroma_floor : bool
-        Never quantize U/V more finely than Y (their unused share goes to Y).
+        Version 1: never quantize U/V more finely than Y (their unused share goes to Y).
+    chroma : {'luma-direction', 'planes'}
+        Version 2: predict each pixel's chroma from its luma vector (one base plane per
+        chroma channel plus residuals, default) or code every chroma plane as it is.
     workers : int, optional
         Threads that code the planes (default: one per core for large maps; the bytes
         do not depend on it).  ``processes`` is its old name.
@@ -155,7 +162,31 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
         header["codec"] = {"name": name}
         chunks = [(i, c, code, np.ascontiguousarray(maps[i, :, :, c], dtype=dt).tobytes()) for i in range(k) for c in range(3)]
         rc = {}
-    else:
+    elif allocation == "rd":
+        linear = getattr(basis, "linear", True)
+        header["codec"] = wavelet.codec_header_v2(H, W, bpp=bpp, levels=levels, chroma=chroma, linear=linear)
+        # the frame exactly as a decoder computes it: from the header's basis and lights
+        hb = basis_from_header(header["basis"])
+        fr = header["codec"]["frame"]
+        A = gram(basis_values(hb, header_directions(header))) if fr["kind"] == "cholesky" else None
+        if A is not None:
+            fr["order"] = energy_order(A, maps, fr["ridge"])
+        R, _, order, crc = frame_matrices(header["codec"], hb, None, A=A)
+        C = klt_colour(maps[order], R)
+        header["colour"] = {"space": "orthonormal", "matrix": C.tolist()}
+        if crc is not None:
+            header["codec"]["frame"]["crc32"] = crc
+        predict = header["codec"]["chroma"] == "luma-direction"
+        overhead = file_size(header, [0] * n_planes(k, predict))
+        target = bpp * M * W * H / 8.0
+        if target - overhead < n_planes(k, predict) * 8:
+            raise SrbfError(f"--bpp {bpp} is too low for this file: its header and chunk table alone take {overhead} bytes "
+                            f"({bits_per_pixel(overhead, M, W, H):.4f} bpp)")
+        payloads, rc = wavelet.encode_maps_v2(maps, header["codec"], R, C, target_bytes=target, overhead=overhead,
+                                              workers=workers if workers is not None else processes, order=order)
+        chunks = [(m, c, 2, p) for (m, c), p in zip(plane_ids(k, predict), payloads)]
+        rc["seconds"] = time.perf_counter() - t0
+    elif allocation in ("equal", "variance"):
         header["colour"] = {"space": "yuv", "matrix": wavelet.YUV_MATRIX.tolist(), "split": list(split)}
         header["codec"] = wavelet.codec_header(H, W, bpp=bpp, levels=levels, allocation=allocation, split=split, chroma_floor=chroma_floor)
         overhead = file_size(header, [0] * (3 * k))
@@ -167,6 +198,8 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
                                                    workers=workers if workers is not None else processes)
         chunks = [(i // 3, i % 3, 2, p) for i, p in enumerate(payloads)]
         rc["seconds"] = time.perf_counter() - t0
+    else:
+        raise SrbfError(f"allocation must be one of {', '.join(wavelet.ALLOCATIONS)}, not {allocation!r}")
     nbytes = write_file(path, header, chunks)
     spread, scale = _spread_fields(basis)
     return EncodeResult(path=str(path), file_bytes=nbytes, bpp=bits_per_pixel(nbytes, M, W, H), k=k, basis=basis.kind,
@@ -188,9 +221,9 @@ def fit_representation(data, basis: str = "srbf", k: int = 25, method: str | Non
 
 
 def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str | None = None, bpp: float | None = 0.05,
-           raw: bool = False, raw_dtype: str = "float32", allocation: str = "equal", yuv_split=(2, 1, 1), levels: int | None = None,
+           raw: bool = False, raw_dtype: str = "float32", allocation: str = "rd", yuv_split=(2, 1, 1), levels: int | None = None,
            fitted: FitResult | None = None, progress=None, chroma_floor: bool = True, spread_scale: float = 1.0,
-           hold_out: int | None = None, epochs: int | None = None) -> EncodeResult:
+           hold_out: int | None = None, epochs: int | None = None, chroma: str = "luma-direction") -> EncodeResult:
     """Fit a dataset (:func:`srbf.fit`) and write it as a ``.srbf`` file (:func:`encode_maps`).
 
     Parameters
@@ -201,7 +234,7 @@ def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str | No
     k : int
     fit_method : {'constrained', 'unconstrained', 'ridge'}, optional
         Default: 'ridge' for PTM and HSH (as RTI tools fit them), else 'constrained'.
-    bpp, raw, raw_dtype, allocation, levels, chroma_floor
+    bpp, raw, raw_dtype, allocation, levels, chroma_floor, chroma
         As in :func:`encode_maps` (``yuv_split`` is its ``split``).
     fitted : FitResult, optional
         Reuse a fit instead of fitting again.
@@ -237,7 +270,7 @@ def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str | No
                       frame=data.frame, irradiance=data.irradiance, fit_info=res.info,
                       # the dataset's name, not its path: the same data coded anywhere gives the same bytes
                       source=name, held_out=held,
-                      allocation=allocation, split=yuv_split, levels=levels, chroma_floor=chroma_floor)
+                      allocation=allocation, split=yuv_split, levels=levels, chroma_floor=chroma_floor, chroma=chroma)
     return dataclasses.replace(out, seconds_fit=t1 - t0, spread_search=res.info.get("spread_search"), fit_result=res)
 
 
@@ -311,7 +344,7 @@ def decode(path, indices=None) -> Decoded:
     for i in idx:
         if not (0 <= i < k):
             raise SrbfError(f"map index {i} out of range 0..{k - 1}")
-    data = read_chunks(info, [(i, c) for i in idx for c in range(3)])
+    data = read_chunks(info, wavelet.chunks_needed(h, k, idx) if codec_name == "wavelet-v1" else [(i, c) for i in idx for c in range(3)])
     if codec_name in ("raw-f32", "raw-f16"):
         dt = "<f4" if codec_name == "raw-f32" else "<f2"
         n = H * W * np.dtype(dt).itemsize
@@ -320,7 +353,7 @@ def decode(path, indices=None) -> Decoded:
             for c in range(3):
                 out[j, :, :, c] = np.frombuffer(data[(i, c)], dtype=dt, count=n // np.dtype(dt).itemsize).reshape(H, W)
     else:
-        out = wavelet.decode_maps(data, idx, h, info.path)
+        out = wavelet.decode_maps(data, idx, h, info.path, basis=basis, directions=header_directions(h))
     if not np.all(np.isfinite(out)):
         raise FormatError(f"{info.path}: decoded maps contain NaN or Inf (corrupt file)")
     return Decoded(out, idx, basis, h, info.file_bytes, time.perf_counter() - t0)

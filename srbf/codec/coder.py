@@ -28,10 +28,11 @@ _KIND = {"LL": 0, "LH": 1, "HL": 2, "HH": 3}
 
 
 @lru_cache(maxsize=64)
-def _tables(H: int, W: int, levels: int):
-    """Band table, parent and sibling indices, gains per band (see :func:`.walk.walk_plane`)."""
+def _tables(H: int, W: int, levels: int, version: int = 1):
+    """Band table, parent and sibling indices, gains per band (see :func:`.walk.walk_plane`);
+    ``version`` 2 takes the full gain table (docs/bitstream.md §4)."""
     bands = subbands(H, W, levels)
-    gains = subband_gains(H, W, levels)
+    gains = subband_gains(H, W, levels, full=version >= 2)
     nb = len(bands)
     tab = np.zeros((nb, 6), np.int64)
     par = np.full(nb, -1, np.int64)
@@ -78,10 +79,10 @@ def _class_tables():
 _CLS_LO, _THR_IN = _class_tables()
 
 
-def _walk_one(mode, plane, step, levels, contexts=True):
+def _walk_one(mode, plane, step, levels, contexts=True, version=1):
     """Quantize and walk one plane: ``(bits, words, llm)``, or ``None`` for an all-zero plane."""
     H, W = plane.shape
-    tab, par, sib, g = _tables(H, W, levels)
+    tab, par, sib, g = _tables(H, W, levels, version)
     inv = (g / float(step)).astype(np.float32)
     q = np.empty((H, W), np.int32)
     nnz, llsum, _ = quantize_plane(np.ascontiguousarray(plane, np.float32), q, tab, inv)
@@ -97,8 +98,9 @@ def _walk_one(mode, plane, step, levels, contexts=True):
     return bits, words, llm
 
 
-def estimate_bytes(coef, steps, levels, contexts: bool = True, threads: int | None = None) -> np.ndarray:
-    """Ideal code length in bytes per plane (payload header included) at base steps ``(N,)``.
+def estimate_bytes(coef, steps, levels, contexts: bool = True, threads: int | None = None, version: int = 1) -> np.ndarray:
+    """Ideal code length in bytes per plane (payload header included) at base steps ``(N,)``
+    (``version``: the bitstream's gain table, §4).
 
     ``contexts=False`` codes every coefficient with its phase's single adaptive model
     (no neighbour/parent context): the baseline the context modelling is measured against.
@@ -108,7 +110,7 @@ def estimate_bytes(coef, steps, levels, contexts: bool = True, threads: int | No
 
     def one(i):
         try:
-            r = _walk_one(COST, coef[i], steps[i], levels, contexts)
+            r = _walk_one(COST, coef[i], steps[i], levels, contexts, version)
         except SrbfError:
             return np.inf
         return 1.0 if r is None else PAYLOAD_HEADER.size + np.ceil(r[0] / 32.0) * 4
@@ -117,13 +119,13 @@ def estimate_bytes(coef, steps, levels, contexts: bool = True, threads: int | No
     return np.array(map_threads(one, N, t), np.float64)
 
 
-def encode_planes(coef, steps, levels, threads: int | None = None) -> list:
+def encode_planes(coef, steps, levels, threads: int | None = None, version: int = 1) -> list:
     """Chunk payloads (bytes) for coefficient planes ``(N, H, W)`` at base steps ``(N,)``."""
     N, H, W = coef.shape
     steps = np.asarray(steps, np.float64).reshape(-1)
 
     def one(i):
-        r = _walk_one(ENCODE, coef[i], steps[i], levels)
+        r = _walk_one(ENCODE, coef[i], steps[i], levels, True, version)
         if r is None:
             return bytes([1])
         _, words, llm = r
@@ -144,14 +146,14 @@ def _parse(p):
     return float(st), max(float(m), 1e-3), np.frombuffer(p, "<u4", offset=PAYLOAD_HEADER.size).astype(np.uint32)
 
 
-def decode_plane(payload, H, W, levels, out) -> None:
+def decode_plane(payload, H, W, levels, out, version: int = 1) -> None:
     """Decode one chunk payload into ``out (H, W)`` float32 (zeroed first)."""
     parsed = _parse(payload)
     out[...] = 0.0
     if parsed is None:
         return
     step, llm, words = parsed
-    tab, par, sib, g = _tables(H, W, levels)
+    tab, par, sib, g = _tables(H, W, levels, version)
     deq = (np.float32(step) / g.astype(np.float32)).astype(np.float32)
     q = np.zeros((H, W), np.int32)
     _, _, err = walk_plane(DECODE, q, out, words, tab, par, sib, geo_cat_probs(model_key(llm)), class_priors(), _CLS_LO, _THR_IN, deq,
@@ -162,12 +164,12 @@ def decode_plane(payload, H, W, levels, out) -> None:
         raise FormatError("wavelet data does not match the header's map size or levels (header altered?)")
 
 
-def decode_planes(payloads, H, W, levels, threads: int | None = None) -> np.ndarray:
+def decode_planes(payloads, H, W, levels, threads: int | None = None, version: int = 1) -> np.ndarray:
     """Coefficient planes ``(N, H, W)`` float32 back from chunk payloads."""
     N = len(payloads)
     out = np.empty((N, H, W), np.float32)
     for p in payloads:  # header errors first, before any work
         _parse(p)
     t = plane_threads(N, N * H * W) if threads is None else threads
-    map_threads(lambda i: decode_plane(payloads[i], H, W, levels, out[i]), N, t)
+    map_threads(lambda i: decode_plane(payloads[i], H, W, levels, out[i], version), N, t)
     return out

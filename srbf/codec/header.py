@@ -121,9 +121,13 @@ def build_header(k: int, height: int, width: int, basis, lights: dict, frame: Fr
 
 _RAW_ITEM = {"raw-f32": (0, 4), "raw-f16": (1, 2)}
 _CODEC_IDS = {"raw-f32": 0, "raw-f16": 1, "wavelet-v1": 2}
+#: the versions of the wavelet bitstream this reader decodes (docs/bitstream.md)
+WAVELET_VERSIONS = (1, 2)
 MAX_K = 4096
 MAX_SIDE = 65536
 MAX_LIGHTS = 1 << 20
+#: the most multiply-adds of a version-2 frame's Gram matrix a reader takes on (M·k²; ~30 s)
+MAX_FRAME_WORK = 1 << 35
 
 
 def _obj(h: dict, key: str, where: str) -> dict:
@@ -248,8 +252,22 @@ def check_header(info) -> tuple:
     space, name = colour.get("space"), codec.get("name")
     if not isinstance(name, str) or name not in _CODEC_IDS:
         raise FormatError(f"{path}: unknown map codec {name!r} (this decoder reads {', '.join(_CODEC_IDS)})")
-    if not isinstance(space, str) or space not in ("rgb", "yuv") or (space == "yuv") != (name == "wavelet-v1"):
-        raise FormatError(f"{where}: colour space {space!r} does not go with the codec {name!r}")
+    version = codec.get("version", 1) if name == "wavelet-v1" else None
+    if name == "wavelet-v1" and (isinstance(version, bool) or version not in WAVELET_VERSIONS):
+        raise FormatError(f"{path}: wavelet codec version {version!r} is not supported "
+                          f"(this decoder reads version {', '.join(map(str, WAVELET_VERSIONS))} of wavelet-v1)")
+    want_space = {None: "rgb", 1: "yuv", 2: "orthonormal"}[version]
+    if not isinstance(space, str) or space != want_space:
+        raise FormatError(f"{where}: colour space {space!r} does not go with the codec {name!r}"
+                          + (f" version {version}" if version else ""))
+    predict = False
+    if version == 2:
+        chroma = codec.get("chroma")
+        if chroma not in ("luma-direction", "planes"):
+            raise FormatError(f"{where}: codec chroma must be 'luma-direction' or 'planes', got {chroma!r}")
+        predict = chroma == "luma-direction"
+        if not isinstance(codec.get("frame"), dict):
+            raise FormatError(f"{where}: codec version 2 needs a 'frame' object")
     n = _check_lights(h, where)
     if n * k * 8 > budget:
         raise FormatError(f"{path}: {n} reference lights x {k} maps exceed the memory budget")
@@ -263,8 +281,13 @@ def check_header(info) -> tuple:
     if basis.k != k:
         raise FormatError(f"{where}: the basis has {basis.k} functions, not k = {k}")
     ids = sorted((c.map, c.channel) for c in info.chunks)
-    if ids != [(m, c) for m in range(k) for c in range(3)]:
-        raise FormatError(f"{path}: the chunk table does not hold exactly the {3 * k} chunks of {k} maps (header altered?)")
+    want = [(m, c) for m in range(k) for c in range(3)] + ([(k, 1), (k, 2)] if predict else [])
+    if ids != want:
+        raise FormatError(f"{path}: the chunk table does not hold exactly the {len(want)} chunks of {k} maps (header altered?)")
+    if version == 2 and not getattr(basis, "linear", True) and codec["frame"].get("kind") != "identity":
+        raise FormatError(f"{where}: a neural basis needs the identity frame")
+    if version == 2 and codec["frame"].get("kind") == "cholesky" and n * k * k > MAX_FRAME_WORK:
+        raise FormatError(f"{path}: the frame of {k} maps over {n} reference lights is too costly to compute ({n}x{k}^2 > 2^35)")
     for c in info.chunks:
         if c.codec != _CODEC_IDS[name]:
             raise FormatError(f"{path}: chunk ({c.map}, {c.channel}) uses codec {c.codec}, the header says {name}")

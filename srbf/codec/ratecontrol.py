@@ -26,7 +26,7 @@ from .._threads import map_threads, plane_threads
 from .coder import encode_planes, estimate_bytes
 from .transform import subband_gains, subbands
 
-__all__ = ["Estimator", "search_steps", "allocation_shares", "chroma_floor_steps", "code_to_rate", "RateModel"]
+__all__ = ["Estimator", "search_steps", "allocation_shares", "chroma_floor_steps", "code_to_rate", "code_one_step", "RateModel"]
 
 _BINS_PER_OCTAVE = 8
 #: coded bits per proxy bit before a plane's first walk has measured it (typical of maps)
@@ -41,8 +41,8 @@ class Estimator:
     """Ideal bytes of (a subset of) the planes ``coef (N, H, W)`` at given steps, coded by
     ``workers`` threads sharing ``coef``; counts the plane walks it ran (``walks``)."""
 
-    def __init__(self, coef, levels, workers: int | None = None):
-        self.coef, self.levels = coef, int(levels)
+    def __init__(self, coef, levels, workers: int | None = None, version: int = 1):
+        self.coef, self.levels, self.version = coef, int(levels), int(version)
         N = coef.shape[0]
         self.workers = plane_threads(N, coef.size) if workers is None else max(1, int(workers))
         self.walks = 0
@@ -58,37 +58,44 @@ class Estimator:
         steps = np.asarray(steps, np.float64).reshape(-1)
         self.walks += idx.size
         if idx.size == self.coef.shape[0] and np.array_equal(idx, np.arange(idx.size)):
-            return estimate_bytes(self.coef, steps, self.levels, threads=self.workers)
+            return estimate_bytes(self.coef, steps, self.levels, threads=self.workers, version=self.version)
         out = np.empty(idx.size)
 
         def one(j):
-            out[j] = estimate_bytes(self.coef[idx[j] : idx[j] + 1], steps[j : j + 1], self.levels, threads=1)[0]
+            out[j] = estimate_bytes(self.coef[idx[j] : idx[j] + 1], steps[j : j + 1], self.levels, threads=1, version=self.version)[0]
 
         map_threads(one, idx.size, self.workers if idx.size * self.coef[0].size >= 1 << 16 else 1)
         return out
 
     def encode(self, steps) -> list:
         """The chunk payloads of all planes at ``steps`` (the real coder)."""
-        return encode_planes(self.coef, np.asarray(steps, np.float64).reshape(-1), self.levels, threads=self.workers)
+        return encode_planes(self.coef, np.asarray(steps, np.float64).reshape(-1), self.levels, threads=self.workers, version=self.version)
 
 
-def _log2_hist(coef, levels, workers):
-    """Per plane, counts of ``log2(|c|·g_s)`` in 1/8-octave bins (``(N, nbins)``)."""
+def _log2_hist(coef, levels, workers, version=1, stride=1):
+    """Per plane, counts of ``log2(|c|·g_s)`` in 1/8-octave bins (``(N, nbins)``); with
+    ``stride`` > 1 from every stride-th row and column of each subband, counts scaled up."""
     N, H, W = coef.shape
-    gains = subband_gains(H, W, levels)
+    gains = subband_gains(H, W, levels, full=version >= 2)
     nb = (_LOG2_HI - _LOG2_LO) * _BINS_PER_OCTAVE
     out = np.zeros((N, nb), np.float64)
     amax = np.zeros(N)
 
     def one(i):
         amax[i] = max(-float(coef[i].min()), float(coef[i].max()))
-        h = np.zeros(nb, np.int64)
+        h = np.zeros(nb, np.float64)
         for name, j, rs, cs in subbands(H, W, levels):
-            v = np.abs(coef[i, rs, cs]).ravel() * np.float32(gains[(name, j)])
+            band = coef[i, rs, cs]
+            if stride > 1 and name != "LL" and min(band.shape) >= 4 * stride:
+                band = band[::stride, ::stride]
+                scale = (rs.stop - rs.start) * (cs.stop - cs.start) / band.size
+            else:
+                scale = 1
+            v = np.abs(band).ravel() * np.float32(gains[(name, j)])
             v = v[v > 0]
             if v.size:
                 e = np.floor(np.log2(v) * _BINS_PER_OCTAVE).astype(np.int64) - _LOG2_LO * _BINS_PER_OCTAVE
-                h += np.bincount(np.clip(e, 0, nb - 1), minlength=nb)
+                h = h + scale * np.bincount(np.clip(e, 0, nb - 1), minlength=nb)
         out[i] = h
 
     map_threads(one, N, workers)
@@ -98,8 +105,8 @@ def _log2_hist(coef, levels, workers):
 class RateModel:
     """Proxy rate ``P(log Δ)`` per plane from the coefficient histogram (see the module)."""
 
-    def __init__(self, coef, levels, workers):
-        hist, self.amax = _log2_hist(coef, levels, workers)
+    def __init__(self, coef, levels, workers, version: int = 1, stride: int = 1):
+        hist, self.amax = _log2_hist(coef, levels, workers, version, stride)
         nb = hist.shape[1]
         centre = (np.arange(nb) + 0.5) / _BINS_PER_OCTAVE + _LOG2_LO  # log2 of each bin
         z = np.zeros((hist.shape[0], 1))
@@ -397,3 +404,79 @@ def code_to_rate(coef, levels, share, payload, *, chroma_floor: bool = True, wor
     if not chunks:
         raise SrbfError("nothing to code")
     return chunks, steps, rounds, est.walks / max(coef.shape[0], 1)
+
+
+def code_one_step(coef, levels, payload, *, workers: int | None = None, tol: float = 0.005, max_walks: int = 10,
+                  version: int = 2):
+    """Chunk payloads for the planes ``coef (N, H, W)`` all coded with **one** base step Δ,
+    the one whose payloads total ``payload`` bytes (within ``tol``): the rate–distortion
+    rule of bitstream version 2.
+
+    In version 2 every plane is a coordinate of an orthonormal frame (light frame ×
+    orthonormal colour), and each subband's step is Δ/g_s, so a coefficient's squared
+    error is, to first order, its share of the relit images' squared error, whichever
+    plane it is in.  Equal steps then mean equal slopes dD/dR everywhere — the classical
+    optimum of independently coded Laplacian-like planes; a per-plane Lagrangian search
+    over 13 steps around Δ gained ≤ 0.02 dB on ding128 (docs/bitstream.md §8).
+
+    The search: the rate model's sum over planes gives the first Δ; each walk then codes
+    every plane at Δ for real (``encode`` mode: the bytes are the file's), recalibrates each
+    plane's model and takes the model's root inside the bracket walked so far (or the
+    secant of the real totals when the model misses to one side).  Returns
+    ``(payloads, step, rounds, walks per plane)``; the bytes do not depend on ``workers``.
+    """
+    N = coef.shape[0]
+    est = Estimator(coef, levels, workers=workers, version=version)
+    model = RateModel(coef, levels, est.workers, version, stride=2)  # a first guess: a quarter of the coefficients will do
+    planes = np.arange(N)
+    amax = max(float(model.amax.max()) if N else 0.0, 1e-30)
+    lo, hi = np.log(amax * 2.0**-22), np.log(amax * 8.0)
+    target = max(float(payload), 1.0)
+
+    def modelled(grid):  # modelled total payload bytes at log steps grid (m,)
+        return model.predict(planes, np.broadcast_to(grid, (N, grid.size))).sum(axis=0) + 0.0
+
+    def model_root(a, b):
+        grid = np.linspace(a, b, 129)
+        with np.errstate(divide="ignore"):
+            f = np.log(np.maximum(modelled(grid), 1e-300)) - np.log(target)
+        cross = np.flatnonzero((f[:-1] >= 0) & (f[1:] < 0))
+        if f[0] < 0:
+            return grid[0]
+        if not cross.size:
+            return 0.5 * (a + b)
+        j = cross[0]
+        return grid[j] + f[j] / (f[j] - f[j + 1]) * (grid[j + 1] - grid[j])
+
+    x = model_root(lo, hi)
+    tried, rounds = [], []  # tried: (log step, total bytes, payloads)
+    for r in range(max_walks):
+        chunks = est.encode(np.full(N, np.exp(x)))
+        b = np.array([len(c) for c in chunks], np.float64)
+        total = float(b.sum())
+        tried.append((x, total, chunks))
+        rounds.append({"round": r, "step": float(np.exp(x)), "payload_bytes": int(total), "target_payload_bytes": float(payload)})
+        if abs(total - target) <= tol * target:
+            break
+        if total > target:
+            lo = max(lo, x)
+        else:
+            hi = min(hi, x)
+        if hi - lo < 1e-7:
+            break
+        xn = None
+        if r == 0:  # the model, recalibrated plane by plane at the first step
+            model.observe(planes, np.full(N, x), b)
+            xn = model_root(lo, hi)
+        else:  # the secant of log bytes against log step through the last two walks
+            (x1, b1), (x2, b2) = (tried[-2][0], tried[-2][1]), (tried[-1][0], tried[-1][1])
+            if b1 > 0 and b2 > 0 and abs(np.log(b2) - np.log(b1)) > 1e-12 and abs(x2 - x1) > 1e-12:
+                xn = x2 + (np.log(target) - np.log(b2)) * (x2 - x1) / (np.log(b2) - np.log(b1))
+                if not (np.isfinite(lo) and np.isfinite(hi)):
+                    xn = x2 + float(np.clip(xn - x2, -1.0, 1.0))
+        if xn is None or not (lo < xn < hi):
+            xn = 0.5 * (lo + hi)
+        x = xn
+    # the walk nearest the target, under it on a tie
+    x, total, chunks = min(tried, key=lambda t: (abs(t[1] - target), t[1] > target))
+    return chunks, float(np.exp(x)), rounds, len(tried)

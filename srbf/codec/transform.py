@@ -196,13 +196,16 @@ def subbands(h: int, w: int, levels: int):
 
 
 @lru_cache(maxsize=64)
-def _gains1d(n: int, levels: int):
-    """Synthesis L2 gains along one axis: ``{(level, 'L'|'H'): gain}``."""
+def _gains1d(n: int, levels: int, full: bool = False):
+    """Synthesis L2 gains along one axis: ``{(level, 'L'|'H'): gain}``.
+
+    Version 1 of the bitstream (``full=False``) has the low-pass ('L') entry of the
+    coarsest level only; version 2 (``full=True``) has it at every level."""
     ns = _sizes(n, levels)
     out = {}
     for j in range(1, levels + 1):
         for band in ("L", "H"):
-            if band == "L" and j != levels:
+            if band == "L" and j != levels and not full:
                 continue
             lo, hi = (0, ns[j]) if band == "L" else (ns[j], ns[j - 1])
             if hi <= lo:
@@ -220,9 +223,12 @@ def _gains1d(n: int, levels: int):
 
 
 @lru_cache(maxsize=64)
-def subband_gains(h: int, w: int, levels: int):
-    """``{(name, level): g}``: L2 norm of one synthesis function of each subband."""
-    gr, gc = _gains1d(h, levels), _gains1d(w, levels)
+def subband_gains(h: int, w: int, levels: int, full: bool = False):
+    """``{(name, level): g}``: L2 norm of one synthesis function of each subband.
+
+    ``full=False`` is bitstream version 1, where an 'L' factor below the coarsest level
+    counts as 1 (docs/bitstream.md §9); ``full=True`` (version 2) takes every factor."""
+    gr, gc = _gains1d(h, levels, full), _gains1d(w, levels, full)
     out = {}
     for name, j, _, _ in subbands(h, w, levels):
         rb = "L" if name in ("LL", "LH") else "H"

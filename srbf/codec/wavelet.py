@@ -1,32 +1,48 @@
 """The wavelet map codec ``wavelet-v1`` (paper §6; docs/bitstream.md): relighting maps to
-chunk payloads and back.
+chunk payloads and back, in two bitstream versions.
 
-Each map's three channels are turned into YUV (the header's colour matrix) and each
-channel plane is transformed (:mod:`.transform`), quantized (:mod:`.quantize`) and
-entropy coded (:mod:`.entropy`) on its own, so a chunk of the file is one (map,
-channel) and can be decoded alone.  :func:`encode_maps_to_rate` meets a target size
-with :mod:`.ratecontrol`; nothing here writes files (that is :mod:`.container`'s job).
+* **Version 1** (the paper's layout): each map's three channels are turned into YUV (the
+  header's colour matrix) and each channel plane is transformed (:mod:`.transform`),
+  quantized (:mod:`.quantize`) and entropy coded (:mod:`.entropy`) on its own, so a chunk
+  is one (map, channel) and can be decoded alone.  :func:`encode_maps_to_rate` meets a
+  target size with equal bytes per map (or by variance) and a Y:U:V split.
+* **Version 2**: the planes are the maps in the orthonormal frame of their basis, in an
+  orthonormal colour space, chroma optionally predicted from luma (:mod:`.frame`), all
+  coded with one quantizer step (:func:`.ratecontrol.code_one_step`);
+  :func:`encode_maps_v2` and :func:`decode_maps` (which reads both versions).
+
+Nothing here writes files (that is :mod:`.container`'s job).
 """
 from __future__ import annotations
+
+import logging
 
 import numpy as np
 
 from .._errors import FormatError, SrbfError
 from .._threads import map_threads, plane_threads
 from .coder import decode_planes
+from .frame import FRAME_RIDGE, check_orthonormal, forward_planes, frame_matrices, inverse_maps, n_planes, plane_ids
 from .lifting import planes_to_pixels
 from .quantize import RECON
-from .ratecontrol import allocation_shares, code_to_rate
+from .ratecontrol import allocation_shares, code_one_step, code_to_rate
 from .transform import default_levels, fwd97, inv97
 
-__all__ = ["NAME", "VERSION", "VERSIONS_READ", "YUV_MATRIX", "codec_header", "encode_maps_to_rate", "decode_maps"]
+log = logging.getLogger("srbf")
+
+__all__ = ["NAME", "VERSION", "VERSIONS_READ", "YUV_MATRIX", "ALLOCATIONS", "CHROMA", "codec_header", "codec_header_v2",
+           "encode_maps_to_rate", "encode_maps_v2", "decode_maps"]
 
 NAME = "wavelet-v1"
-#: the bitstream version this encoder writes (``codec.version`` in the header); it moves
-#: whenever the coded bytes change
-VERSION = 1
+#: the bitstream version this encoder writes by default (``codec.version`` in the header);
+#: it moves whenever what a payload means changes
+VERSION = 2
 #: the versions this decoder reads
-VERSIONS_READ = (1,)
+VERSIONS_READ = (1, 2)
+#: rate allocations: 'rd' writes version 2; 'equal' and 'variance' (the paper's rules) version 1
+ALLOCATIONS = ("rd", "equal", "variance")
+#: version 2's chroma coding: one plane per map and channel, or predicted from luma
+CHROMA = ("luma-direction", "planes")
 #: the largest coefficient the codec takes: its steps (up to 8x the largest) must stay finite in float32
 MAX_COEFFICIENT = 1e30
 
@@ -54,10 +70,58 @@ def codec_header(height: int, width: int, *, bpp: float, levels: int | None = No
     if not (1 <= L <= 12):
         raise SrbfError(f"wavelet levels must be in 1..12, got {levels}")
     if allocation not in ("equal", "variance"):
-        raise SrbfError(f"allocation must be 'equal' or 'variance', not {allocation!r}")
-    return {"name": NAME, "version": VERSION, "wavelet": "cdf97-lifting-symmetric", "levels": L,
+        raise SrbfError(f"allocation must be 'equal' or 'variance' for bitstream version 1, not {allocation!r}")
+    return {"name": NAME, "version": 1, "wavelet": "cdf97-lifting-symmetric", "levels": L,
             "quantizer": "deadzone", "recon_offset": RECON, "entropy": "range-coder (constriction), backward-adaptive context classes",
             "allocation": allocation, "target_bpp": bpp, "split": list(split), "chroma_floor": bool(chroma_floor)}
+
+
+def codec_header_v2(height: int, width: int, *, bpp: float, levels: int | None = None, chroma: str = "luma-direction",
+                    linear: bool = True, ridge: float = FRAME_RIDGE) -> dict:
+    """The header's ``codec`` object of version 2 (the frame's CRC is added once known).
+    A neural basis (``linear=False``) gets the identity frame and per-channel chroma."""
+    L = default_levels(height, width) if levels is None else int(levels)
+    if not (1 <= L <= 12):
+        raise SrbfError(f"wavelet levels must be in 1..12, got {levels}")
+    if chroma not in CHROMA:
+        raise SrbfError(f"chroma must be one of {', '.join(CHROMA)}, not {chroma!r}")
+    frame = {"kind": "cholesky", "ridge": float(ridge)} if linear else {"kind": "identity"}
+    return {"name": NAME, "version": 2, "wavelet": "cdf97-lifting-symmetric", "levels": L, "gains": "all-levels",
+            "quantizer": "deadzone", "recon_offset": RECON, "entropy": "range-coder (constriction), backward-adaptive context classes",
+            "allocation": "rd", "target_bpp": bpp, "frame": frame, "chroma": chroma if linear else "planes"}
+
+
+def encode_maps_v2(maps, codec: dict, R, C, *, target_bytes: float, overhead: int, workers: int | None = None, tol: float = 0.01,
+                   order=None):
+    """Version 2: the planes of ``maps (k, H, W, 3)`` in the frame ``R`` and orthonormal
+    colour ``C`` (:func:`.frame.forward_planes`), transformed, and all coded with the one
+    step that brings payloads plus ``overhead`` to ``target_bytes`` (within ``tol``).
+
+    Memory: besides ``maps``, the planes (as many floats as the maps, plus two planes with
+    chroma prediction), transformed in place, and per worker one plane of int32.
+    Returns ``(payloads in plane order, info)``."""
+    k, H, W, _ = maps.shape
+    L = int(codec["levels"])
+    predict = codec.get("chroma") == "luma-direction"
+    N = n_planes(k, predict)
+    t = plane_threads(N, N * H * W) if workers is None else max(1, int(workers))
+    planes = forward_planes(maps, R, C, predict, threads=t, order=order)
+    coef = fwd97(planes, L, inplace=True, threads=t)
+    amax = float(max(-coef.min(), coef.max())) if coef.size else 0.0
+    if not (np.isfinite(amax) and amax <= MAX_COEFFICIENT):
+        raise SrbfError(f"the maps hold values whose wavelet coefficients reach {amax:.3g}, beyond what {NAME} can code "
+                        f"(|c| <= {MAX_COEFFICIENT:g}): rescale the reference images, or store the maps with --raw")
+    payload = target_bytes - overhead
+    chunks, step, rounds, walks = code_one_step(coef, L, payload, workers=workers, tol=tol, version=2)
+    nz = [len(c) > 1 for c in chunks]
+    info = {"levels": L, "version": 2, "allocation": "rd", "step": step, "rounds": rounds, "overhead_bytes": overhead,
+            "target_bytes": target_bytes, "walks_per_plane": walks, "planes": N,
+            "nonzero_planes": {"luma": int(sum(nz[0 : 3 * k : 3])), "chroma": int(sum(nz[1 : 3 * k : 3]) + sum(nz[2 : 3 * k : 3])),
+                               "chroma_bases": int(sum(nz[3 * k :]))},
+            "bytes": {"luma": int(sum(len(c) for c in chunks[0 : 3 * k : 3])),
+                      "chroma": int(sum(len(c) for c in chunks[1 : 3 * k : 3]) + sum(len(c) for c in chunks[2 : 3 * k : 3])),
+                      "chroma_bases": int(sum(len(c) for c in chunks[3 * k :]))}}
+    return chunks, info
 
 
 def encode_maps_to_rate(maps, codec: dict, matrix, *, target_bytes: float, overhead: int, workers: int | None = None,
@@ -90,9 +154,14 @@ def encode_maps_to_rate(maps, codec: dict, matrix, *, target_bytes: float, overh
     payload = target_bytes - overhead
     chunks, steps, rounds, walks = code_to_rate(coef, L, share, payload, chroma_floor=codec["chroma_floor"], workers=workers,
                                                 max_rounds=max_rounds, tol=tol, overhead=overhead)
-    info = {"levels": L, "rounds": rounds, "steps": steps.tolist(), "overhead_bytes": overhead, "target_bytes": target_bytes,
+    info = {"levels": L, "version": 1, "allocation": codec["allocation"], "rounds": rounds, "steps": steps.tolist(), "overhead_bytes": overhead, "target_bytes": target_bytes,
             "walks_per_plane": walks}
     return chunks, info
+
+
+def codec_version(header) -> int:
+    """The wavelet bitstream version a header declares (absent means 1)."""
+    return header["codec"].get("version", 1)
 
 
 def _check_params(header, path):
@@ -103,24 +172,41 @@ def _check_params(header, path):
             raise FormatError(f"{path}: wavelet codec version {version!r} is not supported "
                               f"(this decoder reads version {', '.join(map(str, VERSIONS_READ))} of {NAME})")
         L = int(codec["levels"])
-        matrix = np.asarray(header["colour"]["matrix"], np.float64)
-        if not (1 <= L <= 12) or matrix.shape != (3, 3) or abs(np.linalg.det(matrix)) < 1e-9:
+        if version == 1:
+            matrix = np.asarray(header["colour"]["matrix"], np.float64)
+            if matrix.shape != (3, 3) or abs(np.linalg.det(matrix)) < 1e-9:
+                raise ValueError("bad colour matrix")
+        else:
+            matrix = check_orthonormal(header["colour"]["matrix"], path)
+        if not (1 <= L <= 12):
             raise ValueError("bad codec parameters")
     except FormatError:
         raise
     except Exception as e:
         raise FormatError(f"{path}: wavelet codec parameters in the header are invalid ({e})") from None
-    return L, matrix
+    return L, matrix, version
 
 
-def decode_maps(data: dict, idx, header, path, workers: int | None = None) -> np.ndarray:
+def chunks_needed(header, k: int, idx) -> list:
+    """The chunks ``(map, channel)`` that decoding maps ``idx`` reads: their own three in
+    version 1; in version 2 every plane (a map mixes the frame's planes, and chroma
+    prediction needs all of luma)."""
+    if header["codec"].get("version", 1) == 1:
+        return [(i, c) for i in idx for c in range(3)]
+    return plane_ids(k, header["codec"].get("chroma") == "luma-direction")
+
+
+def decode_maps(data: dict, idx, header, path, workers: int | None = None, basis=None, directions=None) -> np.ndarray:
     """RGB maps ``(len(idx), H, W, 3)`` float32 from wavelet chunks ``{(map, channel): bytes}``.
 
-    Maps are decoded a few at a time (their planes by threads), so memory holds the
-    output and the coefficients of those few maps.
+    Version 1: maps are decoded a few at a time (their planes by threads), so memory holds
+    the output and the coefficients of those few maps.  Version 2 needs ``basis`` and the
+    reference ``directions`` (the frame) and decodes every plane, then each pixel.
     """
     H, W = int(header["height"]), int(header["width"])
-    L, matrix = _check_params(header, path)
+    L, matrix, version = _check_params(header, path)
+    if version == 2:
+        return _decode_v2(data, idx, header, path, L, matrix, workers, basis, directions)
     n = len(idx)
     out = np.empty((n, H, W, 3), np.float32)
     t = plane_threads(3 * n, 3 * n * H * W) if workers is None else workers
@@ -139,3 +225,27 @@ def decode_maps(data: dict, idx, header, path, workers: int | None = None) -> np
     except Exception as e:  # garbage that passed the checksum cannot happen by accident; never crash
         raise FormatError(f"{path}: wavelet data does not decode ({type(e).__name__})") from None
     return out
+
+
+def _decode_v2(data, idx, header, path, L, matrix, workers, basis, directions):
+    H, W = int(header["height"]), int(header["width"])
+    codec = header["codec"]
+    k = basis.k
+    predict = codec.get("chroma") == "luma-direction"
+    R, T, order, crc = frame_matrices(codec, basis, directions)
+    want = (codec.get("frame") or {}).get("crc32")
+    if crc is not None and want is not None and want != crc:
+        log.warning("%s: the frame computed here differs from the encoder's (CRC %08x, the header says %08x): the basis "
+                    "functions' float32 values differ in the last place on this machine, so the decoded maps may differ "
+                    "from the encoder's by rounding", path, crc, want)
+    ids = plane_ids(k, predict)
+    N = len(ids)
+    t = plane_threads(N, N * H * W) if workers is None else workers
+    try:
+        coef = decode_planes([data[i] for i in ids], H, W, L, threads=t, version=2)
+        inv97(coef, L, inplace=True, threads=t)
+        return inverse_maps(coef, T, matrix, predict, idx, threads=t, order=order)
+    except FormatError as e:
+        raise FormatError(f"{path}: {e}") from None
+    except Exception as e:  # garbage that passed the checksum cannot happen by accident; never crash
+        raise FormatError(f"{path}: wavelet data does not decode ({type(e).__name__})") from None
