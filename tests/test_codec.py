@@ -12,7 +12,7 @@ from srbf import FormatError
 from srbf import _threads as parallel
 from srbf.codec import decode, encode, ratecontrol
 from srbf.codec.coder import decode_planes, encode_planes, estimate_bytes
-from srbf.codec.container import read_header
+from srbf.codec.container import read_chunks, read_header
 from srbf.codec.quantize import dequantize, quantize
 from srbf.codec.transform import default_levels, fwd97, inv97, subband_gains
 
@@ -407,3 +407,32 @@ def test_recoding_decoded_maps_meets_the_rate(coded, tmp_path):
         r = srbf.encode_maps(d.maps, d.basis, d.directions, out, bpp=bpp, allocation=alloc)
         assert abs(r.file_bytes - target) <= 0.03 * target
         assert np.isfinite(r.rate_control["step"] if alloc == "rd" else r.rate_control["steps"]).all()
+
+
+def test_a_held_out_file_names_its_lights_as_the_grid_without_every_nth(analytic_dataset, tmp_path):
+    """1,050 of a 30x40 grid's lights: 'without_every' instead of 12.6 kB of float32
+    directions, and the decoder regenerates exactly the kept lights."""
+    import json
+
+    from srbf.codec.container import write_file
+
+    ds = srbf.read_dataset(analytic_dataset)
+    kept, _ = ds.held_out_split(8)
+    fitted = srbf.fit(ds.subset(kept), k=9)
+    out = tmp_path / "h.srbf"
+    encode(ds, out, bpp=0.2, fitted=fitted, hold_out=8)
+    info = read_header(out)
+    L = info.header["lights"]
+    assert L["without_every"] == 8 and "grid" in L and "directions_f32" not in L and L["n"] == len(kept)
+    assert info.header_bytes < 2000
+    np.testing.assert_allclose(decode(out).directions, ds.directions[kept], atol=1e-12)
+    data = read_chunks(info, [(c.map, c.channel) for c in info.chunks])
+    for edit, needle in ((lambda L: L.update(without_every=7), "does not give its n"),
+                         (lambda L: L.update(without_every=1), "without_every"),
+                         (lambda L: L.update(directions_f32="AAAA"), "exactly one of")):
+        h = json.loads(json.dumps(info.header))
+        edit(h["lights"])
+        bad = tmp_path / "bad.srbf"
+        write_file(bad, h, [(c.map, c.channel, c.codec, data[(c.map, c.channel)]) for c in info.chunks])
+        with pytest.raises(FormatError, match=needle):
+            decode(bad)

@@ -106,7 +106,8 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
         Store the maps as floats (``raw_dtype`` 'float32' or 'float16') instead of coding them.
     sampling : dict, optional
         ``{"grid": {"n_theta", "n_phi", "hemisphere"}}`` or ``{"hammersley": {"n", "hemisphere"}}``:
-        stored instead of the directions when it regenerates them.
+        stored instead of the directions when it regenerates them (with ``held_out``, when it
+        does so without every n-th light).
     frame : Frame, optional
         The lighting frame (default: the basis's).
     irradiance : float or (3,)
@@ -152,7 +153,7 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
     dirs = np.asarray(lights, np.float64).reshape(-1, 3)
     M = len(dirs)
     frame = frame or basis.frame
-    header = build_header(k, H, W, basis, lights_header(dirs, frame, sampling), frame, irradiance, fit_info=fit_info,
+    header = build_header(k, H, W, basis, lights_header(dirs, frame, sampling, (held_out or {}).get("every")), frame, irradiance, fit_info=fit_info,
                           source=source, n_lights=M, held_out=held_out)
     if raw:
         name, code, dt = _RAW[raw_dtype]
@@ -261,12 +262,13 @@ def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str | No
         raise SrbfError(f"--bpp must be in (0, 64], got {bpp}")
     held = None
     name = os.path.basename(os.path.normpath(str(data.path)))
+    sampling = data.sampling  # the full set's: the header then names the kept lights as that set without every n-th
     if hold_out is not None:
         held = {"every": int(hold_out), "of": data.n_lights}
         data = data.subset(data.held_out_split(hold_out)[0])
     res = fitted or fit_representation(data, basis, k, fit_method, spread_scale=spread_scale, epochs=epochs, progress=progress)
     t1 = time.perf_counter()
-    out = encode_maps(res.maps, res.basis, data.directions, path, bpp=bpp, raw=raw, raw_dtype=raw_dtype, sampling=data.sampling,
+    out = encode_maps(res.maps, res.basis, data.directions, path, bpp=bpp, raw=raw, raw_dtype=raw_dtype, sampling=sampling,
                       frame=data.frame, irradiance=data.irradiance, fit_info=res.info,
                       # the dataset's name, not its path: the same data coded anywhere gives the same bytes
                       source=name, held_out=held,

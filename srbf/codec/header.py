@@ -28,26 +28,36 @@ def _frame_dict(frame: Frame) -> dict:
     return {"pole": frame.pole.tolist(), "azimuth_axis": frame.azimuth_axis.tolist()}
 
 
-def lights_header(directions, frame: Frame, sampling: dict | None = None) -> dict:
+def _without_every(d: np.ndarray, every) -> np.ndarray:
+    """``d`` without its rows 0, every, 2·every, … (the lights ``--hold-out every`` keeps)."""
+    if not every:
+        return d
+    return d[np.arange(len(d)) % int(every) != 0]
+
+
+def lights_header(directions, frame: Frame, sampling: dict | None = None, without_every: int | None = None) -> dict:
     """A compact description of the reference lights ``(M, 3)``.
 
     ``sampling`` (a dataset manifest's ``{"grid": {...}}`` or ``{"hammersley": {...}}``)
-    is stored instead of the directions when it regenerates them exactly; otherwise the
-    directions go in as float32.
+    is stored instead of the directions when it regenerates them exactly — with
+    ``without_every`` n, when it does so once every n-th light is dropped (a held-out
+    split); otherwise the directions go in as float32.
     """
     dirs = np.asarray(directions, np.float64)
     fr = _frame_dict(frame)
     sampling = sampling or {}
-    if sampling.get("grid"):
-        g = sampling["grid"]
-        d, _, _ = grid_directions(g["n_theta"], g["n_phi"], g.get("hemisphere", "upper"), frame)
-        if d.shape == dirs.shape and np.allclose(d, dirs, atol=1e-9):
-            return {"n": len(dirs), "grid": dict(g), **fr}
-    if sampling.get("hammersley"):
-        h = sampling["hammersley"]
-        d, _, _ = hammersley(h["n"], h.get("hemisphere", "upper"), frame)
-        if d.shape == dirs.shape and np.allclose(d, dirs, atol=1e-9):
-            return {"n": len(dirs), "hammersley": dict(h), **fr}
+    for kind in ("grid", "hammersley"):
+        g = sampling.get(kind)
+        if not g:
+            continue
+        if kind == "grid":
+            d = grid_directions(g["n_theta"], g["n_phi"], g.get("hemisphere", "upper"), frame)[0]
+        else:
+            d = hammersley(g["n"], g.get("hemisphere", "upper"), frame)[0]
+        for every in ([without_every] if without_every else []) + [None]:
+            dd = _without_every(d, every)
+            if dd.shape == dirs.shape and np.allclose(dd, dirs, atol=1e-9):
+                return {"n": len(dirs), kind: dict(g), **({"without_every": int(every)} if every else {}), **fr}
     return {"n": len(dirs), "directions_f32": _b64(dirs), **fr}
 
 
@@ -57,10 +67,10 @@ def header_directions(h: dict) -> np.ndarray:
     frame = Frame(L["pole"], L.get("azimuth_axis"))
     if "grid" in L:
         g = L["grid"]
-        return grid_directions(g["n_theta"], g["n_phi"], g.get("hemisphere", "upper"), frame)[0]
+        return _without_every(grid_directions(g["n_theta"], g["n_phi"], g.get("hemisphere", "upper"), frame)[0], L.get("without_every"))
     if "hammersley" in L:
         g = L["hammersley"]
-        return hammersley(g["n"], g.get("hemisphere", "upper"), frame)[0]
+        return _without_every(hammersley(g["n"], g.get("hemisphere", "upper"), frame)[0], L.get("without_every"))
     d = _unb64(L["directions_f32"]).astype(np.float64).reshape(-1, 3)
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
@@ -170,14 +180,24 @@ def _check_lights(h: dict, where: str) -> int:
     kinds = [x for x in ("grid", "hammersley", "directions_f32") if x in L]
     if len(kinds) != 1:
         raise FormatError(f"{w}: needs exactly one of grid, hammersley, directions_f32")
+    every = None
+    if "without_every" in L:
+        if "directions_f32" in L:
+            raise FormatError(f"{w}: 'without_every' goes with a grid or Hammersley set, not with listed directions")
+        every = get_int(L, "without_every", 2, MAX_LIGHTS, w, FormatError)
+
+    def kept(N):  # the lights a set of N keeps without every every-th
+        return N - (-(-N // every)) if every else N
+
     if "grid" in L:
         g = _obj(L, "grid", w)
         nt, npf = get_int(g, "n_theta", 1, MAX_LIGHTS, w, FormatError), get_int(g, "n_phi", 1, MAX_LIGHTS, w, FormatError)
-        if nt * npf != n or g.get("hemisphere", "upper") not in ("upper", "full"):
-            raise FormatError(f"{w}: a {nt}x{npf} grid ({g.get('hemisphere')}) does not give its n = {n} lights")
+        if nt * npf > MAX_LIGHTS or kept(nt * npf) != n or g.get("hemisphere", "upper") not in ("upper", "full"):
+            raise FormatError(f"{w}: a {nt}x{npf} grid ({g.get('hemisphere')})" + (f" without every {every}-th" if every else "")
+                              + f" does not give its n = {n} lights")
     elif "hammersley" in L:
         g = _obj(L, "hammersley", w)
-        if get_int(g, "n", 1, MAX_LIGHTS, w, FormatError) != n or g.get("hemisphere", "upper") not in ("upper", "full"):
+        if kept(get_int(g, "n", 1, MAX_LIGHTS, w, FormatError)) != n or g.get("hemisphere", "upper") not in ("upper", "full"):
             raise FormatError(f"{w}: the Hammersley set does not give its n = {n} lights")
     else:
         d = _b64_floats(L, "directions_f32", 3 * n, w)
