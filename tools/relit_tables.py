@@ -19,6 +19,13 @@ LABEL = {"srbf": "SRBF", "sh": "SH", "pca": "PCA", "ptm": "PTM", "hsh": "HSH", "
          "jpeg2000": "JPEG 2000 + interp.", "mpeg2": "MPEG-2 + interp.", "h264": "H.264 + interp.", "hevc": "HEVC + interp."}
 
 
+def _label(m):
+    """``srbf`` → SRBF; ``srbf:equal`` (ours with bitstream v1's allocation) → SRBF, v1 (equal)."""
+    base, _, alloc = m.partition(":")
+    lab = LABEL.get(base, base)
+    return f"{lab}, v1 ({alloc})" if alloc else lab
+
+
 def _name(r):
     return os.path.basename(os.path.normpath(r["dataset"]))
 
@@ -62,7 +69,7 @@ def main(argv=None) -> int:
                 cells.append(f"*{top['psnr_db']:.2f} / {top['ssim']:.3f} at {top['bpp']:.3f}*")
             else:
                 cells.append("–")
-        print(f"| {LABEL.get(m, m)} | " + " | ".join(cells) + " |")
+        print(f"| {_label(m)} | " + " | ".join(cells) + " |")
     gt = [r for r in res if r.get("groundtruth")]
     if gt:
         print(f"\nMitsuba point and spot ground truth at {a.bpp:g} bpp: PSNR dB (clamped)\n")
@@ -76,7 +83,7 @@ def main(argv=None) -> int:
                     cells.append(f"*{top['gt_psnr_db']:.2f} at {top['bpp']:.3f}*")
                 else:
                     cells.append(_cell(row, m, "_gt"))
-            print(f"| {LABEL.get(m, m)} | " + " | ".join(cells) + " |")
+            print(f"| {_label(m)} | " + " | ".join(cells) + " |")
     for r in res:
         h = r["held_out"]
         print(f"\n**{_name(r)}** ({r['width']}×{r['height']}, files from {h['kept']} of {r['n_lights']} lights, "
@@ -95,7 +102,7 @@ def main(argv=None) -> int:
                     c = f"*{top['psnr_db']:.2f} at {top['bpp']:.3f}*"  # the file cannot spend this rate: its largest point
                 cells.append(c)
             conf = ", ".join(str(p.get("config", "")).split(" ", 1)[-1] for p in r["methods"][m]) if "config" in (r["methods"][m] or [{}])[0] else ""
-            print(f"| {LABEL.get(m, m)} | " + " | ".join(cells) + f" | {conf} |")
+            print(f"| {_label(m)} | " + " | ".join(cells) + f" | {conf} |")
     return 0
 
 

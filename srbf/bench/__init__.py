@@ -10,12 +10,25 @@ Modules: :mod:`.report` (tables, memory, plots), :mod:`.fit`, :mod:`.rd` with
 """
 from __future__ import annotations
 
+import argparse
 import importlib
 
 from .._checks import check_output
 from .._cliutil import int_in, positive_float, print_json
 
 __all__ = ["add_parser", "main"]
+
+
+def _spread(v: str):
+    if v == "auto":
+        return v
+    try:
+        f = float(v)
+    except ValueError:
+        f = float("nan")
+    if not (0.1 <= f <= 4.0):
+        raise argparse.ArgumentTypeError(f"spread scale must be 'auto' or a number in [0.1, 4], got {v!r}")
+    return v
 
 
 def add_parser(sub) -> None:
@@ -38,6 +51,8 @@ def add_parser(sub) -> None:
     br.add_argument("--k", type=k, nargs="+", default=[25],
                     help="maps (Figure 21: several k sweep SRBF/SH/PCA at each and match each rate with its best k)")
     br.add_argument("--methods", nargs="+", help="subset of methods (Figure 21)")
+    br.add_argument("--allocations", nargs="+", default=["rd"], choices=["rd", "equal", "variance"],
+                    help="Figure 21: code srbf/sh/pca with each (rd: bitstream v2, default; equal, variance: v1), reported as METHOD:ALLOC")
     br.add_argument("--plot", help="PNG path for the plot")
     br.add_argument("--json", action="store_true")
     bl = bs.add_parser("relight", help="frames per second of the relighting kernels against the bandwidth bound")
@@ -56,7 +71,12 @@ def add_parser(sub) -> None:
     bt.add_argument("--hold-out", type=int_in("--hold-out", 2, 1 << 20), default=8, metavar="N", help="hold out every N-th light (default 8)")
     bt.add_argument("--bpps", type=positive_float, nargs="+", help="target bit rates (default 0.01 0.03 0.05 0.1 0.3)")
     bt.add_argument("--methods", nargs="+", help="srbf sh pca ptm hsh neural jpeg jpeg2000 mpeg2 h264 hevc (default all but mpeg2)")
-    bt.add_argument("--ks", type=k, nargs="+", default=[25, 49, 81], help="SRBF k to try (with the spread search)")
+    bt.add_argument("--ks", type=k, nargs="+", default=[25, 49, 81], help="SRBF k to try")
+    bt.add_argument("--spreads", nargs="+", default=["auto", "1"], type=_spread,
+                    help="SRBF spread scales to try at each k: 'auto' (the hold-out search on the kept lights) and numbers in [0.1, 4] "
+                         "(default: auto 1, the paper's)")
+    bt.add_argument("--allocations", nargs="+", default=["rd"], choices=["rd", "equal", "variance"],
+                    help="code ours with each (rd: bitstream v2, default; equal, variance: v1); the others are reported as METHOD:ALLOC")
     bt.add_argument("--epochs", type=int_in("--epochs", 1, 100000), default=None, help="neural: training epochs (default: srbf encode's)")
     bt.add_argument("--picture", help="PNG: one held-out light, reference | SRBF | best RTI basis | neural | HEVC + interpolation, with error maps")
     bt.add_argument("--per-light", action="store_true", help="the ground-truth report per light (raw maps, --k) instead")
@@ -75,10 +95,15 @@ def add_parser(sub) -> None:
     bv.add_argument("--gpu", action="store_true", help="Chromium's hardware GL instead of SwiftShader")
     bv.add_argument("--json", action="store_true")
     bd = bs.add_parser("codec", aliases=["decode"],
-                       help="encode/decode speed, size and memory of the map codec next to OpenJPEG at the same size "
-                            "(synthetic 25 maps of 512x512 at 0.05 bpp; FILE: also that file's maps; --sizes: scaling)")
-    bd.add_argument("file", nargs="?", help="a dataset (its SRBF k=25 maps, fitted) or a .srbf file (its maps re-coded at its rate)")
+                       help="the map codec (bitstreams v1 and v2) next to OpenJPEG, JPEG XL and OpenEXR DWAB at the same size: bytes, "
+                            "speed, map SNR, relit quality (synthetic 25 maps of 512x512 at 0.05 bpp; FILE: also that file's maps; "
+                            "--sizes: scaling)")
+    bd.add_argument("file", nargs="?", help="a dataset (its SRBF maps, fitted without every --hold-out-th light, scored there) or a "
+                                            ".srbf file (its maps re-coded at its rate)")
     bd.add_argument("--bpp", type=positive_float, default=0.05)
+    bd.add_argument("--k", type=k, default=25, help="dataset: SRBF maps to fit (default 25)")
+    bd.add_argument("--hold-out", type=int_in("--hold-out", 2, 1 << 20), default=8, metavar="N", help="dataset: hold out every N-th light (default 8)")
+    bd.add_argument("--ours-only", action="store_true", help="only bitstreams v1 and v2 (no OpenJPEG / JPEG XL / DWAB)")
     bd.add_argument("--sizes", type=int_in("--sizes", 64, 8192), nargs="+", help="map sizes for the scaling table, e.g. 512 1024 2048")
     bd.add_argument("--repeats", type=int_in("--repeats", 1, 100), default=3)
     bd.add_argument("--json", action="store_true")
@@ -96,7 +121,7 @@ def _run(a):
         return mod.run_cli(a)
     if a.bench == "loo":
         return mod.bench_loo(a.dataset, a.k, a.stride), mod.print_loo
-    return mod.bench_codec(a.file, a.bpp, a.sizes, a.repeats), mod.print_codec
+    return mod.bench_codec(a.file, a.bpp, a.sizes, a.repeats, k=a.k, hold_out=a.hold_out, others=not a.ours_only), mod.print_codec
 
 
 def main(a) -> int:

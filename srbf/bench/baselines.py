@@ -180,21 +180,22 @@ class Ours(Codec):
 
     rate_controlled = True
 
-    def __init__(self, basis: str, fitted):
+    def __init__(self, basis: str, fitted, allocation: str = "rd"):
         self.name = basis
         self.fitted = fitted
+        self.allocation = allocation
 
     def code(self, ds, imgs, bpp, workdir, keep=None):
         p = os.path.join(workdir, f"{self.name}.srbf")
-        encode(ds, p, bpp=bpp, fitted=self.fitted)
+        encode(ds, p, bpp=bpp, fitted=self.fitted, allocation=self.allocation)
         _, acc = score_file(p, ds, images=imgs)
         return os.path.getsize(p), acc
 
 
-def codec_for(method: str, fitted=None) -> Codec:
-    """The :class:`Codec` of a method name (``fitted``: the FitResult for ours)."""
+def codec_for(method: str, fitted=None, allocation: str = "rd") -> Codec:
+    """The :class:`Codec` of a method name (``fitted``: the FitResult for ours, coded with ``allocation``)."""
     if method in OURS:
-        return Ours(method, fitted)
+        return Ours(method, fitted, allocation)
     if method == "jpeg":
         return JPEG()
     if method == "jpeg2000":

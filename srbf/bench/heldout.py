@@ -54,10 +54,11 @@ DEFAULT_BPPS_RELIT = (0.01, 0.03, 0.05, 0.1, 0.3)
 PICTURE_BPP = 0.05
 
 
-def _configs(method, ks, n_lights):
+def _configs(method, ks, n_lights, spreads=("auto",)):
     """(label, encode keywords) of each configuration a method is run at."""
     if method == "srbf":
-        return [(f"srbf k={k}", {"basis": "srbf", "k": k, "spread_scale": "auto"}) for k in ks]
+        return [(f"srbf k={k}" + ("" if s == "auto" else f" spread={s:g}"), {"basis": "srbf", "k": k, "spread_scale": s})
+                for k in ks for s in spreads]
     if method == "sh":
         return [("sh k=25", {"basis": "sh", "k": 25})]
     if method == "pca":
@@ -94,17 +95,30 @@ class _Scorer:
         return row, pic
 
 
-def _ours(ds, sub, every, kw, bpps, scorer, td, epochs, show):
-    """Points of one configuration of ours: fit once, code at each rate, decode and score."""
+def _ours(ds, sub, every, kw, bpps, scorer, td, epochs, show, allocations=("rd",)):
+    """Points of one configuration of ours: fit once, code at each rate with each
+    allocation (``{allocation: points}``), decode and score."""
     basis = kw["basis"]
     fitted = fit_representation(sub, basis, kw["k"], spread_scale=kw.get("spread_scale", 1.0), epochs=epochs)
+    out = {}
+    for alloc in allocations:
+        out[alloc] = _code_ours(ds, fitted, every, basis, bpps, scorer, td, show, alloc)
+    extra = {"seconds_fit": fitted.info.get("seconds")}
+    if basis == "srbf":
+        extra["spread_scale"] = (fitted.basis.recipe or {}).get("spread_scale", 1.0)
+    if basis == "neural":
+        extra["epochs"] = fitted.info.get("epochs")
+    return out, extra
+
+
+def _code_ours(ds, fitted, every, basis, bpps, scorer, td, show, alloc):
     pts, pics = [], []
     pos = ds.positions() if scorer.gts else None
     cov = ds.coverage() if scorer.gts else None
     for b in bpps:
         p = os.path.join(td, f"{basis}.srbf")
         try:
-            r = encode(ds, p, bpp=b, fitted=fitted, hold_out=every)
+            r = encode(ds, p, bpp=b, fitted=fitted, hold_out=every, allocation=alloc)
         except SrbfError as e:  # a rate below the header's own size
             pts.append({"target_bpp": b, "error": str(e)})
             show(1)
@@ -112,15 +126,11 @@ def _ours(ds, sub, every, kw, bpps, scorer, td, epochs, show):
         dec = decode(p)
         rl = Relighter.from_decoded(dec, positions=pos, coverage=cov) if scorer.gts else None
         row, pic = scorer.score(lambda d, dec=dec: reconstruct(dec, d), lambda g, rl=rl: relight_groundtruth(rl, ds, g))
-        pts.append({"target_bpp": b, "bpp": r.bpp, "file_bytes": r.file_bytes, **row, "resident_bytes": int(dec.maps.nbytes)})
+        pts.append({"target_bpp": b, "bpp": r.bpp, "file_bytes": r.file_bytes, **row, "resident_bytes": int(dec.maps.nbytes),
+                    "bitstream": dec.header["codec"].get("version", 1), "seconds_code": r.seconds_code})
         pics.append(pic)
         show(1)
-    extra = {"seconds_fit": fitted.info.get("seconds")}
-    if basis == "srbf":
-        extra["spread_scale"] = (fitted.basis.recipe or {}).get("spread_scale", 1.0)
-    if basis == "neural":
-        extra["epochs"] = fitted.info.get("epochs")
-    return pts, pics, extra
+    return pts, pics
 
 
 def _codec_params(codec, bpps) -> list:
@@ -152,9 +162,19 @@ def _codec(ds, sub, method, imgs_kept, scorer, td, show, bpps):
     return pts, pics
 
 
+def method_key(m: str, alloc: str) -> str:
+    """The results' name of our method ``m`` coded with ``alloc``: ``m`` for the default
+    ('rd', bitstream v2), ``m:alloc`` for the others (``srbf:equal`` is bitstream v1)."""
+    return m if alloc == "rd" else f"{m}:{alloc}"
+
+
 def bench_heldout(dataset, every: int = 8, bpps=None, methods=None, ks=(25, 49, 81), epochs: int | None = None, plot=None,
-                  picture=None, show_progress: bool = True) -> dict:
+                  picture=None, show_progress: bool = True, allocations=("rd",), spreads=("auto", 1.0)) -> dict:
     """Every method at held-out lights (and ground truth) at matched rates; see the module doc.
+
+    ``allocations``: our methods are coded with each (``'rd'``: bitstream v2, the default;
+    ``'equal'``/``'variance'``: v1), from the same fit, and reported as :func:`method_key`.
+    ``spreads``: SRBF's spread scales (``'auto'``: the hold-out search on the kept lights).
 
     Returns ``{"dataset", "held_out", "n_lights", "width", "height", "bpps", "methods": {name:
     [{"bpp", "file_bytes", "psnr_db", "ssim", "gt_psnr_db"?, "gt_ssim"?, ...}]}, "configs",
@@ -182,8 +202,9 @@ def bench_heldout(dataset, every: int = 8, bpps=None, methods=None, ks=(25, 49, 
         gts = []
     pic = int(np.argmax([float(np.clip(x, 0, 1).mean()) for x in imgs_held]) if len(held) else 0)  # the brightest held-out light
     scorer = _Scorer(ds, held, imgs_held, gts, pic)
-    confs = {m: _configs(m, ks, len(kept)) if m in OURS_RELIT else [(m, None)] for m in methods}
-    n = sum(len(c) * len(bpps) for m, c in confs.items() if m in OURS_RELIT)
+    allocations = tuple(allocations)
+    confs = {m: _configs(m, ks, len(kept), spreads) if m in OURS_RELIT else [(m, None)] for m in methods}
+    n = sum(len(c) * len(bpps) * len(allocations) for m, c in confs.items() if m in OURS_RELIT)
     n += sum(len(_codec_params(codec_for(m), bpps)) for m in methods if m in CODECS_RELIT)
     bar = progress(n, "bench relit", show_progress)
     res = {"dataset": str(ds.path), "held_out": {"every": every, "n": len(held), "kept": len(kept)}, "n_lights": ds.n_lights,
@@ -194,20 +215,22 @@ def bench_heldout(dataset, every: int = 8, bpps=None, methods=None, ks=(25, 49, 
     with tempfile.TemporaryDirectory() as td:
         for m in methods:
             if m in OURS_RELIT:
-                per = []
+                per = {a: [] for a in allocations}
                 for label, kw in confs[m]:
-                    pts, pics, extra = _ours(ds, sub, every, kw, bpps, scorer, td, epochs, bar.update)
-                    res["configs"][label] = pts
+                    got, extra = _ours(ds, sub, every, kw, bpps, scorer, td, epochs, bar.update, allocations)
                     res["extra"][label] = extra
-                    per.append((label, pts, pics))
-                best = []
-                for j in range(len(bpps)):
-                    cand = [(p[j], lab, pics) for lab, p, pics in per if "psnr_db" in p[j]]
-                    if cand:
-                        pt, lab, _ = max(cand, key=lambda c: c[0]["psnr_db"])
-                        best.append({**pt, "config": lab})
-                res["methods"][m] = best
-                pictures[m] = _pick_picture(per, bpps)
+                    for a, (pts, pics) in got.items():
+                        res["configs"][method_key(label, a)] = pts
+                        per[a].append((label, pts, pics))
+                for a in allocations:
+                    best = []
+                    for j in range(len(bpps)):
+                        cand = [(p[j], lab, pics) for lab, p, pics in per[a] if "psnr_db" in p[j]]
+                        if cand:
+                            pt, lab, _ = max(cand, key=lambda c: c[0]["psnr_db"])
+                            best.append({**pt, "config": lab})
+                    res["methods"][method_key(m, a)] = best
+                    pictures[method_key(m, a)] = _pick_picture(per[a], bpps)
             else:
                 if imgs_kept is None:
                     imgs_kept = sub.load_images()
@@ -216,10 +239,11 @@ def bench_heldout(dataset, every: int = 8, bpps=None, methods=None, ks=(25, 49, 
                 j = int(np.argmin([abs(math.log(p["bpp"] / PICTURE_BPP)) for p in pts]))
                 pictures[m] = (pts[j]["bpp"], pics[j])
     bar.close()
+    res["allocations"] = list(allocations)
     res["matched"] = []
     for b in bpps:
         row = {"bpp": b}
-        for m in methods:
+        for m in res["methods"]:
             pts = [p for p in res["methods"][m] if "bpp" in p]
             row[m] = interp_at(pts, b)
             row[m + "_ssim"] = interp_at([{"bpp": p["bpp"], "psnr_db": p["ssim"]} for p in pts], b)
@@ -227,7 +251,7 @@ def bench_heldout(dataset, every: int = 8, bpps=None, methods=None, ks=(25, 49, 
                 row[m + "_gt"] = interp_at([{"bpp": p["bpp"], "psnr_db": p["gt_psnr_db"]} for p in pts], b)
         res["matched"].append(row)
     if plot:
-        _plot(plot, res, methods)
+        _plot(plot, res, list(res["methods"]))
     if picture:
         _picture(picture, ds, res, pictures, imgs_held[pic] if held else None)
     return res
@@ -256,8 +280,11 @@ def _plot(path, res, methods):
     for ax, key, lab in zip(axes[0], ("psnr_db", "gt_psnr_db"), (f"held-out lights (every {h['every']}-th, {h['n']})", "Mitsuba point/spot ground truth")):
         for m in methods:
             pts = sorted((p["bpp"], p[key]) for p in res["methods"][m] if key in p)
+            base = m.split(":")[0]
             if pts:
-                ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-" if m in OURS_RELIT else ".--", label=m if m in OURS_RELIT else f"{m} + interp.")
+                style = ("o-" if ":" not in m else "x:") if base in OURS_RELIT else ".--"
+                lab = (m if ":" not in m else f"{base} (v1, {m.split(':')[1]})") if base in OURS_RELIT else f"{m} + interp."
+                ax.plot([p[0] for p in pts], [p[1] for p in pts], style, label=lab)
         ax.set_xscale("log")
         ax.set_xlim(0.005, 1.0)
         ax.grid(True, alpha=0.3)
@@ -271,8 +298,8 @@ def _plot(path, res, methods):
 
 
 def _picture(path, ds, res, pictures, ref):
-    """One held-out light: reference | SRBF | best RTI basis | neural | HEVC + interpolation,
-    and the error maps (|difference| × 4) below."""
+    """One held-out light: reference | SRBF (bitstream v1, when run) | SRBF | best RTI basis |
+    neural | HEVC + interpolation, and the error maps (|difference| × 4) below."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -282,7 +309,8 @@ def _picture(path, ds, res, pictures, ref):
     rti = [m for m in ("ptm", "hsh") if pictures.get(m)]
     best_rti = max(rti, key=lambda m: matched.get(m) or -1) if rti else None
     video = next((m for m in ("hevc", "h264", "jpeg2000", "jpeg") if pictures.get(m)), None)
-    cols = [("reference (held out)", None)] + [(m, pictures[m]) for m in ("srbf", best_rti, "neural", video) if m and pictures.get(m)]
+    v1 = next((m for m in pictures if m.startswith("srbf:")), None)  # SRBF with bitstream v1, before v2
+    cols = [("reference (held out)", None)] + [(m, pictures[m]) for m in (v1, "srbf", best_rti, "neural", video) if m and pictures.get(m)]
     fig, axes = plt.subplots(2, len(cols), figsize=(2.6 * len(cols) * max(1.0, ds.width / ds.height), 5.6), squeeze=False)
     for j, (m, pb) in enumerate(cols):
         img = ref if pb is None else pb[1]
@@ -291,7 +319,9 @@ def _picture(path, ds, res, pictures, ref):
             axes[0, j].set_title(f"{m}\nlight {res['picture_light']}", fontsize=8)
         else:
             err = float(np.mean((np.clip(img, 0, 1) - np.clip(ref, 0, 1)) ** 2))
-            lab = m if m in OURS_RELIT else f"{m} + interp."
+            base = m.split(":")[0]
+            lab = (f"{base} v2" if v1 and m == "srbf" else m if ":" not in m else f"{base} v1 ({m.split(':')[1]})") if base in OURS_RELIT \
+                else f"{m} + interp."
             axes[0, j].set_title(f"{lab} ({pb[0]:.3f} bpp)\n{-10 * math.log10(max(err, 1e-20)):.2f} dB", fontsize=8)
             axes[1, j].imshow(np.clip(np.abs(np.clip(img, 0, 1) - np.clip(ref, 0, 1)).mean(-1) * 4, 0, 1), cmap="magma", vmin=0, vmax=1)
             axes[1, j].set_title("|error| x4", fontsize=8)
@@ -319,7 +349,7 @@ def print_heldout(res) -> None:
             row[m] = cell
         rows.append(row)
     print(table(rows, ["bpp"] + methods, {"bpp": "{:g}"}))
-    chosen = {m: [p.get("config") for p in res["methods"][m]] for m in methods if m in OURS_RELIT}
+    chosen = {m: [p.get("config") for p in res["methods"][m]] for m in methods if m.split(":")[0] in OURS_RELIT}
     for m, c in chosen.items():
         print(f"  {m}: best configuration per rate {', '.join(str(x) for x in c)}")
     for lab, e in res["extra"].items():

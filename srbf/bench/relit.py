@@ -97,4 +97,6 @@ def print_relit(res) -> None:
 def run_cli(a):
     if a.per_light:
         return bench_relit(a.dataset, a.k, a.plot), print_relit
-    return bench_heldout(a.dataset, a.hold_out, a.bpps, a.methods, a.ks, a.epochs, a.plot, a.picture), print_heldout
+    spreads = tuple("auto" if x == "auto" else float(x) for x in a.spreads)
+    return bench_heldout(a.dataset, a.hold_out, a.bpps, a.methods, a.ks, a.epochs, a.plot, a.picture, allocations=a.allocations,
+                         spreads=spreads), print_heldout
