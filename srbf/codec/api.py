@@ -24,7 +24,7 @@ from ..neural import train_neural
 from ..sphere import Frame
 from . import wavelet
 from .container import file_size, read_chunks, read_header, write_file
-from .frame import basis_values, energy_order, frame_matrices, gram, klt_colour, n_planes, plane_ids
+from .frame import OPPONENT, basis_values, energy_order, frame_matrices, gram, klt_colour, n_planes, plane_ids
 from .header import basis_from_header, build_header, check_header, header_directions, header_irradiance, lights_header
 
 __all__ = ["encode", "encode_maps", "fit_representation", "decode", "Decoded", "EncodeResult"]
@@ -89,7 +89,7 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
                 sampling: dict | None = None, frame: Frame | None = None, irradiance=math.pi, fit_info: dict | None = None,
                 source: str | None = None, allocation: str = "rd", split=(2, 1, 1), levels: int | None = None,
                 chroma_floor: bool = True, workers: int | None = None, processes: int | None = None,
-                held_out: dict | None = None, chroma: str = "luma-direction") -> EncodeResult:
+                held_out: dict | None = None, chroma: str = "luma-direction", options=None) -> EncodeResult:
     """Write relighting maps as a ``.srbf`` file (atomically).
 
     Parameters
@@ -128,6 +128,9 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
     chroma : {'luma-direction', 'planes'}
         Version 2: predict each pixel's chroma from its luma vector (one base plane per
         chroma channel plus residuals, default) or code every chroma plane as it is.
+    options : srbf.codec.V2Options, optional
+        Version 2's other encoder choices (colour transform, frame, ridge, order); its
+        ``chroma`` gives way to ``chroma`` when that is not the default.
     workers : int, optional
         Threads that code the planes (default: one per core for large maps; the bytes
         do not depend on it).  ``processes`` is its old name.
@@ -164,16 +167,20 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
         chunks = [(i, c, code, np.ascontiguousarray(maps[i, :, :, c], dtype=dt).tobytes()) for i in range(k) for c in range(3)]
         rc = {}
     elif allocation == "rd":
+        opt = options or wavelet.V2Options()
+        if chroma != "luma-direction":
+            opt = dataclasses.replace(opt, chroma=chroma)
         linear = getattr(basis, "linear", True)
-        header["codec"] = wavelet.codec_header_v2(H, W, bpp=bpp, levels=levels, chroma=chroma, linear=linear)
+        header["codec"] = wavelet.codec_header_v2(H, W, bpp=bpp, levels=levels, chroma=opt.chroma, linear=linear, ridge=opt.ridge,
+                                                  frame=opt.frame)
         # the frame exactly as a decoder computes it: from the header's basis and lights
         hb = basis_from_header(header["basis"])
         fr = header["codec"]["frame"]
         A = gram(basis_values(hb, header_directions(header))) if fr["kind"] == "cholesky" else None
-        if A is not None:
+        if A is not None and opt.order == "energy":
             fr["order"] = energy_order(A, maps, fr["ridge"])
         R, _, order, crc = frame_matrices(header["codec"], hb, None, A=A)
-        C = klt_colour(maps[order], R)
+        C = klt_colour(maps, R, order) if opt.colour == "klt" else OPPONENT
         header["colour"] = {"space": "orthonormal", "matrix": C.tolist()}
         if crc is not None:
             header["codec"]["frame"]["crc32"] = crc

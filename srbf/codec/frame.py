@@ -34,7 +34,7 @@ from numba import njit
 from .._errors import FormatError, SrbfError
 from .._threads import map_threads
 
-__all__ = ["FRAME_RIDGE", "basis_values", "gram", "cholesky_upper", "inverse_upper", "frame_order", "frame_matrices", "energy_order", "klt_colour",
+__all__ = ["FRAME_RIDGE", "OPPONENT", "basis_values", "gram", "cholesky_upper", "inverse_upper", "frame_order", "frame_matrices", "energy_order", "klt_colour",
            "check_orthonormal", "forward_planes", "inverse_maps", "n_planes", "plane_ids"]
 
 #: λ of the frame: the weights' own squared error counts λ·tr(A)/k per unit (an encoder
@@ -212,13 +212,21 @@ def _subsample(maps, max_pixels: int):
     return np.asarray(maps[:, ::s, ::s, :], np.float64).reshape(k, -1, 3)
 
 
-def klt_colour(maps, R, max_pixels: int = 1 << 14) -> np.ndarray:
+#: a fixed orthonormal colour transform (luma (R+G+B)/√3 and two opponent axes), the
+#: alternative to the per-file KLT (``V2Options(colour="opponent")``)
+OPPONENT = np.array([[1, 1, 1], [1, 0, -1], [1, -2, 1]], np.float64) / np.sqrt([[3.0], [2.0], [6.0]])
+
+
+def klt_colour(maps, R, order=None, max_pixels: int = 1 << 14) -> np.ndarray:
     """The encoder's colour transform: rows = eigenvectors of the frame maps' 3×3 second
     moment (largest first, each with a positive sum), from at most ``max_pixels`` pixels
-    on a regular subsample.  Any orthonormal matrix decodes; this one compacts energy
-    (+0.4 dB at 0.01 bpp on the UW cat against a fixed opponent transform; ≤ 0.1 dB elsewhere)."""
+    on a regular subsample (the maps taken in the frame's ``order``).  Any orthonormal
+    matrix decodes; this one compacts energy (``tools/v2_ablation.py`` measures it against
+    the fixed :data:`OPPONENT` and the paper's YUV)."""
     k = maps.shape[0]
     sub = _subsample(maps, max_pixels)
+    if order is not None:
+        sub = sub[np.asarray(order)]
     v = (R @ sub.reshape(k, -1)).reshape(-1, 3)
     S = v.T @ v
     if not np.all(np.isfinite(S)) or np.trace(S) <= 0:
@@ -251,7 +259,7 @@ _SEG = 128
 
 
 @njit(cache=True, nogil=True)
-def _forward_rows(maps, R, C, predict, out, y0, y1):
+def _forward_rows(maps, order, R, C, predict, out, y0, y1):
     k, H, W, _ = maps.shape
     col = np.empty((k, 3, _SEG))
     v = np.empty((k, 3, _SEG))
@@ -260,11 +268,12 @@ def _forward_rows(maps, R, C, predict, out, y0, y1):
         for x0 in range(0, W, _SEG):
             nx = min(_SEG, W - x0)
             for j in range(k):
+                o = order[j]
                 for ch in range(3):
                     c0, c1, c2 = C[ch, 0], C[ch, 1], C[ch, 2]
                     for x in range(nx):
-                        col[j, ch, x] = (c0 * np.float64(maps[j, y, x0 + x, 0]) + c1 * np.float64(maps[j, y, x0 + x, 1])) \
-                            + c2 * np.float64(maps[j, y, x0 + x, 2])
+                        col[j, ch, x] = (c0 * np.float64(maps[o, y, x0 + x, 0]) + c1 * np.float64(maps[o, y, x0 + x, 1])) \
+                            + c2 * np.float64(maps[o, y, x0 + x, 2])
             for i in range(k):
                 for ch in range(3):
                     for x in range(nx):
@@ -361,12 +370,13 @@ def forward_planes(maps, R, C, predict: bool, out=None, threads: int = 1, order=
     then frame ``R`` (acting on the maps taken in ``order``), then (``predict``) the chroma
     split into bases and residuals."""
     k, H, W, _ = maps.shape
-    maps = np.ascontiguousarray(maps if order is None or np.array_equal(order, np.arange(k)) else maps[np.asarray(order)], np.float32)
+    maps = np.ascontiguousarray(maps, np.float32)
+    order = np.arange(k, dtype=np.int64) if order is None else np.asarray(order, np.int64)
     if out is None:
         out = np.empty((n_planes(k, predict), H, W), np.float32)
     R, C = np.ascontiguousarray(R, np.float64), np.ascontiguousarray(C, np.float64)
     blocks = _row_blocks(H, threads)
-    map_threads(lambda i: _forward_rows(maps, R, C, bool(predict), out, *blocks[i]), len(blocks), threads)
+    map_threads(lambda i: _forward_rows(maps, order, R, C, bool(predict), out, *blocks[i]), len(blocks), threads)
     return out
 
 

@@ -16,6 +16,7 @@ Nothing here writes files (that is :mod:`.container`'s job).
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -30,7 +31,7 @@ from .transform import default_levels, fwd97, inv97
 
 log = logging.getLogger("srbf")
 
-__all__ = ["NAME", "VERSION", "VERSIONS_READ", "YUV_MATRIX", "ALLOCATIONS", "CHROMA", "codec_header", "codec_header_v2",
+__all__ = ["NAME", "VERSION", "VERSIONS_READ", "YUV_MATRIX", "ALLOCATIONS", "CHROMA", "V2Options", "codec_header", "codec_header_v2",
            "encode_maps_to_rate", "encode_maps_v2", "decode_maps"]
 
 NAME = "wavelet-v1"
@@ -76,8 +77,43 @@ def codec_header(height: int, width: int, *, bpp: float, levels: int | None = No
             "allocation": allocation, "target_bpp": bpp, "split": list(split), "chroma_floor": bool(chroma_floor)}
 
 
+@dataclass(frozen=True)
+class V2Options:
+    """The encoder's choices for bitstream version 2 (all recorded in the header; the
+    defaults are what ``tools/v2_ablation.py`` found best).
+
+    Attributes
+    ----------
+    chroma : {'luma-direction', 'planes'}
+        Predict each pixel's chroma from its luma vector (two base planes + residuals) or
+        code every chroma plane.
+    colour : {'klt', 'opponent'}
+        Per-file KLT of the frame's maps, or the fixed :data:`.frame.OPPONENT` transform.
+    frame : {'cholesky', 'identity'}
+        The orthonormal light frame of the basis, or none (the maps as they are).
+    ridge : float
+        λ of the frame, in [1e-9, 1e3] (docs/bitstream.md §4a, §8).
+    order : {'energy', 'natural'}
+        The frame's order of the functions: greedy by the maps' energy, or the basis's own.
+    """
+
+    chroma: str = "luma-direction"
+    colour: str = "klt"
+    frame: str = "cholesky"
+    ridge: float = FRAME_RIDGE
+    order: str = "energy"
+
+    def __post_init__(self):
+        for name, allowed in (("chroma", CHROMA), ("colour", ("klt", "opponent")), ("frame", ("cholesky", "identity")),
+                              ("order", ("energy", "natural"))):
+            if getattr(self, name) not in allowed:
+                raise SrbfError(f"V2Options.{name} must be one of {', '.join(allowed)}, not {getattr(self, name)!r}")
+        if not (isinstance(self.ridge, (int, float)) and 1e-9 <= self.ridge <= 1e3):
+            raise SrbfError(f"V2Options.ridge must be a number in [1e-9, 1e3], not {self.ridge!r}")
+
+
 def codec_header_v2(height: int, width: int, *, bpp: float, levels: int | None = None, chroma: str = "luma-direction",
-                    linear: bool = True, ridge: float = FRAME_RIDGE) -> dict:
+                    linear: bool = True, ridge: float = FRAME_RIDGE, frame: str = "cholesky") -> dict:
     """The header's ``codec`` object of version 2 (the frame's CRC is added once known).
     A neural basis (``linear=False``) gets the identity frame and per-channel chroma."""
     L = default_levels(height, width) if levels is None else int(levels)
@@ -85,7 +121,7 @@ def codec_header_v2(height: int, width: int, *, bpp: float, levels: int | None =
         raise SrbfError(f"wavelet levels must be in 1..12, got {levels}")
     if chroma not in CHROMA:
         raise SrbfError(f"chroma must be one of {', '.join(CHROMA)}, not {chroma!r}")
-    frame = {"kind": "cholesky", "ridge": float(ridge)} if linear else {"kind": "identity"}
+    frame = {"kind": "cholesky", "ridge": float(ridge)} if linear and frame == "cholesky" else {"kind": "identity"}
     return {"name": NAME, "version": 2, "wavelet": "cdf97-lifting-symmetric", "levels": L, "gains": "all-levels",
             "quantizer": "deadzone", "recon_offset": RECON, "entropy": "range-coder (constriction), backward-adaptive context classes",
             "allocation": "rd", "target_bpp": bpp, "frame": frame, "chroma": chroma if linear else "planes"}
