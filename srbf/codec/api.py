@@ -231,7 +231,7 @@ def fit_representation(data, basis: str = "srbf", k: int = 25, method: str | Non
 def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str | None = None, bpp: float | None = 0.05,
            raw: bool = False, raw_dtype: str = "float32", allocation: str = "rd", yuv_split=(2, 1, 1), levels: int | None = None,
            fitted: FitResult | None = None, progress=None, chroma_floor: bool = True, spread_scale: float = 1.0,
-           hold_out: int | None = None, epochs: int | None = None, chroma: str = "luma-direction") -> EncodeResult:
+           hold_out: int | None = None, epochs: int | None = None, chroma: str = "luma-direction", options=None) -> EncodeResult:
     """Fit a dataset (:func:`srbf.fit`) and write it as a ``.srbf`` file (:func:`encode_maps`).
 
     Parameters
@@ -242,7 +242,7 @@ def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str | No
     k : int
     fit_method : {'constrained', 'unconstrained', 'ridge'}, optional
         Default: 'ridge' for PTM and HSH (as RTI tools fit them), else 'constrained'.
-    bpp, raw, raw_dtype, allocation, levels, chroma_floor, chroma
+    bpp, raw, raw_dtype, allocation, levels, chroma_floor, chroma, options
         As in :func:`encode_maps` (``yuv_split`` is its ``split``).
     fitted : FitResult, optional
         Reuse a fit instead of fitting again.
@@ -279,7 +279,7 @@ def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str | No
                       frame=data.frame, irradiance=data.irradiance, fit_info=res.info,
                       # the dataset's name, not its path: the same data coded anywhere gives the same bytes
                       source=name, held_out=held,
-                      allocation=allocation, split=yuv_split, levels=levels, chroma_floor=chroma_floor, chroma=chroma)
+                      allocation=allocation, split=yuv_split, levels=levels, chroma_floor=chroma_floor, chroma=chroma, options=options)
     return dataclasses.replace(out, seconds_fit=t1 - t0, spread_search=res.info.get("spread_search"), fit_result=res)
 
 

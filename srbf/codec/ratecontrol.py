@@ -364,18 +364,18 @@ def chroma_floor_steps(est, targets, steps, model: RateModel | None = None, rtol
 
 
 def code_to_rate(coef, levels, share, payload, *, chroma_floor: bool = True, workers: int | None = None, max_rounds: int = 6,
-                 tol: float = 0.01, overhead: int = 0):
+                 tol: float = 0.01, overhead: int = 0, version: int = 1):
     """Chunk payloads for the planes ``coef (3k, H, W)`` (Y, U, V of each map in turn) whose
     total plus ``overhead`` lands within ``tol`` of ``payload + overhead`` bytes.
 
-    ``share (3k,)`` is each plane's fraction of the payload.  Returns
-    ``(payloads, steps (3k,), rounds, walks)``; the bytes do not depend on ``workers``.
+    ``share (3k,)`` is each plane's fraction of the payload (``version``: the gain table).
+    Returns ``(payloads, steps (3k,), rounds, walks)``; the bytes do not depend on ``workers``.
     """
     target_total = payload + overhead
     scale = 1.0
     rounds, tried = [], []  # tried: (log scale, log payload bytes, chunks, steps)
-    est = Estimator(coef, levels, workers=workers)
-    model = RateModel(coef, levels, est.workers)
+    est = Estimator(coef, levels, workers=workers, version=version)
+    model = RateModel(coef, levels, est.workers, version)
     for r in range(max_rounds):
         targets = np.maximum(share * payload * scale, 1.0)
         steps = search_steps(est, targets, model=model)
