@@ -41,7 +41,7 @@ VARIANTS = [
     ("v2, fixed opponent colour instead of the per-file KLT", {"options": V2Options(colour="opponent")}),
     ("v2, the basis's own order instead of the energy order", {"options": V2Options(order="natural")}),
     ("v2, no light frame (identity)", {"options": V2Options(frame="identity")}),
-    ("v2, ridge 1e-6", {"options": V2Options(ridge=1e-6)}),
+    ("v2, ridge 0.03", {"options": V2Options(ridge=0.03)}),
     ("v2, ridge 0.3", {"options": V2Options(ridge=0.3)}),
 ]
 
@@ -99,19 +99,19 @@ def main(argv=None) -> int:
         rows.append({"variant": "first level (raw float32 maps)", "points": {"raw": _score(ds, held, imgs, fitted.maps, fitted.basis)}})
         extra = [("v2 frame, v1's equal bytes per map and 2:1:1 split †", "equal", None),
                  ("v2 frame, the paper's YUV matrix (not orthonormal) †", "one step", YUV_MATRIX)]
-        for label, kw in VARIANTS:
+        for label, _kw in VARIANTS:
             rows.append({"variant": label, "points": {}})
         for label, _, _ in extra:
             rows.append({"variant": label, "points": {}})
         for b in a.bpps:
-            for (label, kw), row in zip(VARIANTS, rows[1:]):
+            for (_label, kw), row in zip(VARIANTS, rows[1:]):
                 p = os.path.join(td, "v.srbf")
                 r = encode(ds, p, bpp=b, fitted=fitted, hold_out=a.hold_out, **kw)
                 d = decode(p)
                 row["points"][b] = (*_score(ds, held, imgs, d.maps, d.basis), r.file_bytes)
             default = os.path.join(td, "d.srbf")
             encode(ds, default, bpp=b, fitted=fitted, hold_out=a.hold_out, options=V2Options(chroma="planes"))
-            for (label, alloc, colour), row in zip(extra, rows[1 + len(VARIANTS):]):
+            for (_label, alloc, colour), row in zip(extra, rows[1 + len(VARIANTS):]):
                 C = colour if colour is not None else np.asarray(read_header(default).header["colour"]["matrix"])
                 maps, nbytes = _internal(fitted.maps, default, C, alloc)
                 row["points"][b] = (*_score(ds, held, imgs, maps, fitted.basis), nbytes)

@@ -7,11 +7,13 @@ lights (an SRBF Gram matrix's condition number is 10³–10⁷).  With
     A = GᵀG / M + λ·(tr(A)/k)·I = RᵀR          (G: the k functions at the M reference lights)
 
 the coded maps are ``v = R w`` per pixel and channel: ``‖R e‖²`` is the squared error of
-the images at the reference lights (plus λ times that of the weights, which keeps the
-error small between lights where the references leave the Gram nearly singular), so
-one quantizer step everywhere is the rate–distortion optimum.  ``R`` follows from the
-header's basis and lights, with a fixed float64 algorithm (no BLAS, sums in a fixed
-order) so that every decoder computes the same matrix; nothing is stored but λ.
+the images at the reference lights (λ = 10⁻⁶ only keeps a rank-deficient Gram — more
+functions than lights — positive definite), so one quantizer step everywhere is the
+rate–distortion optimum.  The functions enter the factorization in an encoder-chosen
+order, greedy by the maps' energy: directions the references hardly see then come last,
+carry little energy and are quantized away instead of being mixed into the first planes.
+``R`` follows from the header's basis, lights and order, with a fixed float64 algorithm
+(no BLAS, sums in a fixed order) so that every decoder computes the same matrix.
 
 The colour transform is orthonormal too (a per-file KLT of the frame's maps, stored in
 the header), and chroma is optionally predicted from luma (``chroma="luma-direction"``):
@@ -37,9 +39,10 @@ from .._threads import map_threads
 __all__ = ["FRAME_RIDGE", "OPPONENT", "basis_values", "gram", "cholesky_upper", "inverse_upper", "frame_order", "frame_matrices", "energy_order", "klt_colour",
            "check_orthonormal", "forward_planes", "inverse_maps", "n_planes", "plane_ids"]
 
-#: λ of the frame: the weights' own squared error counts λ·tr(A)/k per unit (an encoder
-#: choice recorded in the header; measured in docs/bitstream.md §8)
-FRAME_RIDGE = 0.03
+#: λ of the frame, relative to the Gram matrix's mean eigenvalue: a floor that keeps a
+#: rank-deficient Gram positive definite (an encoder choice recorded in the header;
+#: measured in docs/bitstream.md §8: smaller is as good or better everywhere we looked)
+FRAME_RIDGE = 1e-6
 
 
 def basis_values(basis, directions) -> np.ndarray:
