@@ -337,3 +337,28 @@ def test_crc_is_of_the_inverse(v2_file):
     h = read_header(path).header
     R, T, order, crc = frame_matrices(h["codec"], basis_from_header(h["basis"]), header_directions(h))
     assert crc == zlib.crc32(np.ascontiguousarray(T, "<f8").tobytes()) == h["codec"]["frame"]["crc32"]
+
+
+def test_v2_options_are_validated_and_recorded(small_dataset, tmp_path):
+    from srbf.codec import V2Options
+
+    for bad in ({"colour": "yuv"}, {"frame": "qr"}, {"ridge": 0.0}, {"order": "random"}, {"chroma_maps": -1}, {"chroma": "ycc"}):
+        with pytest.raises(srbf.SrbfError, match="V2Options"):
+            V2Options(**bad)
+    ds = srbf.read_dataset(small_dataset)
+    fitted = srbf.fit(ds, k=9)
+    p = tmp_path / "o.srbf"
+    r = encode(ds, p, bpp=0.5, fitted=fitted, options=V2Options(colour="opponent", order="natural", ridge=0.01, chroma_maps=2))
+    h = read_header(p).header
+    np.testing.assert_allclose(h["colour"]["matrix"], srbf.codec.frame.OPPONENT)
+    assert h["codec"]["frame"]["ridge"] == 0.01 and "order" not in h["codec"]["frame"] and h["codec"]["chroma_maps"] == 2
+    # chroma residuals beyond the first two frame planes are all-zero chunks (one byte each)
+    info = read_header(p)
+    lengths = {(c.map, c.channel): c.length for c in info.chunks}
+    assert all(lengths[(m, c)] == 1 for m in range(2, 9) for c in (1, 2)) and r.rate_control["nonzero_planes"]["chroma"] <= 4
+    d = decode(p)
+    ref = srbf.reconstruct(fitted, ds.directions).astype(np.float64)
+    assert 10 * np.log10(np.sum(ref**2) / np.sum((srbf.reconstruct(d, ds.directions) - ref) ** 2)) > 20
+    # no light frame: the identity, no order, no CRC
+    encode(ds, p, bpp=0.5, fitted=fitted, options=V2Options(frame="identity"))
+    assert read_header(p).header["codec"]["frame"] == {"kind": "identity"}

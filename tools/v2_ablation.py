@@ -38,6 +38,8 @@ VARIANTS = [
     ("v1: variance allocation", {"allocation": "variance"}),
     ("v2 (default)", {}),
     ("v2, chroma as planes (no luma-direction prediction)", {"options": V2Options(chroma="planes")}),
+    ("v2, chroma residuals of the first 4 frame planes only (a fixed split, as relight's ycc)", {"options": V2Options(chroma_maps=4)}),
+    ("v2, no chroma residuals (LRGB: one colour per pixel times the luminance maps)", {"options": V2Options(chroma_maps=0)}),
     ("v2, fixed opponent colour instead of the per-file KLT", {"options": V2Options(colour="opponent")}),
     ("v2, the basis's own order instead of the energy order", {"options": V2Options(order="natural")}),
     ("v2, no light frame (identity)", {"options": V2Options(frame="identity")}),
@@ -92,7 +94,7 @@ def main(argv=None) -> int:
     kept, held = ds.held_out_split(a.hold_out)
     imgs = ds.load_images(held)
     fitted = srbf.fit(ds.subset(kept), k=a.k, spread_scale=a.spread if a.spread == "auto" else float(a.spread))
-    rows = []
+    rows, planes = [], {}
     with tempfile.TemporaryDirectory() as td:
         raw = os.path.join(td, "raw.srbf")
         encode(ds, raw, raw=True, fitted=fitted, hold_out=a.hold_out)
@@ -109,6 +111,8 @@ def main(argv=None) -> int:
                 r = encode(ds, p, bpp=b, fitted=fitted, hold_out=a.hold_out, **kw)
                 d = decode(p)
                 row["points"][b] = (*_score(ds, held, imgs, d.maps, d.basis), r.file_bytes)
+                if not kw:
+                    planes[b] = (r.rate_control["nonzero_planes"], r.rate_control["bytes"])
             default = os.path.join(td, "d.srbf")
             encode(ds, default, bpp=b, fitted=fitted, hold_out=a.hold_out, options=V2Options(chroma="planes"))
             for (_label, alloc, colour), row in zip(extra, rows[1 + len(VARIANTS):]):
@@ -118,7 +122,8 @@ def main(argv=None) -> int:
     spread = (fitted.basis.recipe or {}).get("spread_scale", 1.0)
     if a.json:
         print(json.dumps({"dataset": str(ds.path), "k": a.k, "spread_scale": spread, "hold_out": a.hold_out, "bpps": a.bpps,
-                          "rows": [{"variant": r["variant"], "points": {str(k): v for k, v in r["points"].items()}} for r in rows]}))
+                          "rows": [{"variant": r["variant"], "points": {str(k): v for k, v in r["points"].items()}} for r in rows],
+                          "v2_planes": {str(b): v for b, v in planes.items()}}))
         return 0
     print(f"{os.path.basename(os.path.normpath(str(ds.path)))}: SRBF k = {a.k} (spread {spread:g}x the paper's), {len(kept)} lights kept, "
           f"{len(held)} held out; held-out PSNR dB / SSIM (file bytes)\n")
@@ -130,6 +135,10 @@ def main(argv=None) -> int:
             print(f"| {r['variant']} | " + " | ".join(f"{p:.2f} / {s:.3f}" for _ in a.bpps) + " |")
             continue
         print(f"| {r['variant']} | " + " | ".join(f"{p:.2f} / {s:.3f} ({n:,})" for p, s, n in (r["points"][b] for b in a.bpps)) + " |")
+    print("\nv2 (default), planes that carry anything (of k luma, 2k chroma residuals, 2 chroma bases) and their bytes:")
+    for b, (nz, by) in planes.items():
+        print(f"  {b:g} bpp: luma {nz['luma']} ({by['luma']:,} B), chroma residuals {nz['chroma']} ({by['chroma']:,} B), "
+              f"chroma bases {nz['chroma_bases']} ({by['chroma_bases']:,} B)")
     return 0
 
 

@@ -190,8 +190,11 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
         if target - overhead < n_planes(k, predict) * 8:
             raise SrbfError(f"--bpp {bpp} is too low for this file: its header and chunk table alone take {overhead} bytes "
                             f"({bits_per_pixel(overhead, M, W, H):.4f} bpp)")
+        if opt.chroma_maps is not None:
+            header["codec"]["chroma_maps"] = int(opt.chroma_maps)  # informative: the other chroma planes are zero
         payloads, rc = wavelet.encode_maps_v2(maps, header["codec"], R, C, target_bytes=target, overhead=overhead,
-                                              workers=workers if workers is not None else processes, order=order)
+                                              workers=workers if workers is not None else processes, order=order,
+                                              chroma_maps=opt.chroma_maps)
         chunks = [(m, c, 2, p) for (m, c), p in zip(plane_ids(k, predict), payloads)]
         rc["seconds"] = time.perf_counter() - t0
     elif allocation in ("equal", "variance"):

@@ -95,6 +95,11 @@ class V2Options:
         λ of the frame, in [1e-9, 1e3] (docs/bitstream.md §4a, §8).
     order : {'energy', 'natural'}
         The frame's order of the functions: greedy by the maps' energy, or the basis's own.
+    chroma_maps : int, optional
+        Code the chroma (with ``'luma-direction'``: the chroma residuals) of the first
+        ``chroma_maps`` planes of the frame only, as RTI tools fix "n luma + m chroma"
+        planes (0 with luma-direction: one colour per pixel times the luminance maps, the
+        LRGB model).  Default: all, and the one-step rule zeroes what does not pay.
     """
 
     chroma: str = "luma-direction"
@@ -102,6 +107,7 @@ class V2Options:
     frame: str = "cholesky"
     ridge: float = FRAME_RIDGE
     order: str = "energy"
+    chroma_maps: int | None = None
 
     def __post_init__(self):
         for name, allowed in (("chroma", CHROMA), ("colour", ("klt", "opponent")), ("frame", ("cholesky", "identity")),
@@ -110,6 +116,8 @@ class V2Options:
                 raise SrbfError(f"V2Options.{name} must be one of {', '.join(allowed)}, not {getattr(self, name)!r}")
         if not (isinstance(self.ridge, (int, float)) and 1e-9 <= self.ridge <= 1e3):
             raise SrbfError(f"V2Options.ridge must be a number in [1e-9, 1e3], not {self.ridge!r}")
+        if self.chroma_maps is not None and not (isinstance(self.chroma_maps, int) and self.chroma_maps >= 0):
+            raise SrbfError(f"V2Options.chroma_maps must be an integer >= 0 or None, not {self.chroma_maps!r}")
 
 
 def codec_header_v2(height: int, width: int, *, bpp: float, levels: int | None = None, chroma: str = "luma-direction",
@@ -128,7 +136,7 @@ def codec_header_v2(height: int, width: int, *, bpp: float, levels: int | None =
 
 
 def encode_maps_v2(maps, codec: dict, R, C, *, target_bytes: float, overhead: int, workers: int | None = None, tol: float = 0.01,
-                   order=None):
+                   order=None, chroma_maps: int | None = None):
     """Version 2: the planes of ``maps (k, H, W, 3)`` in the frame ``R`` and orthonormal
     colour ``C`` (:func:`.frame.forward_planes`), transformed, and all coded with the one
     step that brings payloads plus ``overhead`` to ``target_bytes`` (within ``tol``).
@@ -142,6 +150,10 @@ def encode_maps_v2(maps, codec: dict, R, C, *, target_bytes: float, overhead: in
     N = n_planes(k, predict)
     t = plane_threads(N, N * H * W) if workers is None else max(1, int(workers))
     planes = forward_planes(maps, R, C, predict, threads=t, order=order)
+    if chroma_maps is not None:  # chroma (residuals) of the first chroma_maps frame planes only
+        for i in range(min(chroma_maps, k), k):
+            planes[3 * i + 1] = 0.0
+            planes[3 * i + 2] = 0.0
     coef = fwd97(planes, L, inplace=True, threads=t)
     amax = float(max(-coef.min(), coef.max())) if coef.size else 0.0
     if not (np.isfinite(amax) and amax <= MAX_COEFFICIENT):
