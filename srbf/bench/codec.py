@@ -271,8 +271,9 @@ def _rss_mb() -> float:
     return float("nan")
 
 
-def _scaling_worker(size: int, k: int, bpp: float) -> dict:
-    """One size, in this process: maps made, then encode and decode with the peak RSS of each."""
+def _scaling_worker(size: int, k: int, bpp: float, allocation: str = "rd") -> dict:
+    """One size, in this process: maps made, then encode and decode with the peak RSS of each
+    (``allocation`` "rd": bitstream v2, "equal": v1)."""
     maps = synthetic_maps(k, size, size, seed=1)
     lights = grid_directions(30, 40)[0]
     fd, tmp = tempfile.mkstemp(suffix=".srbf")
@@ -290,7 +291,7 @@ def _scaling_worker(size: int, k: int, bpp: float) -> dict:
     try:
         base = peak[0] = _rss_mb()
         t = time.perf_counter()
-        r = encode_maps(maps, SRBFBasis.hammersley(k), lights, tmp, bpp=bpp, sampling={"grid": _GRID})
+        r = encode_maps(maps, SRBFBasis.hammersley(k), lights, tmp, bpp=bpp, sampling={"grid": _GRID}, allocation=allocation)
         enc, enc_peak = time.perf_counter() - t, peak[0]
         del maps
         base_dec = peak[0] = _rss_mb()
@@ -302,16 +303,16 @@ def _scaling_worker(size: int, k: int, bpp: float) -> dict:
         stop.set()
         os.unlink(tmp)
     mb = k * size * size * 3 * 4 / 2**20
-    return {"size": size, "k": k, "maps_mb": mb, "file_bytes": r.file_bytes, "seconds_encode": enc, "seconds_decode": dec,
+    return {"size": size, "bitstream": 2 if allocation == "rd" else 1, "k": k, "maps_mb": mb, "file_bytes": r.file_bytes, "seconds_encode": enc, "seconds_decode": dec,
             "rss_before_encode_mb": base, "peak_rss_encode_mb": enc_peak, "rss_before_decode_mb": base_dec, "peak_rss_decode_mb": dec_peak,
             "encode_peak_over_maps": enc_peak / mb, "walks_per_plane": r.rate_control.get("walks_per_plane")}
 
 
-def scaling(sizes, k: int = 25, bpp: float = 0.05) -> list:
-    """:func:`_scaling_worker` for each size in a fresh interpreter."""
+def scaling(sizes, k: int = 25, bpp: float = 0.05, allocations=("rd", "equal")) -> list:
+    """:func:`_scaling_worker` for each size and allocation (v2, then v1) in a fresh interpreter."""
     out = []
-    for s in sizes:
-        p = subprocess.run([sys.executable, "-m", "srbf.bench.codec", str(int(s)), str(int(k)), repr(float(bpp))],
+    for s, a in ((s, a) for s in sizes for a in allocations):
+        p = subprocess.run([sys.executable, "-m", "srbf.bench.codec", str(int(s)), str(int(k)), repr(float(bpp)), a],
                            capture_output=True, text=True, timeout=3600)
         if p.returncode != 0:
             raise RuntimeError(f"scaling run at {s}x{s} failed: {p.stderr.strip().splitlines()[-1:]}")
@@ -366,12 +367,12 @@ def print_codec(res) -> None:
                 print(f"  {row['codec']}: " + ", ".join(f"{a} {b:.4g}" for a, b in row["param"].items()))
         print()
     if "scaling" in res:
-        print("scaling (25 synthetic maps, 0.05 bpp of 1200 lights, bitstream v2, each size in a fresh process; RSS in MB):")
-        print(table(res["scaling"], ["size", "maps_mb", "file_bytes", "seconds_encode", "seconds_decode", "peak_rss_encode_mb",
+        print("scaling (25 synthetic maps, 0.05 bpp of 1200 lights, each size and bitstream in a fresh process; RSS in MB):")
+        print(table(res["scaling"], ["size", "bitstream", "maps_mb", "file_bytes", "seconds_encode", "seconds_decode", "peak_rss_encode_mb",
                                      "encode_peak_over_maps", "peak_rss_decode_mb"],
                     {"maps_mb": "{:.0f}", "seconds_encode": "{:.2f}", "seconds_decode": "{:.2f}", "peak_rss_encode_mb": "{:.0f}",
                      "encode_peak_over_maps": "{:.2f}", "peak_rss_decode_mb": "{:.0f}"}))
 
 
-if __name__ == "__main__":  # one scaling run: python -m srbf.bench.codec SIZE K BPP
-    print(json.dumps(_scaling_worker(int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]))))
+if __name__ == "__main__":  # one scaling run: python -m srbf.bench.codec SIZE K BPP [rd|equal]
+    print(json.dumps(_scaling_worker(int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), *sys.argv[4:5])))
