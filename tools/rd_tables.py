@@ -5,13 +5,19 @@
 prints, per dataset, the PSNR of every method at the matched rates (the benchmark's own
 ``matched`` rows: interpolated in log rate, never extrapolated; '-' outside a method's
 sweep), our methods with bitstream v2 and, where the run had ``--allocations rd equal``,
-with v1 beside them, and the lowest rate each baseline codec reached.
+with v1 beside them, and the lowest rate each baseline codec reached.  A run with several
+``--k`` also gets a table per k (our methods at each k, interpolated the same way).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from srbf.bench.rd import interp_at  # noqa: E402
 
 LABEL = {"srbf": "SRBF", "sh": "SH", "pca": "PCA", "jpeg": "JPEG", "jpeg2000": "JPEG 2000", "mpeg2": "MPEG-2", "h264": "H.264", "hevc": "HEVC"}
 
@@ -48,6 +54,14 @@ def main(argv=None) -> int:
                 low.append(f"{_label(m)} {p['bpp']:.3f} bpp → {p['psnr_db']:.2f} dB")
         if low:
             print("\nLowest rate reached: " + "; ".join(low) + ".")
+        if isinstance(k, list) and len(k) > 1:
+            cols = [(m, kk) for m in ours for kk in k]
+            print("\nEach k on its own (the matched table takes the best k at each rate):\n")
+            print("| bpp | " + " | ".join(f"{_label(m)} k={kk}" for m, kk in cols) + " |")
+            print("|---|" + "---|" * len(cols))
+            for row in r["matched"]:
+                vals = [interp_at([p for p in r["methods"][m] if p.get("k") == kk], row["bpp"]) for m, kk in cols]
+                print(f"| {row['bpp']:g} | " + " | ".join("-" if v is None else f"{v:.2f}" for v in vals) + " |")
     return 0
 
 
