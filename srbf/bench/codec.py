@@ -19,7 +19,8 @@ against the same images relit from the uncoded maps (relit SNR).
   every 8th light and codes them at ``--bpp``; ``srbf bench codec FILE.srbf`` re-codes a
   file's decoded maps at its rate (the coefficients then sit on the old quantizer's lattice);
 * ``--sizes 512 1024 2048``: encode and decode time and peak resident memory of 25
-  synthetic maps at each size, each size in a fresh process (so its peak is its own).
+  synthetic maps at each size with bitstreams v2 and v1, each in a fresh process (so its
+  peak is its own).
 """
 from __future__ import annotations
 
