@@ -22,7 +22,6 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ._errors import SrbfError
-from .neural import NeuralBasis
 from .sphere import Frame, check_unit, hammersley, mean_nearest_spread
 
 __all__ = ["Basis", "SRBFBasis", "SHBasis", "PCABasis", "PTMBasis", "HSHBasis", "basis_from_dict", "sh_index", "interpolate_directions"]
@@ -41,6 +40,10 @@ class Basis(Protocol):
     def evaluate(self, dirs) -> np.ndarray: ...
 
     def to_dict(self) -> dict: ...
+
+
+def _frame_of(d: dict) -> Frame:
+    return Frame(d["pole"], d.get("azimuth_axis"))
 
 
 def _frame_dict(f: Frame) -> dict:
@@ -105,6 +108,18 @@ class SRBFBasis:
     def to_dict(self) -> dict:
         return {"kind": "srbf", "k": self.k, "centres": self.centres.tolist(), "spread": self.spread, **_frame_dict(self.frame)}
 
+    @classmethod
+    def from_dict(cls, d: dict) -> SRBFBasis:
+        frame = _frame_of(d)
+        if "centres" not in d and "recipe" in d:
+            r = d["recipe"]
+            b = cls.hammersley(int(r["hammersley"]), frame, r.get("hemisphere", "upper"), r.get("theta_max"))
+            b = b.scaled(r.get("spread_scale", 1.0))
+            if abs(b.spread - float(d["spread"])) > 1e-9 * max(1.0, b.spread):
+                raise SrbfError("SRBF centres recipe does not reproduce the stored spread")
+            return b
+        return cls(np.array(d["centres"]), float(d["spread"]), frame)
+
 
 # -- spherical harmonics ------------------------------------------------------------
 def sh_index(l: int, m: int) -> int:
@@ -160,6 +175,10 @@ class _Harmonics:
     def k(self) -> int:
         return (self.lmax + 1) ** 2
 
+    @classmethod
+    def from_dict(cls, d: dict):
+        return cls(int(d["lmax"]), _frame_of(d))
+
 
 @dataclass
 class SHBasis(_Harmonics):
@@ -210,6 +229,10 @@ class PTMBasis:
 
     def to_dict(self) -> dict:
         return {"kind": "ptm", "k": 6, **_frame_dict(self.frame)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> PTMBasis:
+        return cls(_frame_of(d))
 
 
 @dataclass
@@ -294,31 +317,20 @@ class PCABasis:
     def to_dict(self) -> dict:
         return {"kind": "pca", "k": self.k, "sample_dirs": self.sample_dirs.tolist(), "values": self.values.tolist(), **_frame_dict(self.frame)}
 
+    @classmethod
+    def from_dict(cls, d: dict) -> PCABasis:
+        return cls(np.array(d["sample_dirs"]), np.array(d["values"]), _frame_of(d))
+
 
 def basis_from_dict(d: dict):
-    """Rebuild a basis from :meth:`to_dict` output (the .srbf header)."""
+    """Rebuild a basis from :meth:`to_dict` output (the .srbf header): the ``from_dict`` of
+    the class the registry (:mod:`srbf.registry`) names for ``d['kind']``."""
+    from . import registry
+
+    kind = d.get("kind") if isinstance(d, dict) else None
+    if not isinstance(kind, str) or kind not in registry.BASES:
+        raise SrbfError(f"unknown basis kind {kind!r} (known: {', '.join(registry.names())})")
     try:
-        frame = Frame(d["pole"], d.get("azimuth_axis"))
-        kind = d["kind"]
-        if kind == "srbf":
-            if "centres" not in d and "recipe" in d:
-                r = d["recipe"]
-                b = SRBFBasis.hammersley(int(r["hammersley"]), frame, r.get("hemisphere", "upper"), r.get("theta_max"))
-                b = b.scaled(r.get("spread_scale", 1.0))
-                if abs(b.spread - float(d["spread"])) > 1e-9 * max(1.0, b.spread):
-                    raise SrbfError("SRBF centres recipe does not reproduce the stored spread")
-                return b
-            return SRBFBasis(np.array(d["centres"]), float(d["spread"]), frame)
-        if kind == "sh":
-            return SHBasis(int(d["lmax"]), frame)
-        if kind == "ptm":
-            return PTMBasis(frame)
-        if kind == "hsh":
-            return HSHBasis(int(d["lmax"]), frame)
-        if kind == "neural":
-            return NeuralBasis.from_dict(d)
-        if kind == "pca":
-            return PCABasis(np.array(d["sample_dirs"]), np.array(d["values"]), frame)
+        return registry.spec(kind).basis_class().from_dict(d)
     except (KeyError, TypeError, ValueError) as e:
         raise SrbfError(f"bad basis description ({e})") from None
-    raise SrbfError(f"unknown basis kind {d.get('kind')!r}")

@@ -10,7 +10,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from . import bench
+from . import bench, registry
 from ._checks import check_output, parse_area, parse_intensity, parse_spot, parse_vec3, unit_vector
 from ._cliutil import float_in, int_in, positive_float, print_json, progress_bar, run_cli
 from ._errors import SrbfError
@@ -37,12 +37,16 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("encode", help="fit a dataset and write a .srbf file")
     e.add_argument("dataset")
     e.add_argument("-o", "--output", required=True)
-    e.add_argument("--basis", default="srbf", choices=["srbf", "sh", "pca", "ptm", "hsh", "neural"],
-                   help="srbf (the paper), sh, pca; the RTI family: ptm (k=6), hsh (k=4, 9, 16), neural (a NeuralRTI-style "
-                        "code of --k values per pixel, default 9, and a decoder MLP; needs the [neural] extra)")
-    e.add_argument("--k", type=k, default=None, help="number of maps (default 25; ptm 6; hsh 9; neural 9)")
-    e.add_argument("--fit", default=None, choices=["constrained", "unconstrained", "ridge"],
-                   help="default: constrained (srbf, sh); ridge (ptm, hsh, with a 1e-6 relative λ)")
+    e.add_argument("--basis", default="srbf", choices=list(registry.names()),
+                   help="; ".join(f"{b.name}: {b.title}" + (f" (needs the [{b.needs}] extra)" if b.needs else "")
+                                  for b in registry.BASES.values()))
+    e.add_argument("--k", type=k, default=None,
+                   help="number of maps (default " + ", ".join(f"{b.name} {b.default_k}" for b in registry.BASES.values()) + ")")
+    fits = ["constrained", "unconstrained", "ridge"]
+    e.add_argument("--fit", default=None, choices=fits,
+                   help="default: " + "; ".join(f"{m} ({', '.join(b.name for b in registry.BASES.values() if b.default_method == m)})"
+                                                 for m in fits if any(b.default_method == m for b in registry.BASES.values()))
+                        + "; the ridge's λ is 1e-6 of GᵀG's largest eigenvalue")
     e.add_argument("--hold-out", type=int_in("--hold-out", 2, 1 << 20), default=None, metavar="N",
                    help="fit and code without every N-th light (0, N, 2N, ...); srbf eval then scores those held-out lights")
     e.add_argument("--epochs", type=int_in("--epochs", 1, 100000), default=None,
@@ -125,16 +129,21 @@ def _cmd_encode(a):
     check_output(a.output, [a.dataset])
     if a.half and not a.raw:
         raise SrbfError("--half only applies with --raw")
-    if a.basis in ("ptm", "hsh", "neural", "pca") and a.spread_scale != "1":
+    if a.basis != "srbf" and a.spread_scale != "1":
         raise SrbfError(f"--spread-scale applies to --basis srbf only, not {a.basis}")
-    if a.fit is not None and a.basis == "neural":
-        raise SrbfError("--fit does not apply to --basis neural (it is trained)")
+    spec = registry.spec(a.basis)
+    if a.fit is not None and a.fit not in spec.methods:
+        raise SrbfError(f"--fit {a.fit} does not apply to --basis {a.basis}" + (" (it is trained)" if a.basis == "neural" else ""))
     if a.strict_split and a.allocation == "rd":
         raise SrbfError("--strict-split applies to --allocation equal or variance (bitstream v1), not rd")
     if a.chroma != "luma-direction" and a.allocation != "rd":
         raise SrbfError("--chroma applies to --allocation rd (bitstream v2)")
-    k = a.k if a.k is not None else {"ptm": 6, "hsh": 9, "neural": 9}.get(a.basis, 25)
     n_fit = ds.held_out_split(a.hold_out)[0] if a.hold_out is not None else range(ds.n_lights)
+    k = a.k if a.k is not None else min(spec.default_k, len(n_fit)) if a.basis == "pca" else spec.default_k
+    try:
+        k = spec.check_k(k, len(n_fit))
+    except SrbfError as e:
+        raise SrbfError(f"--k: {e}") from None
     bar = progress_bar(None if a.basis == "neural" else len(n_fit), "train (epochs)" if a.basis == "neural" else "fit")
     try:
         r = encode(ds, a.output, basis=a.basis, k=k, fit_method=a.fit, hold_out=a.hold_out, epochs=a.epochs, bpp=a.bpp if a.bpp is not None else 0.05,

@@ -33,6 +33,7 @@ exactly.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -48,6 +49,8 @@ from .bases import HSHBasis, PCABasis, PTMBasis, SHBasis, SRBFBasis
 from .constraint import solve_constrained
 from .projection import MAX_VALUE, batch_size, project_array, project_stream
 from .quadrature import dataset_weights, voronoi_weights
+from .registry import linear_names
+from .registry import spec as basis_spec
 from .sphere import Frame
 
 log = logging.getLogger("srbf")
@@ -55,9 +58,10 @@ log = logging.getLogger("srbf")
 __all__ = ["FitResult", "fit", "make_basis", "solve_constrained", "centre_cap"]
 
 METHODS = ("constrained", "unconstrained", "ridge")
-BASES = ("srbf", "sh", "pca", "ptm", "hsh")
-#: the RTI bases, fitted by default with the small ridge the RTI tools use (:data:`RTI_RIDGE`)
-RTI_BASES = ("ptm", "hsh")
+#: the bases :func:`fit` fits (the registry's linear ones, :mod:`srbf.registry`)
+BASES = linear_names()
+#: the RTI bases: the registry's rows whose default method is the ridge (:data:`RTI_RIDGE`)
+RTI_BASES = tuple(n for n in BASES if basis_spec(n).default_method == "ridge")
 #: ridge λ of the RTI bases, relative to the largest eigenvalue of GᵀG
 RTI_RIDGE = 1e-6
 
@@ -76,7 +80,11 @@ class FitResult:
     n_o : ndarray, shape (H, W, 3), float32
         The bound N_o per pixel-channel (constrained fit only; else NaN).
     info : dict
-        Method, ρ, timings, iteration counts.
+        Method, ρ, timings, iteration counts; ``dataset``: the real path of the dataset
+        it was fitted from (absent for an image array).
+    directions : ndarray, shape (M, 3), float64, or None
+        The lights it was fitted to (:func:`srbf.encode` refuses a fit whose lights are
+        not the ones it codes).
     """
 
     maps: np.ndarray
@@ -84,6 +92,7 @@ class FitResult:
     lam: np.ndarray
     n_o: np.ndarray
     info: dict = field(default_factory=dict)
+    directions: np.ndarray | None = None
 
     @property
     def k(self) -> int:
@@ -104,18 +113,18 @@ def centre_cap(directions, frame: Frame):
 
 def make_basis(kind: str, k: int, directions, frame: Frame):
     """The SRBF, SH, PTM or HSH basis of ``k`` functions for lights ``directions`` in ``frame``."""
+    if kind not in ("srbf", "sh", "ptm", "hsh"):
+        raise SrbfError(f"basis must be one of srbf, sh, ptm, hsh here, not {kind!r}" if kind in BASES or kind == "neural"
+                        else f"basis must be one of {', '.join(BASES)}, not {kind!r}")
+    k = basis_spec(kind).check_k(k)
     if kind == "ptm":
-        if int(k) != 6:
-            raise SrbfError(f"PTM has k = 6 terms, not {k}")
         return PTMBasis(frame)
     if kind == "hsh":
         return HSHBasis.with_k(k, frame)
     if kind == "srbf":
         hemi, tmax = centre_cap(directions, frame)
         return SRBFBasis.hammersley(k, frame, hemi, tmax)
-    if kind == "sh":
-        return SHBasis.with_k(k, frame)
-    raise SrbfError(f"basis must be one of {', '.join(BASES)}, not {kind!r}")
+    return SHBasis.with_k(k, frame)
 
 
 def _check_images(images) -> np.ndarray:
@@ -185,8 +194,8 @@ def fit(
     directions=None,
     *,
     basis="srbf",
-    k: int = 25,
-    method: str = "constrained",
+    k: int | None = None,
+    method: str | None = None,
     weights=None,
     frame: Frame | None = None,
     ridge: float | None = None,
@@ -208,9 +217,14 @@ def fit(
     directions : ndarray, shape (M, 3), optional
         Unit light directions (taken from the dataset when ``data`` is one).
     basis : {'srbf', 'sh', 'pca', 'ptm', 'hsh'} or a basis object
-    k : int
-        Number of basis functions (SH, HSH: a square; PTM: 6).
-    method : {'constrained', 'unconstrained', 'ridge'}
+        The linear bases of :mod:`srbf.registry` (``neural`` is trained:
+        :func:`srbf.neural.train_neural`).
+    k : int, optional
+        Number of maps (SH, HSH: a square; PTM: 6).  Default: the registry's (25; PTM 6;
+        HSH 9); a basis object has its own.
+    method : {'constrained', 'unconstrained', 'ridge'}, optional
+        Default: the registry's — 'ridge' for PTM and HSH (as RTI tools fit them), else
+        'constrained'.
     weights : ndarray, shape (M,), optional
         Quadrature weights (solid angles); default from the dataset's sampling, else
         spherical-Voronoi areas.
@@ -236,6 +250,18 @@ def fit(
         ``maps`` of shape (k, H, W, 3) float32.
     """
     t0 = time.perf_counter()
+    if isinstance(basis, str):
+        if basis not in BASES:
+            raise SrbfError(f"basis must be one of {', '.join(BASES)}, not {basis!r}" + (" (a neural representation is trained: "
+                            "srbf.encode(..., basis='neural') or srbf.neural.train_neural)" if basis == "neural" else ""))
+        if k is None:
+            k = basis_spec(basis).default_k
+            if basis == "pca":
+                k = min(k, data.n_lights if hasattr(data, "n_lights") else len(data))
+        if method is None:
+            method = "constrained" if basis == "pca" else basis_spec(basis).default_method
+    elif method is None:
+        method = "ridge" if getattr(basis, "kind", None) in RTI_BASES else "constrained"
     if method not in METHODS:
         raise SrbfError(f"method must be one of {', '.join(METHODS)}, not {method!r}")
     if solver not in ("newton", "bisection"):
@@ -270,7 +296,7 @@ def fit(
         what = repr(basis) if isinstance(basis, str) else f"a {getattr(basis, 'kind', type(basis).__name__)} basis object"
         raise SrbfError(f"a spread scale applies to basis='srbf' only (a basis object carries its own spread), not {what}")
     if isinstance(basis, str) and basis == "pca":
-        return _fit_pca(data if is_ds else images, directions, k, frame, progress, t0)
+        return _sourced(_fit_pca(data if is_ds else images, directions, k, frame, progress, t0), data if is_ds else None)
     search = None
     if isinstance(spread_scale, str) and spread_scale == "auto":
         spread_scale, search = _search_spread(data if is_ds else images, directions, k, frame, method, tol, solver)
@@ -342,7 +368,15 @@ def fit(
         "seconds_solve": t3 - t2,
         "seconds": t3 - t0,
     }
-    return FitResult(maps.reshape(k, H, W, 3), basis, lam.reshape(H, W, 3), n_o.reshape(H, W, 3), info)
+    return _sourced(FitResult(maps.reshape(k, H, W, 3), basis, lam.reshape(H, W, 3), n_o.reshape(H, W, 3), info, directions),
+                    data if is_ds else None)
+
+
+def _sourced(res: FitResult, ds) -> FitResult:
+    """``res`` with the dataset it was fitted from recorded (``info['dataset']``: its real path)."""
+    if ds is not None:
+        res.info["dataset"] = os.path.realpath(str(ds.path))
+    return res
 
 
 def _fit_pca(data, directions, k, frame, progress, t0) -> FitResult:
@@ -366,7 +400,7 @@ def _fit_pca(data, directions, k, frame, progress, t0) -> FitResult:
     basis = PCABasis(directions, B.astype(np.float32), frame)
     z = np.zeros((H, W, 3), np.float32)
     info = {"method": "pca", "seconds": time.perf_counter() - t0, "explained": float(s[order].sum() / max(s.sum(), 1e-300))}
-    return FitResult(maps.reshape(k, H, W, 3), basis, z, np.full((H, W, 3), np.nan, np.float32), info)
+    return FitResult(maps.reshape(k, H, W, 3), basis, z, np.full((H, W, 3), np.nan, np.float32), info, np.asarray(directions, np.float64))
 
 
 SPREAD_SCALES = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.25, 1.5, 1.75, 2.0)

@@ -14,7 +14,7 @@ jax = pytest.importorskip("jax", reason="the [neural] extra (JAX, optax) is not 
 def neural_file(analytic_dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("neural") / "n.srbf"
     ds = srbf.read_dataset(analytic_dataset)
-    r = srbf.encode(ds, out, basis="neural", k=9, bpp=0.2, epochs=6)
+    r = srbf.encode(ds, out, basis="neural", k=3, bpp=0.2, epochs=6)
     return out, r
 
 

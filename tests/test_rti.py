@@ -67,9 +67,9 @@ def test_rti_bases_through_encode_decode_and_header(analytic_dataset, tmp_path):
         np.testing.assert_allclose(dec.basis.evaluate(ds.directions[:5]), r.fit_result.basis.evaluate(ds.directions[:5]))
         scores[basis] = srbf.evaluate_file(tmp_path / f"{basis}.srbf", ds)["psnr_db"]
     assert scores["hsh"] > scores["ptm"] > 15, scores
-    with pytest.raises(srbf.SrbfError, match="PTM has k = 6"):
+    with pytest.raises(srbf.SrbfError, match=r"ptm. cannot have k = 9 maps \(k = 6\)"):
         srbf.encode(ds, tmp_path / "x.srbf", basis="ptm", k=9, raw=True)
-    with pytest.raises(srbf.SrbfError, match="square"):
+    with pytest.raises(srbf.SrbfError, match="cannot have k = 10 maps .a square"):
         srbf.encode(ds, tmp_path / "x.srbf", basis="hsh", k=10, raw=True)
     h = basis_header(HSHBasis(2))
     assert basis_from_header(h).k == 9

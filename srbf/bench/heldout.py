@@ -29,6 +29,7 @@ import tempfile
 
 import numpy as np
 
+from .. import registry
 from .._errors import SrbfError
 from ..bases import interpolate_directions
 from ..codec import decode, encode
@@ -46,9 +47,9 @@ log = logging.getLogger("srbf")
 
 __all__ = ["bench_heldout", "print_heldout", "OURS_RELIT", "CODECS_RELIT", "DEFAULT_BPPS_RELIT"]
 
-OURS_RELIT = ("srbf", "sh", "pca", "ptm", "hsh", "neural")
+OURS_RELIT = registry.names()
 CODECS_RELIT = ("jpeg", "jpeg2000", "mpeg2", "h264", "hevc")
-DEFAULT_METHODS = ("srbf", "sh", "pca", "ptm", "hsh", "neural", "jpeg", "jpeg2000", "h264", "hevc")
+DEFAULT_METHODS = OURS_RELIT + ("jpeg", "jpeg2000", "h264", "hevc")
 DEFAULT_BPPS_RELIT = (0.01, 0.03, 0.05, 0.1, 0.3)
 #: the rate at which the table compares and the picture shows the methods
 PICTURE_BPP = 0.05
@@ -59,15 +60,13 @@ def _configs(method, ks, n_lights, spreads=("auto",)):
     if method == "srbf":
         return [(f"srbf k={k}" + ("" if s == "auto" else f" spread={s:g}"), {"basis": "srbf", "k": k, "spread_scale": s})
                 for k in ks for s in spreads]
-    if method == "sh":
-        return [("sh k=25", {"basis": "sh", "k": 25})]
     if method == "pca":
-        return [(f"pca k={min(25, n_lights)}", {"basis": "pca", "k": min(25, n_lights)})]
-    if method == "ptm":
-        return [("ptm k=6", {"basis": "ptm", "k": 6})]
-    if method == "hsh":
+        k = min(registry.default_k("pca"), n_lights)
+        return [(f"pca k={k}", {"basis": "pca", "k": k})]
+    if method == "hsh":  # the orders RTI tools use
         return [(f"hsh k={k}", {"basis": "hsh", "k": k}) for k in (4, 9, 16)]
-    return [("neural code=9", {"basis": "neural", "k": 9})]
+    k = registry.default_k(method)  # sh, ptm, neural (3 code maps: NeuralRTI's 9 values)
+    return [(f"{method} k={k}", {"basis": method, "k": k})]
 
 
 class _Scorer:

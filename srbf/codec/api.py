@@ -18,9 +18,10 @@ import numpy as np
 from .._errors import FormatError, SrbfError
 from ..bases import Basis
 from ..dataset import Dataset
-from ..fitting import RTI_BASES, FitResult, fit
+from ..fitting import FitResult, fit
 from ..metrics import bits_per_pixel
 from ..neural import train_neural
+from ..registry import spec as basis_spec
 from ..sphere import Frame
 from . import wavelet
 from .container import file_size, read_chunks, read_header, write_file
@@ -218,20 +219,46 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
                         seconds_code=time.perf_counter() - t0, rate_control=rc)
 
 
-def fit_representation(data, basis: str = "srbf", k: int = 25, method: str | None = None, *, spread_scale=1.0,
+def fit_representation(data, basis: str = "srbf", k: int | None = None, method: str | None = None, *, spread_scale=1.0,
                        epochs: int | None = None, progress=None) -> FitResult:
-    """The first level :func:`encode` codes: :func:`srbf.fit` (``method`` default 'ridge'
-    for PTM and HSH, as RTI tools fit them, else 'constrained') or, for ``basis='neural'``,
-    :func:`srbf.neural.train_neural` (``k`` is the code size).  Returns a FitResult."""
+    """The first level :func:`encode` codes: :func:`srbf.fit` or, for ``basis='neural'``,
+    :func:`srbf.neural.train_neural` with a code of ``3·k`` values.  ``k`` (maps) and
+    ``method`` default to the registry's (:mod:`srbf.registry`).  Returns a FitResult."""
+    sp = basis_spec(basis)
     if basis == "neural":
-        maps, nb, info = train_neural(data, code=k, epochs=epochs, progress=progress)
-        return FitResult(maps, nb, np.zeros(0, np.float32), np.zeros(0, np.float32), info)
-    if method is None:
-        method = "ridge" if basis in RTI_BASES else "constrained"
+        if method not in (None, "neural"):
+            raise SrbfError(f"a neural representation is trained; method {method!r} does not apply")
+        if spread_scale != 1.0:
+            raise SrbfError(f"a spread scale applies to basis='srbf' only, not {basis!r}")
+        k = sp.check_k(sp.default_k if k is None else k)
+        maps, nb, info = train_neural(data, code=3 * k, epochs=epochs, progress=progress)
+        res = FitResult(maps, nb, np.zeros(0, np.float32), np.zeros(0, np.float32), info, np.asarray(data.directions, np.float64))
+        res.info["dataset"] = os.path.realpath(str(data.path))
+        return res
     return fit(data, basis=basis, k=k, method=method, progress=progress, spread_scale=spread_scale)
 
 
-def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str | None = None, bpp: float | None = 0.05,
+def _check_fitted(fitted: FitResult, data, hold_out) -> None:
+    """Refuse a fit that is not of ``data`` (the lights kept by ``hold_out``): its lights,
+    size and dataset must be the ones coded."""
+    split = f" without every {hold_out}-th light" if hold_out is not None else ""
+    if not isinstance(fitted, FitResult):
+        raise SrbfError(f"fitted must be a FitResult (srbf.fit), not {type(fitted).__name__}")
+    if fitted.maps.ndim != 4 or fitted.maps.shape[1:] != (data.height, data.width, 3):
+        raise SrbfError(f"fitted maps have shape {fitted.maps.shape}, but the dataset's images are {data.width}x{data.height}")
+    if fitted.directions is None:
+        raise SrbfError("fitted does not record the lights it was fitted to (FitResult.directions): fit it with srbf.fit")
+    d = np.asarray(fitted.directions, np.float64)
+    if d.shape != data.directions.shape or not np.allclose(d, data.directions, rtol=0, atol=1e-6):
+        raise SrbfError(f"fitted was fitted to {len(d)} lights that are not the dataset's {data.n_lights}{split}"
+                        + (" (a fit that saw the held-out lights cannot be scored at them)" if hold_out is not None
+                           and len(d) > data.n_lights else ""))
+    src = fitted.info.get("dataset")
+    if src is not None and src != os.path.realpath(str(data.path)):
+        raise SrbfError(f"fitted was fitted to the dataset {src}, not {os.path.realpath(str(data.path))}")
+
+
+def encode(data, path, *, basis: str = "srbf", k: int | None = None, fit_method: str | None = None, bpp: float | None = 0.05,
            raw: bool = False, raw_dtype: str = "float32", allocation: str = "rd", yuv_split=(2, 1, 1), levels: int | None = None,
            fitted: FitResult | None = None, progress=None, chroma_floor: bool = True, spread_scale: float = 1.0,
            hold_out: int | None = None, epochs: int | None = None, chroma: str = "luma-direction", options=None) -> EncodeResult:
@@ -241,14 +268,18 @@ def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str | No
     ----------
     data : srbf.Dataset
     path : path of the output file (written atomically)
-    basis : {'srbf', 'sh', 'pca', 'ptm', 'hsh'}
-    k : int
+    basis : {'srbf', 'sh', 'pca', 'ptm', 'hsh', 'neural'}
+        A name of :mod:`srbf.registry`.
+    k : int, optional
+        Number of maps (default: the registry's — 25; PTM 6; HSH 9; neural 3, a code of
+        9 values); the file holds exactly ``k`` maps.
     fit_method : {'constrained', 'unconstrained', 'ridge'}, optional
         Default: 'ridge' for PTM and HSH (as RTI tools fit them), else 'constrained'.
     bpp, raw, raw_dtype, allocation, levels, chroma_floor, chroma, options
         As in :func:`encode_maps` (``yuv_split`` is its ``split``).
     fitted : FitResult, optional
-        Reuse a fit instead of fitting again.
+        Reuse a fit instead of fitting again.  It must be a fit of this dataset's images
+        (of the lights ``hold_out`` keeps): another dataset, size or light set is refused.
     progress : callable, optional
         Called with 1 per image read by the fit.
     spread_scale : float or 'auto'
@@ -257,8 +288,8 @@ def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str | No
         Fit and code the dataset without every ``hold_out``-th light
         (:meth:`Dataset.held_out_split`); the bit rate counts the lights kept.
     epochs : int, optional
-        ``basis='neural'``: training epochs (default: about 61,000 steps' worth) (:func:`srbf.neural.train_neural`; ``k`` is
-        the code size, a multiple of 3; ``progress`` is called once per epoch).
+        ``basis='neural'``: training epochs (default: about 61,000 steps' worth) (:func:`srbf.neural.train_neural`;
+        ``progress`` is called once per epoch).
 
     Returns
     -------
@@ -276,6 +307,8 @@ def encode(data, path, *, basis: str = "srbf", k: int = 25, fit_method: str | No
     if hold_out is not None:
         held = {"every": int(hold_out), "of": data.n_lights}
         data = data.subset(data.held_out_split(hold_out)[0])
+    if fitted is not None:
+        _check_fitted(fitted, data, hold_out)
     res = fitted or fit_representation(data, basis, k, fit_method, spread_scale=spread_scale, epochs=epochs, progress=progress)
     t1 = time.perf_counter()
     out = encode_maps(res.maps, res.basis, data.directions, path, bpp=bpp, raw=raw, raw_dtype=raw_dtype, sampling=sampling,

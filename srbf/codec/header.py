@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 
+from .. import registry
 from .._checks import get_int, get_irradiance, get_number, get_vec3, memory_budget
 from .._errors import FormatError, SrbfError
 from .._version import GENERATOR
@@ -248,7 +249,7 @@ def _check_basis(h: dict, k: int, where: str) -> None:
         _check_unit_rows(_b64_floats(b, "sample_dirs_f32", 3 * m, w), w, "PCA sample direction")
         _b64_floats(b, "values_f32", m * k, w)
     else:
-        raise FormatError(f"{w}: unknown basis kind {kind!r} (this reader knows srbf, sh, pca, ptm, hsh, neural)")
+        raise FormatError(f"{w}: unknown basis kind {kind!r} (this reader knows {', '.join(registry.names())})")
 
 
 def check_header(info) -> tuple:

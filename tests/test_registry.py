@@ -1,0 +1,112 @@
+"""The basis registry: one table that the API, the command line and the header reader read;
+``k`` is the number of maps everywhere; a fit is coded only with the lights it was fitted to."""
+import importlib.util
+
+import numpy as np
+import pytest
+
+import srbf
+from srbf import registry
+from srbf.bases import HSHBasis, PTMBasis, basis_from_dict
+from srbf.cli import build_parser
+from srbf.codec import decode, encode, read_header
+
+from .conftest import run_module
+
+HAS_JAX = importlib.util.find_spec("jax") is not None and importlib.util.find_spec("optax") is not None
+
+
+def _params():
+    for name in registry.names():
+        marks = [pytest.mark.skipif(not HAS_JAX, reason="the neural basis needs the [neural] extra (JAX, optax)")] if name == "neural" else []
+        yield pytest.param(name, marks=marks, id=name)
+
+
+@pytest.mark.parametrize("name", list(_params()))
+def test_encode_every_registered_basis_at_its_default_k(small_dataset, tmp_path, name):
+    """``srbf.encode(ds, p, basis=b)`` with nothing else works for every row of the
+    registry, and the file holds exactly the registry's default k maps (``encode(...).k``,
+    the header's k, the decoded maps and the basis all agree)."""
+    ds = srbf.read_dataset(small_dataset)
+    p = tmp_path / f"{name}.srbf"
+    kw = {"epochs": 1} if name == "neural" else {}
+    r = encode(ds, p, basis=name, bpp=2.0, **kw)
+    want = min(registry.default_k(name), ds.n_lights) if name == "pca" else registry.default_k(name)
+    dec = decode(p)
+    assert r.k == want == read_header(p).header["k"] == dec.maps.shape[0] == dec.basis.k, (name, r.k, want)
+    assert r.basis == dec.basis.kind == name
+    assert r.fit_method == registry.spec(name).default_method
+
+
+def test_fit_defaults_come_from_the_registry(small_dataset):
+    ds = srbf.read_dataset(small_dataset)
+    for name in ("ptm", "hsh"):
+        f = srbf.fit(ds, basis=name)
+        assert f.k == registry.default_k(name) and f.info["method"] == "ridge"
+    assert srbf.fit(ds, basis="sh").info["method"] == "constrained"
+    with pytest.raises(srbf.SrbfError, match="trained"):
+        srbf.fit(ds, basis="neural")
+    with pytest.raises(srbf.SrbfError, match="cannot have k = 5 maps"):
+        srbf.fit(ds, basis="ptm", k=5)
+    with pytest.raises(srbf.SrbfError, match="cannot have k = 10 maps"):
+        srbf.fit(ds, basis="hsh", k=10)
+
+
+def test_the_cli_reads_the_registry(small_dataset, tmp_path):
+    sub = next(a for a in build_parser()._actions if getattr(a, "choices", None) and "encode" in a.choices)
+    enc = sub.choices["encode"]
+    basis = next(a for a in enc._actions if a.dest == "basis")
+    assert tuple(basis.choices) == registry.names()
+    k_help = next(a for a in enc._actions if a.dest == "k").help
+    for name, s in registry.BASES.items():
+        assert f"{name} {s.default_k}" in k_help
+    # a k the basis cannot have: one line, exit 2, before any fitting
+    p = run_module("srbf", "encode", small_dataset, "-o", str(tmp_path / "x.srbf"), "--basis", "ptm", "--k", "5")
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "k = 5" in p.stderr, p.stderr
+    p = run_module("srbf", "encode", small_dataset, "-o", str(tmp_path / "x.srbf"), "--basis", "pca", "--fit", "ridge")
+    assert p.returncode == 2 and "--fit ridge does not apply" in p.stderr, p.stderr
+    assert not (tmp_path / "x.srbf").exists()
+
+
+def test_header_reader_knows_the_registered_kinds():
+    with pytest.raises(srbf.SrbfError, match="known: " + ", ".join(registry.names())):
+        basis_from_dict({"kind": "wavelets", "pole": [0, 0, 1]})
+    for b in (srbf.SRBFBasis.hammersley(9), srbf.SHBasis(2), HSHBasis(1), PTMBasis()):
+        back = basis_from_dict(b.to_dict())
+        assert type(back) is registry.spec(b.kind).basis_class() and back.k == b.k
+        d = np.random.default_rng(0).normal(size=(7, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        np.testing.assert_array_equal(back.evaluate(d), b.evaluate(d))
+
+
+def test_a_fit_must_match_the_dataset_and_the_split(small_dataset, analytic_dataset, tmp_path):
+    """A fit that saw the held-out lights is refused (srbf eval would score lights it was
+    trained on), as are a fit of another dataset and one with another light set; the fit
+    of the kept lights is accepted and gives the file encode's own fit gives."""
+    ds = srbf.read_dataset(small_dataset)
+    every = 4
+    f_all = srbf.fit(ds, k=9)
+    with pytest.raises(srbf.SrbfError, match="saw the held-out lights"):
+        encode(ds, tmp_path / "a.srbf", fitted=f_all, hold_out=every, bpp=1.0)
+    assert not (tmp_path / "a.srbf").exists()
+    kept = ds.subset(ds.held_out_split(every)[0])
+    f_kept = srbf.fit(kept, k=9)
+    with pytest.raises(srbf.SrbfError, match="not the dataset's"):
+        encode(ds, tmp_path / "b.srbf", fitted=f_kept, bpp=1.0)  # no hold-out: the fit lacks lights
+    other = srbf.read_dataset(analytic_dataset)
+    with pytest.raises(srbf.SrbfError, match="shape"):
+        encode(ds, tmp_path / "c.srbf", fitted=srbf.fit(other, k=9), bpp=1.0)
+    # same lights and size, another dataset directory: refused by its recorded path
+    imgs = ds.load_images()
+    w = srbf.DatasetWriter(tmp_path / "copy", {**{k: v for k, v in ds.manifest.items() if k != "lights"},
+                                                 "lights": [{"direction": x.tolist()} for x in ds.directions]})
+    for i, im in enumerate(imgs):
+        w.write_image(i, im * 0.5)
+    copy = srbf.read_dataset(tmp_path / "copy")
+    with pytest.raises(srbf.SrbfError, match="fitted to the dataset"):
+        encode(ds, tmp_path / "d.srbf", fitted=srbf.fit(copy, k=9), bpp=1.0)
+    # an image-array fit has no dataset path: its lights and size decide
+    encode(ds, tmp_path / "e.srbf", fitted=srbf.fit(imgs, ds.directions, k=9, frame=ds.frame, weights=srbf.fitting.dataset_weights(ds)), bpp=1.0)
+    encode(ds, tmp_path / "ok.srbf", fitted=f_kept, hold_out=every, bpp=1.0)
+    encode(ds, tmp_path / "own.srbf", k=9, hold_out=every, bpp=1.0)
+    assert (tmp_path / "ok.srbf").read_bytes() == (tmp_path / "own.srbf").read_bytes()
