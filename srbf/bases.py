@@ -7,7 +7,7 @@ Every basis follows the :class:`Basis` protocol::
     basis.k                      number of functions (relighting maps)
     basis.frame                  lighting frame
     basis.evaluate(dirs)         (M, 3) unit directions -> (M, k) float32 values
-    basis.to_dict() / basis_from_dict(d)   what the .srbf header stores
+    basis.to_dict() / cls.from_dict(d)     what the .srbf header stores (srbf.registry.basis_from_dict picks cls)
 
 Directions are world-space unit vectors towards the light; each basis works in its
 lighting frame (pole, azimuth axis).
@@ -24,7 +24,7 @@ from scipy.spatial import cKDTree
 from ._errors import SrbfError
 from .sphere import Frame, check_unit, hammersley, mean_nearest_spread
 
-__all__ = ["Basis", "SRBFBasis", "SHBasis", "PCABasis", "PTMBasis", "HSHBasis", "basis_from_dict", "sh_index", "interpolate_directions"]
+__all__ = ["Basis", "SRBFBasis", "SHBasis", "PCABasis", "PTMBasis", "HSHBasis", "sh_index", "interpolate_directions"]
 
 
 @runtime_checkable
@@ -320,17 +320,3 @@ class PCABasis:
     @classmethod
     def from_dict(cls, d: dict) -> PCABasis:
         return cls(np.array(d["sample_dirs"]), np.array(d["values"]), _frame_of(d))
-
-
-def basis_from_dict(d: dict):
-    """Rebuild a basis from :meth:`to_dict` output (the .srbf header): the ``from_dict`` of
-    the class the registry (:mod:`srbf.registry`) names for ``d['kind']``."""
-    from . import registry
-
-    kind = d.get("kind") if isinstance(d, dict) else None
-    if not isinstance(kind, str) or kind not in registry.BASES:
-        raise SrbfError(f"unknown basis kind {kind!r} (known: {', '.join(registry.names())})")
-    try:
-        return registry.spec(kind).basis_class().from_dict(d)
-    except (KeyError, TypeError, ValueError) as e:
-        raise SrbfError(f"bad basis description ({e})") from None

@@ -17,13 +17,15 @@ def mse(a, b) -> float:
 
 
 def psnr(test, reference) -> float:
-    """Headline PSNR (dB): both clamped to [0, 1], peak 1, MSE over every pixel, channel and image."""
+    """Headline PSNR (dB) of ``test`` against ``reference`` (arrays of one shape): both
+    clamped to [0, 1], peak 1, MSE over every pixel, channel and image."""
     m = mse(np.clip(test, 0, 1), np.clip(reference, 0, 1))
     return float("inf") if m == 0 else float(-10 * np.log10(m))
 
 
 def psnr_hdr(test, reference, peak: float | None = None) -> float:
-    """HDR PSNR (dB): no clamp, peak = maximum of the reference data (or ``peak``)."""
+    """HDR PSNR (dB) of ``test`` against ``reference``: no clamp, peak = maximum of the
+    reference data (or ``peak``)."""
     pk = float(np.max(reference)) if peak is None else float(peak)
     m = mse(test, reference)
     return float("inf") if m == 0 else float(10 * np.log10(pk * pk / m))
@@ -81,5 +83,6 @@ class PSNRAccumulator:
 
 
 def bits_per_pixel(file_bytes: int, n_images: int, width: int, height: int) -> float:
-    """Paper eq. (23): compressed bytes × 8 / (number of reference images × pixels)."""
+    """Paper eq. (23): ``file_bytes`` × 8 / (``n_images`` reference images × ``width`` ×
+    ``height`` pixels)."""
     return float(file_bytes) * 8.0 / (int(n_images) * int(width) * int(height))

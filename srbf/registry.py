@@ -13,9 +13,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from . import bases
 from ._errors import SrbfError
+from .neural import NeuralBasis
 
-__all__ = ["BasisSpec", "BASES", "LIGHTS", "spec", "names", "linear_names", "default_k", "default_method", "check_k"]
+__all__ = ["BasisSpec", "BASES", "LIGHTS", "spec", "names", "linear_names", "default_k", "default_method", "check_k", "basis_from_dict"]
 
 #: light kinds a relighter can take
 LIGHTS = ("directional", "point", "spot", "environment", "area")
@@ -80,14 +82,8 @@ class BasisSpec:
 
     def basis_class(self):
         """The class of its basis objects."""
-        from . import bases
-
-        if self.name == "neural":
-            from .neural import NeuralBasis
-
-            return NeuralBasis
         return {"srbf": bases.SRBFBasis, "sh": bases.SHBasis, "hsh": bases.HSHBasis, "ptm": bases.PTMBasis,
-                "pca": bases.PCABasis}[self.name]
+                "pca": bases.PCABasis, "neural": NeuralBasis}[self.name]
 
 
 _FITS = ("constrained", "unconstrained", "ridge")
@@ -134,3 +130,15 @@ def default_method(name) -> str:
 
 def check_k(name, k, n_lights: int | None = None) -> int:
     return spec(name).check_k(k, n_lights)
+
+
+def basis_from_dict(d: dict):
+    """Rebuild a basis from its ``to_dict`` output (the .srbf header): the ``from_dict`` of
+    the class this table names for ``d['kind']``."""
+    kind = d.get("kind") if isinstance(d, dict) else None
+    if not isinstance(kind, str) or kind not in BASES:
+        raise SrbfError(f"unknown basis kind {kind!r} (known: {', '.join(BASES)})")
+    try:
+        return BASES[kind].basis_class().from_dict(d)
+    except (KeyError, TypeError, ValueError) as e:
+        raise SrbfError(f"bad basis description ({e})") from None

@@ -144,7 +144,8 @@ def test_corrupt_files_never_crash_and_never_disagree(tmp_path):
             ref = None
         if fast is not None:
             n_fast += 1
-            if ref is not None and ref.shape == fast[0].shape:
+            if ref is not None:  # both read it: same shape, same bits (a shape mismatch is a disagreement too)
+                assert fast[0].shape == ref.shape, f"trial {trial}: fast path {fast[0].shape}, OpenEXR {ref.shape}"
                 assert np.array_equal(fast[0].view(np.uint32), ref.view(np.uint32)), f"trial {trial}"
         try:
             read_rgb(q)

@@ -105,9 +105,12 @@ def test_encoder_writes_the_golden_bytes(entry, tmp_path):
     _write(entry, maps, out)
     new = open(out, "rb").read()
     if REGEN and "encoded" in entry:  # the reference files are never rewritten
+        changed = not os.path.exists(golden) or open(golden, "rb").read() != new
         with open(golden, "wb") as f:
             f.write(new)
         np.save(os.path.join(HERE, entry["encoded_decoded"]), srbf.decode(golden).maps)
+        # a file compared with itself proves nothing: a regenerate run reports what it did instead of passing
+        pytest.skip(f"{name}: regenerated ({'changed' if changed else 'unchanged'}); rerun without SRBF_REGENERATE_FIXTURES to test")
     old = open(golden, "rb").read()
     assert new == old, f"{name}: the encoder no longer writes the golden bytes ({len(new)} vs {len(old)} bytes)"
     if "encoded" in entry:

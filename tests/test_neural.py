@@ -72,10 +72,9 @@ def test_neural_relights_point_lights_per_pixel(analytic_dataset, neural_file, t
 def test_bench_relit_every_method_on_an_unseen_scene_with_groundtruth(small_dataset, tmp_path):
     """The issue's check on a scene the project has not seen, with Mitsuba point and spot
     ground truth: every method reports real file sizes, PSNR and SSIM at the held-out
-    lights and against the ground truth; SRBF's held-out figure is what srbf encode
-    --hold-out + srbf eval give."""
+    lights and against the ground truth.  (That the bench's figures are what srbf encode
+    --hold-out + srbf eval give is test_rti's, which runs without JAX.)"""
     import json
-    import re
     import shutil
 
     from pipeline import render_groundtruth
@@ -99,16 +98,6 @@ def test_bench_relit_every_method_on_an_unseen_scene_with_groundtruth(small_data
         assert pts, m
         for q in pts:
             assert q["file_bytes"] > 0 and 0 < q["ssim"] <= 1 and np.isfinite(q["psnr_db"]) and np.isfinite(q["gt_psnr_db"]), (m, q)
-    best = r["methods"]["srbf"][0]
-    k = int(re.search(r"k=(\d+)", best["config"]).group(1))
-    spread = re.search(r"spread=([\d.]+)", best["config"])  # the paper's spread, or the hold-out search
-    out = tmp_path / "s.srbf"
-    e = run_module("srbf", "encode", ds_dir, "-o", out, "--hold-out", "6", "--k", k, "--spread-scale", spread.group(1) if spread else "auto",
-                   "--bpp", best["target_bpp"])
-    assert e.returncode == 0, e.stderr
-    ev = json.loads(run_module("srbf", "eval", out, ds_dir, "--json").stdout)
-    assert ev["file_bytes"] == best["file_bytes"]
-    assert abs(ev["held_out"]["psnr_db"] - best["psnr_db"]) < 0.3
     # srbf eval of a neural file: the area light it cannot integrate is skipped, with the reason
     n = tmp_path / "n.srbf"
     assert run_module("srbf", "encode", ds_dir, "-o", n, "--basis", "neural", "--epochs", "1", "--bpp", "4").returncode == 0

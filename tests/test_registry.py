@@ -7,9 +7,10 @@ import pytest
 
 import srbf
 from srbf import registry
-from srbf.bases import HSHBasis, PTMBasis, basis_from_dict
+from srbf.bases import HSHBasis, PTMBasis
 from srbf.cli import build_parser
 from srbf.codec import decode, encode, read_header
+from srbf.registry import basis_from_dict
 
 from .conftest import run_module
 

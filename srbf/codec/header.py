@@ -11,7 +11,6 @@ from .. import registry
 from .._checks import get_int, get_irradiance, get_number, get_vec3, memory_budget
 from .._errors import FormatError, SrbfError
 from .._version import GENERATOR
-from ..bases import basis_from_dict
 from ..sphere import Frame, grid_directions, hammersley
 
 __all__ = ["lights_header", "header_directions", "basis_header", "basis_from_header", "build_header", "check_header"]
@@ -100,7 +99,7 @@ def basis_from_header(d: dict):
     if "sample_dirs_f32" in d:
         d["sample_dirs"] = _unb64(d.pop("sample_dirs_f32")).astype(np.float64).reshape(-1, 3)
         d["values"] = _unb64(d.pop("values_f32")).reshape(len(d["sample_dirs"]), -1)
-    b = basis_from_dict(d)
+    b = registry.basis_from_dict(d)
     if b.k != int(d.get("k", b.k)):
         raise SrbfError("basis size does not match k")
     return b
@@ -235,7 +234,7 @@ def _check_basis(h: dict, k: int, where: str) -> None:
         if code != 3 * k:
             raise FormatError(f"{w}: a neural code of {code} values needs {code // 3} maps, not k = {k}")
         try:
-            basis_from_dict(b)
+            registry.basis_from_dict(b)
         except SrbfError as e:
             raise FormatError(f"{w}: {e}") from None
     elif kind == "ptm":

@@ -433,17 +433,28 @@ def relight_directional(source, basis=None, direction=None, *, coverage=None, **
     """One-shot directional relighting: ``(H, W, 3)`` float32.
 
     ``source`` is an :class:`srbf.Decoded` or maps ``(k, H, W, 3)`` with their ``basis``;
-    ``options`` go to :class:`Relighter` (unknown ones raise ``TypeError``)."""
+    ``direction`` the unit vector towards the light; ``coverage`` an optional ``(H, W)``
+    mask (0: background, left black); ``options`` go to :class:`Relighter` (unknown ones
+    raise ``TypeError``)."""
     return _one_shot(source, basis, None, coverage, options).directional(direction)
 
 
 def relight_point(source, basis=None, positions=None, position=None, intensity=1.0, falloff="inverse_square", *, coverage=None,
                   **options) -> np.ndarray:
-    """One-shot point-light relighting: ``(H, W, 3)`` float32 (see :func:`relight_directional`)."""
+    """One-shot point-light relighting: ``(H, W, 3)`` float32.
+
+    ``source``, ``basis``, ``coverage`` and ``options`` as in :func:`relight_directional`;
+    ``positions`` the per-pixel world positions ``(H, W, 3)`` (a dataset's ``aov.exr``);
+    the light at ``position`` with radiant ``intensity`` and ``falloff``
+    ('inverse_square' or 'inverse')."""
     return _one_shot(source, basis, positions, coverage, options).point(position, intensity, falloff)
 
 
 def relight_spot(source, basis=None, positions=None, position=None, target=None, cutoff_angle=20.0, beam_width=None, intensity=1.0,
                  falloff="inverse_square", *, coverage=None, **options) -> np.ndarray:
-    """One-shot spot-light relighting: ``(H, W, 3)`` float32 (see :func:`relight_directional`)."""
+    """One-shot spot-light relighting: ``(H, W, 3)`` float32.
+
+    As :func:`relight_point`, with the spot at ``position`` aimed at ``target``, full
+    intensity inside ``beam_width`` degrees of its axis, falling to 0 at
+    ``cutoff_angle`` degrees (Mitsuba's spot emitter)."""
     return _one_shot(source, basis, positions, coverage, options).spot(position, target, cutoff_angle, beam_width, intensity, falloff)

@@ -83,10 +83,13 @@ def relight_reference(maps, basis, positions=None, coverage=None, *, direction=N
                       intensity=1.0, falloff="inverse_square", irradiance=math.pi, cull=None, tile: int = 1 << 14) -> np.ndarray:
     """Plain numpy relighting (the tests' reference).
 
-    Exactly one of ``direction`` (unit vector), ``point`` (position) or ``spot`` (dict:
-    position, target, cutoff_angle, beam_width) is given.  ``cull`` (SRBF only): lobes
-    whose centre is more than ``cull`` spreads from a pixel's L count as 0, as in
-    :class:`~srbf.relight.Relighter`.
+    ``maps`` ``(k, H, W, 3)`` and their ``basis``; ``positions`` ``(H, W, 3)`` for point
+    and spot lights; ``coverage`` an optional ``(H, W)`` mask.  Exactly one of
+    ``direction`` (unit vector), ``point`` (position) or ``spot`` (dict: position, target,
+    cutoff_angle, beam_width) is given, with ``intensity``, ``falloff`` and the dataset's
+    ``irradiance`` for the local lights.  ``cull`` (SRBF only): lobes whose centre is more
+    than ``cull`` spreads from a pixel's L count as 0, as in
+    :class:`~srbf.relight.Relighter`.  ``tile``: pixels per batch.
 
     Returns
     -------
