@@ -396,7 +396,7 @@ class Dataset:
 
 
 def read_dataset(path) -> Dataset:
-    """Open a dataset directory (validates the manifest; images are read lazily).
+    """Open the dataset directory ``path`` (validates the manifest; images are read lazily).
 
     Raises
     ------

@@ -41,7 +41,8 @@ def reconstruct(source, directions, basis=None, tile: int = 1 << 16) -> np.ndarr
     """The images ``(M, H, W, 3)`` float32 at ``directions (M, 3)`` (paper eq. 7).
 
     ``source`` is maps ``(k, H, W, 3)`` with their ``basis``, a :class:`~srbf.FitResult`
-    or a :class:`~srbf.Decoded` (all maps)."""
+    or a :class:`~srbf.Decoded` (all maps); ``tile``: pixels per batch (the result does not
+    depend on it)."""
     maps, basis = _maps_and_basis(source, basis)
     if not getattr(basis, "linear", True):  # a neural decoder
         return basis.render(maps, check_unit(directions, "light direction").reshape(-1, 3))
@@ -89,7 +90,9 @@ def score_file(path, dataset: Dataset, images=None, progress=None) -> tuple[Deco
 
 
 def evaluate_file(path, dataset, progress=None, groundtruth: bool = True) -> dict:
-    """Quality and size of a ``.srbf`` file against a dataset (``srbf eval``).
+    """Quality and size of the ``.srbf`` file at ``path`` against ``dataset`` (a
+    :class:`~srbf.Dataset` or its directory; ``srbf eval``).  ``progress`` is called with 1
+    per image; ``groundtruth=False`` skips the ground-truth lights.
 
     Returns a dict with ``psnr_db`` (clamped, DESIGN §2), ``psnr_hdr_db``, ``bpp``,
     ``file_bytes``, ``k``, ``basis``, ``n_lights``, ``width``, ``height``; for a file
@@ -214,7 +217,9 @@ def leave_one_out(ds, basis: str = "srbf", k: int = 25, stride: int = 1, method:
     """Leave-one-out prediction: fit without light i, predict image i, average over i.
 
     The metric relighting tools for captured data report (no ground truth beyond the
-    captured images).  Every ``stride``-th light is held out in turn.
+    captured images).  Every ``stride``-th light of the dataset ``ds`` is held out in turn;
+    the fit is ``basis`` with ``k`` maps and ``method`` (:func:`srbf.fit`); ``progress`` is
+    called with 1 per light held out.
 
     Returns ``{"basis", "k", "psnr_db", "psnr_hdr_db", "n_held_out"}``.
     """

@@ -115,7 +115,8 @@ def _openexr():
 
 
 def write_rgb(path, image, half: bool = False) -> None:
-    """Write an ``(H, W, 3)`` image as an RGB EXR, atomically (ZIP compression)."""
+    """Write an ``(H, W, 3)`` image to ``path`` as an RGB EXR, atomically (ZIP compression;
+    float16 channels with ``half``, else float32)."""
     img = np.asarray(image)
     if img.ndim != 3 or img.shape[2] != 3:
         raise SrbfError(f"an RGB image must have shape (H, W, 3), got {img.shape}")
@@ -181,7 +182,7 @@ def _read_rgb_openexr(path) -> np.ndarray:
 
 
 def read_rgb(path) -> np.ndarray:
-    """Read an RGB EXR as ``(H, W, 3)`` float32 (a one-channel file is replicated)."""
+    """Read the RGB EXR at ``path`` as ``(H, W, 3)`` float32 (a one-channel file is replicated)."""
     fast = _exrzip.read_rgb_fast(os.fspath(path))
     if fast is not None:
         return fast[0]

@@ -238,6 +238,10 @@ def fit(
     solver : {'newton', 'bisection'}
     tile : int
         Pixel-channels per tile of the λ search (the results do not depend on it).
+    batch : int
+        Lights per batch when streaming a dataset (capped by ``STREAM_BATCH_BYTES``).
+    progress : callable, optional
+        Called with 1 per image read.
     spread_scale : float or 'auto'
         SRBF only: multiply the paper's spread (mean distance to the nearest centre) by
         this, in [0.1, 4].  ``'auto'`` picks it from ``SPREAD_SCALES`` by hold-out on a

@@ -106,7 +106,9 @@ def grid_directions(n_theta: int, n_phi: int, hemisphere: str = "upper", frame: 
 
     θ takes the centres of ``n_theta`` equal bands of [0, θmax] (θmax = π/2 for
     ``upper``, π for ``full``), so no sample sits on a pole or on the horizon;
-    φ = 2π j / n_phi.  Order: θ-major (all φ of the first θ band first).
+    φ = 2π j / n_phi.  Order: θ-major (all φ of the first θ band first).  ``hemisphere``
+    'upper' or 'full'; ``frame`` the lighting frame whose pole θ is measured from
+    (default +z).
 
     Returns
     -------
@@ -141,7 +143,7 @@ def hammersley(n: int, hemisphere: str = "upper", frame: Frame | None = None, th
     Point ``k`` has ``φ = 2π (k + ½)/n`` and ``cos θ = 1 − t_k (1 − cos θmax)`` with
     ``t_k`` the base-2 radical inverse of ``k`` shifted by half a cell, and θmax = π/2
     (``upper``), π (``full``) or ``theta_max`` — equal area per point, as in Wong et al.
-    (paper ref. [42]).
+    (paper ref. [42]).  ``frame``: the lighting frame (default pole +z).
 
     Returns
     -------
@@ -170,7 +172,8 @@ def geodesic(a, b) -> np.ndarray:
 
 
 def mean_nearest_spread(centres) -> float:
-    """The paper's shared spread Δ: mean geodesic distance from each centre to its nearest other centre."""
+    """The paper's shared spread Δ: mean geodesic distance from each of the unit vectors
+    ``centres (k, 3)`` to its nearest other centre."""
     c = np.asarray(centres, dtype=np.float64)
     if c.ndim != 2 or c.shape[0] < 2:
         raise SrbfError("the spread needs at least two centres")

@@ -233,3 +233,25 @@ def test_one_wh_parser():
     for bad in ("64", "0x4", "-1x4", "4x", "axb"):
         with pytest.raises(srbf.SrbfError, match="--size"):
             parse_wh(bad)
+
+
+def test_every_public_function_documents_its_parameters():
+    """The public surface is documented as numpydoc promises: every class and function in
+    ``srbf.__all__`` has a docstring, and every named parameter of a function appears in it
+    (a renamed or added parameter the docs forgot fails here)."""
+    import inspect
+
+    missing = []
+    for name in srbf.__all__:
+        obj = getattr(srbf, name)
+        if not (inspect.isfunction(obj) or inspect.isclass(obj)):
+            continue
+        doc = inspect.getdoc(obj) or ""
+        if not doc:
+            missing.append(f"{name}: no docstring")
+            continue
+        if inspect.isfunction(obj):
+            for p in inspect.signature(obj).parameters.values():
+                if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD) and not re.search(rf"\b{re.escape(p.name)}\b", doc):
+                    missing.append(f"{name}({p.name})")
+    assert not missing, f"undocumented: {missing}"

@@ -124,6 +124,8 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
         allocation the paper compares against): version 1, bytes per map and Y:U:V split.
     split : (3,) numbers
         Version 1: Y:U:V byte split (the paper's 2:1:1).
+    levels : int, optional
+        Wavelet decomposition levels (default: the coarsest band 4–8 pixels on its short side, 1..6).
     chroma_floor : bool
         Version 1: never quantize U/V more finely than Y (their unused share goes to Y).
     chroma : {'luma-direction', 'planes'}

@@ -454,7 +454,8 @@ def relight_spot(source, basis=None, positions=None, position=None, target=None,
                  falloff="inverse_square", *, coverage=None, **options) -> np.ndarray:
     """One-shot spot-light relighting: ``(H, W, 3)`` float32.
 
-    As :func:`relight_point`, with the spot at ``position`` aimed at ``target``, full
+    ``source``, ``basis``, ``positions``, ``intensity``, ``falloff``, ``coverage`` and
+    ``options`` as in :func:`relight_point`, with the spot at ``position`` aimed at ``target``, full
     intensity inside ``beam_width`` degrees of its axis, falling to 0 at
     ``cutoff_angle`` degrees (Mitsuba's spot emitter)."""
     return _one_shot(source, basis, positions, coverage, options).spot(position, target, cutoff_angle, beam_width, intensity, falloff)
