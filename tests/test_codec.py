@@ -363,7 +363,7 @@ def test_bad_cli_input_exit_2(small_dataset, tmp_path):
         (["info", tmp_path / "nope.srbf"], "no such file"),
         (["encode", small_dataset, "-o", tmp_path / "x.srbf", "--spread-scale", "0"], "spread scale"),
         (["encode", small_dataset, "-o", tmp_path / "x.srbf", "--spread-scale", "nan"], "spread scale"),
-        (["encode", small_dataset, "-o", tmp_path / "x.srbf", "--basis", "sh", "--spread-scale", "0.8"], "applies to basis='srbf' only"),
+        (["encode", small_dataset, "-o", tmp_path / "x.srbf", "--basis", "sh", "--spread-scale", "0.8"], "applies to --basis srbf only"),
     ]:
         r = run_module("srbf", *args)
         assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
