@@ -1,6 +1,6 @@
 """Dataset generation for srbf: Mitsuba 3 light stacks, ground truth, importers.
 
-``python -m pipeline render|groundtruth|import`` (DESIGN §4).
+``python -m pipeline render|groundtruth|import`` (docs/design.md §4).
 """
 from srbf import _env  # noqa: F401  (points drjit at LLVM >= 17 before mitsuba is imported)
 

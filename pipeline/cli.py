@@ -1,4 +1,4 @@
-"""``python -m pipeline`` command line (DESIGN §4)."""
+"""``python -m pipeline`` command line (docs/design.md §4)."""
 from __future__ import annotations
 
 import argparse

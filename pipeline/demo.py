@@ -204,7 +204,7 @@ def _main(args):
         f"k = 25 SRBF maps, constrained fit: first level alone (raw float32 maps) **{evraw['psnr_db']:.2f} dB**; "
         f"coded at {ev['bpp']:.4f} bpp ({ev['file_bytes']} bytes, real file; bitstream v2, the maps in the orthonormal frame of "
         f"their basis, one quantizer step): **{ev['psnr_db']:.2f} dB** "
-        f"(HDR {ev['psnr_hdr_db']:.2f} dB). PSNR as DESIGN §2: clamped to [0, 1], over all {ds.n_lights} images.",
+        f"(HDR {ev['psnr_hdr_db']:.2f} dB). PSNR as docs/design.md §2: clamped to [0, 1], over all {ds.n_lights} images.",
         "",
         "![reference | decoded | error](reference.png)",
         "",

@@ -1,4 +1,4 @@
-"""Ground-truth renders under point, spot, environment-map and area lights (DESIGN §2 units).
+"""Ground-truth renders under point, spot, environment-map and area lights (docs/design.md §2 units).
 
 A point light of intensity ``I`` (W/sr per channel) at distance ``d`` delivers
 irradiance ``I / d²``; the reference images use a directional light of irradiance

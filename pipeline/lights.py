@@ -1,4 +1,4 @@
-"""Parsing light-set and size options into directions (DESIGN §2 frame)."""
+"""Parsing light-set and size options into directions (docs/design.md §2 frame)."""
 from __future__ import annotations
 
 import json

@@ -95,7 +95,7 @@ def render_dataset(
     progress: bool = True,
     defines: dict | None = None,
 ) -> dict:
-    """Render the reference images of a scene into a dataset directory (DESIGN §3).
+    """Render the reference images of a scene into a dataset directory (docs/design.md §3).
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""``srbf`` command line (DESIGN §4): a thin layer over the library."""
+"""``srbf`` command line (docs/design.md §4): a thin layer over the library."""
 from __future__ import annotations
 
 import argparse

@@ -1,4 +1,4 @@
-"""The ``srbf-lightstack`` dataset directory (DESIGN §3): reader and writer.
+"""The ``srbf-lightstack`` dataset directory (docs/design.md §3): reader and writer.
 
 ::
 

@@ -1,7 +1,7 @@
 """Environment maps: Mitsuba's lat-long convention, bilinear lookup, the sampled cone, and
 two HDR maps the project makes itself (no downloads).
 
-A map is ``(H, W, 3)`` float32 linear radiance (W/(m² sr) per channel, DESIGN §2 units).
+A map is ``(H, W, 3)`` float32 linear radiance (W/(m² sr) per channel, docs/design.md §2 units).
 Texel ``(i, j)`` stands for the direction with local angles ``θ = π i/(H−1)`` (row 0 at
 the top, the local Y axis) and ``φ = 2π (j + ½)/W``, local direction
 ``(sin θ sin φ, cos θ, −sin θ cos φ)``, and radiance between texels is bilinear (wrapping

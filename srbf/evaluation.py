@@ -94,7 +94,7 @@ def evaluate_file(path, dataset, progress=None, groundtruth: bool = True) -> dic
     :class:`~srbf.Dataset` or its directory; ``srbf eval``).  ``progress`` is called with 1
     per image; ``groundtruth=False`` skips the ground-truth lights.
 
-    Returns a dict with ``psnr_db`` (clamped, DESIGN §2), ``psnr_hdr_db``, ``bpp``,
+    Returns a dict with ``psnr_db`` (clamped, docs/design.md §2), ``psnr_hdr_db``, ``bpp``,
     ``file_bytes``, ``k``, ``basis``, ``n_lights``, ``width``, ``height``; for a file
     encoded with ``hold_out`` (``srbf encode --hold-out N``), ``held_out``: ``{every, n,
     psnr_db, psnr_hdr_db, ssim}`` at the lights it was not fitted on (``psnr_db`` itself

@@ -415,7 +415,7 @@ def _search_spread(data, directions, k, frame, method, tol, solver, n_pixels: in
     lights other than every 8th (every 4th below 32 lights) and predict those held out.
 
     Returns ``(scale, {"held_out": n, "pixels": n, "psnr_db": {scale: dB}})``; the PSNR is
-    DESIGN §2's (clamped to [0, 1]) over the held-out images of the sample.
+    docs/design.md §2's (clamped to [0, 1]) over the held-out images of the sample.
     """
     M = len(directions)
     is_ds = hasattr(data, "load_image")

@@ -1,4 +1,4 @@
-"""Image-quality metrics exactly as DESIGN §2 defines them."""
+"""Image-quality metrics exactly as docs/design.md §2 defines them."""
 from __future__ import annotations
 
 import numpy as np

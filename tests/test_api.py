@@ -255,3 +255,18 @@ def test_every_public_function_documents_its_parameters():
                 if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD) and not re.search(rf"\b{re.escape(p.name)}\b", doc):
                     missing.append(f"{name}({p.name})")
     assert not missing, f"undocumented: {missing}"
+
+
+def test_docstrings_cite_documents_in_the_repository():
+    """The code cites its design as ``docs/design.md §N``: the document is in the
+    repository, every section cited exists, and nothing cites a file outside it."""
+    design = open(os.path.join(ROOT, "docs", "design.md")).read()
+    sections = set(re.findall(r"^## (\d+)\. ", design, re.M))
+    cited, outside = set(), []
+    for path in _modules().values():
+        text = open(path).read()
+        cited.update(re.findall(r"docs/design\.md §(\d+)", text))
+        if re.search(r"DESIGN(\.md)? §|\.\./shared/(DESIGN|paper)", text):
+            outside.append(os.path.relpath(path, ROOT))
+    assert cited and cited <= sections, (cited, sections)
+    assert not outside, f"cite a document outside the repository: {outside}"

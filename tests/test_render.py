@@ -42,7 +42,7 @@ def test_unseen_scene_images_match_independent_mitsuba(small_dataset, test_scene
     assert ds.n_lights == 48 and (ds.width, ds.height) == (48, 32)
     m = ds.manifest
     assert m["grid"] == {"n_theta": 6, "n_phi": 8, "hemisphere": "upper"}
-    # directions follow DESIGN §2: theta from the pole, phi from the azimuth axis
+    # directions follow docs/design.md §2: theta from the pole, phi from the azimuth axis
     pole, a = np.array(m["pole"]), np.array(m["azimuth_axis"])
     b = np.cross(pole, a)
     for l in m["lights"]:

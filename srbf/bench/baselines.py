@@ -2,7 +2,7 @@
 per codec behind a common interface (:class:`Codec`).
 
 Every codec codes exactly the dataset's reference images and is measured the same way:
-the bytes of the real files it wrote, bit rate per DESIGN §2 (bytes × 8 / (images ×
+the bytes of the real files it wrote, bit rate per docs/design.md §2 (bytes × 8 / (images ×
 pixels)), PSNR in the linear domain, both images clamped to [0, 1], over all images.
 
 * :class:`JPEG` — libjpeg through Pillow, one file per reference image, 8-bit sRGB

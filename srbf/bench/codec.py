@@ -10,7 +10,7 @@ same total size in the same run:
 
 Each row: bytes, encode and decode seconds, the maps' SNR, and what matters for
 relighting — the images relit from the decoded maps at lights the maps were not fitted
-to: against the real held-out images of a dataset (PSNR/SSIM as DESIGN §2) and, always,
+to: against the real held-out images of a dataset (PSNR/SSIM as docs/design.md §2) and, always,
 against the same images relit from the uncoded maps (relit SNR).
 
 * the synthetic case: 25 maps of 512×512×3 at 0.05 bpp of 1200 lights (relit SNR at 256

@@ -4,7 +4,7 @@ file sizes.
 
 The file of each method is made from the dataset *without* every n-th light (the
 held-out split of ``srbf encode --hold-out N``) and scored at those held-out lights (PSNR
-as DESIGN §2 and SSIM, both on images clamped to [0, 1]), and, where the dataset has
+as docs/design.md §2 and SSIM, both on images clamped to [0, 1]), and, where the dataset has
 point or spot ground truth, against those renders.
 
 * Ours and the RTI bases (``srbf``, ``sh``, ``pca``, ``ptm``, ``hsh``, ``neural``): one fit

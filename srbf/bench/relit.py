@@ -29,7 +29,7 @@ def _describe(g) -> str:
 
 
 def bench_relit(dataset, k: int = 25, plot=None, lights=None) -> dict:
-    """PSNR (DESIGN §2) of every ground-truth light relit from raw k-map SRBF and SH fits,
+    """PSNR (docs/design.md §2) of every ground-truth light relit from raw k-map SRBF and SH fits,
     and of the control estimate; ``plot``: a PNG of Mitsuba | control | SRBF | SH | error
     for the lights ``lights`` (indices; default every envmap and area light)."""
     ds = read_dataset(dataset)
@@ -88,7 +88,7 @@ def _plot(path, ds, gts, sel, decs, imgs):
 
 def print_relit(res) -> None:
     print(f"relit against Mitsuba: {res['dataset']} ({res['width']}x{res['height']}, {res['n_lights']} lights), raw maps, "
-          f"SRBF k={res['k']}, SH k={res['sh_k']}; PSNR dB (clamped, DESIGN §2) and mean relit / mean Mitsuba")
+          f"SRBF k={res['k']}, SH k={res['sh_k']}; PSNR dB (clamped, docs/design.md §2) and mean relit / mean Mitsuba")
     cols = ["light", "what", "srbf_psnr_db", "sh_psnr_db", "control_psnr_db", "srbf_mean_ratio", "sh_mean_ratio", "control_mean_ratio",
             "energy_dropped", "spp"]
     print(table(res["rows"], cols, {c: "{:.2f}" for c in cols[2:5]} | {c: "{:.3f}" for c in cols[5:9]}))

@@ -43,7 +43,7 @@ class EncodeResult:
     file_bytes : int
         Size of the file written.
     bpp : float
-        Bit rate (DESIGN §2): ``file_bytes × 8 / (n_lights × width × height)``.
+        Bit rate (docs/design.md §2): ``file_bytes × 8 / (n_lights × width × height)``.
     k : int
     basis : str
         ``'srbf'``, ``'sh'`` or ``'pca'``.
@@ -102,7 +102,7 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
         Unit directions of the M reference images (their count sets the bit rate).
     path : output path
     bpp : float
-        Target overall bit rate (DESIGN §2; the real file's bytes, header included).
+        Target overall bit rate (docs/design.md §2; the real file's bytes, header included).
     raw : bool
         Store the maps as floats (``raw_dtype`` 'float32' or 'float16') instead of coding them.
     sampling : dict, optional
@@ -112,7 +112,7 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
     frame : Frame, optional
         The lighting frame (default: the basis's).
     irradiance : float or (3,)
-        E of the reference images (DESIGN §2).
+        E of the reference images (docs/design.md §2).
     fit_info : dict, optional
         ``method``, ``tol``, ``rho`` of the fit, recorded in the header.
     source : str, optional

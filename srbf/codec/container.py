@@ -1,4 +1,4 @@
-"""The ``.srbf`` file (DESIGN §5): one self-describing file, random access per map.
+"""The ``.srbf`` file (docs/design.md §5): one self-describing file, random access per map.
 
 Layout (all integers little-endian)::
 

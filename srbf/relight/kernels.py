@@ -50,7 +50,7 @@ class Relighter:
     dtype : {'float32', 'float16'}
         Storage of the maps on the device (arithmetic is float32).
     irradiance : float or (3,)
-        E of the reference images (DESIGN §2; default π).
+        E of the reference images (docs/design.md §2; default π).
     mode : {'poly', 'table', 'table+cull', 'exact'}
         SRBF evaluation: polynomial (default, fastest on a CPU), the paper's 1-D table,
         the table with lobe culling, or exact ``exp``/``acos``.
@@ -381,7 +381,7 @@ class Relighter:
 
     def environment(self, envmap, rotation: float = 0.0, scale: float = 1.0, to_numpy=True):
         """Relit image ``(H, W, 3)`` under a lat-long environment map (Mitsuba's convention,
-        radiance in DESIGN §2 units), turned by ``rotation`` degrees about the pole.
+        radiance in docs/design.md §2 units), turned by ``rotation`` degrees about the pole.
 
         ``envmap`` is a map ``(H', W', 3)`` or the :meth:`environment_integrals` of one
         (turning a map then costs only its k coefficients and the frame).  Light from

@@ -5,7 +5,7 @@ control image (eq. 4).
 * directional light (eq. 24): ``Im = Σ_i G_i(L) W_i``;
 * point light (eqs. 25–29): per pixel ``L = (S − V)/‖S − V‖`` from its world position V,
   ``Im = A · Σ_i G_i(L) W_i`` with ``A = I/(d² E)`` (``falloff='inverse_square'``, physical
-  units of DESIGN §2) or ``A = I/(d E)`` (``'inverse'``, the paper's ``A_o/d``);
+  units of docs/design.md §2) or ``A = I/(d E)`` (``'inverse'``, the paper's ``A_o/d``);
 * spot light: a point light times Mitsuba's ``spot`` profile — 1 inside ``beam_width``,
   falling linearly in angle to 0 at ``cutoff_angle``.
 """
