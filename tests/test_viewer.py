@@ -199,8 +199,14 @@ def test_view_serves_only_the_bundle_on_loopback(coded, tmp_path):
                 urllib.request.urlopen(base + path)
             assert e.value.code == 404, path
         p.send_signal(signal.SIGINT)
-        assert p.wait(timeout=10) == 0
-        assert "stopped" in p.stderr.read()
+        # communicate, not wait: a child blocked writing to a full stderr pipe would never exit
+        try:
+            _, err = p.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            _, err = p.communicate()
+            pytest.fail(f"srbf view did not stop within 30 s of SIGINT; its stderr ends: {err[-2000:]!r}")
+        assert p.returncode == 0 and "stopped" in err, err[-2000:]
     finally:
         if p.poll() is None:
             p.kill()
