@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 import time
 import webbrowser
@@ -242,8 +243,16 @@ def _cmd_export_web(a):
     return 0
 
 
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def _cmd_view(a):
     files = _bundle(a)
+    # Ctrl-C and SIGTERM stop the server, even when the parent left SIGINT ignored (a
+    # background job of a shell, a test runner): Python keeps an inherited SIG_IGN otherwise
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, _raise_interrupt)
     srv, url = serve(files, a.port)
     print(url, flush=True)
     print(f"serving {a.file} on 127.0.0.1 only; Ctrl-C stops", file=sys.stderr)

@@ -215,6 +215,27 @@ def test_view_serves_only_the_bundle_on_loopback(coded, tmp_path):
     assert r.returncode == 2 and "--port" in r.stderr
 
 
+@pytest.mark.parametrize("sig", ["SIGINT ignored by the parent", "SIGTERM"])
+def test_view_stops_on_sigint_even_if_inherited_ignored_and_on_sigterm(coded, tmp_path, sig):
+    """A shell's background job or a test runner may start ``srbf view`` with SIGINT
+    ignored (Python then keeps it ignored); Ctrl-C must stop it all the same, and so must
+    SIGTERM — exit 0, "stopped", nothing left behind."""
+    ds, files = coded
+    ignore = sig.startswith("SIGINT")
+    p = subprocess.Popen([sys.executable, "-m", "srbf", "view", files["srbf"], "--no-browser"], cwd=tmp_path,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=(lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if ignore else None)
+    try:
+        assert p.stdout.readline().startswith("http://127.0.0.1:")
+        p.send_signal(signal.SIGINT if ignore else signal.SIGTERM)
+        _, err = p.communicate(timeout=30)
+        assert p.returncode == 0 and "stopped" in err, err[-2000:]
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert os.listdir(tmp_path) == []
+
+
 def test_pca_and_outputs_inside_inputs_are_refused(coded, tmp_path):
     ds, files = coded
     f = tmp_path / "p.srbf"
