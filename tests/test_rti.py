@@ -135,7 +135,7 @@ def test_bench_relit_heldout_matches_encode_and_eval(analytic_dataset, tmp_path)
     # the interpolated codec predicts from every decoded reference: it needs them resident
     assert r["methods"]["jpeg"][0]["resident_bytes"] == r["held_out"]["kept"] * 64 * 64 * 3 * 4
     assert (tmp_path / "pic.png").stat().st_size > 1000 and (tmp_path / "rd.png").stat().st_size > 1000
-    # the README's tables come from these JSON files
+    # docs/results.md's tables come from these JSON files
     import subprocess
     import sys
 

@@ -1,4 +1,4 @@
-"""Markdown tables from ``srbf bench rd --json`` outputs (the README's Figure 21 tables).
+"""Markdown tables from ``srbf bench rd --json`` outputs (docs/results.md's Figure 21 tables).
 
     python tools/rd_tables.py docs/results/rd_*.json
 

@@ -1,4 +1,4 @@
-"""Markdown tables from ``srbf bench relit --json`` outputs (the README's held-out tables).
+"""Markdown tables from ``srbf bench relit --json`` outputs (docs/results.md's held-out tables).
 
     python tools/relit_tables.py docs/results/relit_*.json
 
