@@ -147,7 +147,7 @@ def _cmd_encode(a):
         raise SrbfError(f"--k: {e}") from None
     bar = progress_bar(None if a.basis == "neural" else len(n_fit), "train (epochs)" if a.basis == "neural" else "fit")
     try:
-        r = encode(ds, a.output, basis=a.basis, k=k, fit_method=a.fit, hold_out=a.hold_out, epochs=a.epochs, bpp=a.bpp if a.bpp is not None else 0.05,
+        r = encode(ds, a.output, basis=a.basis, k=k, method=a.fit, hold_out=a.hold_out, epochs=a.epochs, bpp=a.bpp if a.bpp is not None else 0.05,
                    raw=a.raw, raw_dtype="float16" if a.half else "float32", allocation=a.allocation, progress=bar.update,
                    chroma_floor=not a.strict_split, chroma=a.chroma,
                    spread_scale=a.spread_scale if a.spread_scale == "auto" else _spread_arg(a.spread_scale))

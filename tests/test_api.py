@@ -270,3 +270,32 @@ def test_docstrings_cite_documents_in_the_repository():
             outside.append(os.path.relpath(path, ROOT))
     assert cited and cited <= sections, (cited, sections)
     assert not outside, f"cite a document outside the repository: {outside}"
+
+
+def test_old_keyword_names_still_work_with_a_warning(small_dataset, tmp_path):
+    """The vocabulary of docs/api.md: ``method``, ``split``, ``directions``, ``position``.
+    The old names give the same result with a DeprecationWarning; both at once is an error."""
+    ds = srbf.read_dataset(small_dataset)
+    fitted = srbf.fit(ds, basis="ptm", method="ridge")
+    new = srbf.encode(ds, tmp_path / "new.srbf", fitted=fitted, bpp=1.0, allocation="equal", split=(1, 1, 1))
+    with pytest.warns(DeprecationWarning, match="fit_method"), pytest.warns(DeprecationWarning, match="yuv_split"):
+        old = srbf.encode(ds, tmp_path / "old.srbf", fitted=fitted, bpp=1.0, allocation="equal", fit_method="ridge", yuv_split=(1, 1, 1))
+    assert (tmp_path / "new.srbf").read_bytes() == (tmp_path / "old.srbf").read_bytes() and new.k == old.k == 6
+    with pytest.raises(TypeError, match="both method= and"):
+        srbf.encode(ds, tmp_path / "x.srbf", basis="ptm", method="ridge", fit_method="ridge", raw=True)
+    srbf.encode_maps(fitted.maps, fitted.basis, ds.directions, tmp_path / "m1.srbf", raw=True)
+    with pytest.warns(DeprecationWarning, match="lights"):
+        srbf.encode_maps(fitted.maps, fitted.basis, lights=ds.directions, path=tmp_path / "m2.srbf", raw=True)
+    assert (tmp_path / "m1.srbf").read_bytes() == (tmp_path / "m2.srbf").read_bytes()
+    P = ds.positions()
+    a = srbf.relight_reference(fitted.maps, fitted.basis, P, position=[0.3, -1.0, 2.0], intensity=5.0)
+    with pytest.warns(DeprecationWarning, match="point"):
+        b = srbf.relight_reference(fitted.maps, fitted.basis, P, point=[0.3, -1.0, 2.0], intensity=5.0)
+    np.testing.assert_array_equal(a, b)
+    assert "lights" not in inspect_params(srbf.encode_maps)[:4] and "fit_method" not in inspect_params(srbf.encode)[:6]
+
+
+def inspect_params(f):
+    import inspect
+
+    return list(inspect.signature(f).parameters)

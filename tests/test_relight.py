@@ -44,7 +44,7 @@ def test_kernels_match_numpy_reference(fitted, backend, basis, mode):
     cull = rl.cull if mode == "table+cull" and basis == "srbf" else None
     S = [0.9, -1.4, 2.1]
     for falloff in ("inverse_square", "inverse"):
-        assert _rel(rl.point(S, [5.0, 4.0, 3.0], falloff), relight_reference(r.maps, r.basis, P, cov, point=S, intensity=[5, 4, 3], falloff=falloff, cull=cull)) < 1e-5
+        assert _rel(rl.point(S, [5.0, 4.0, 3.0], falloff), relight_reference(r.maps, r.basis, P, cov, position=S, intensity=[5, 4, 3], falloff=falloff, cull=cull)) < 1e-5
     L = ds.directions[17]
     assert _rel(rl.directional(L), relight_reference(r.maps, r.basis, P, cov, direction=L)) < 1e-5
     sp = dict(position=[0.5, -0.5, 2.5], target=[0, 0, 0.3], cutoff_angle=25.0, beam_width=15.0)
@@ -59,7 +59,7 @@ def test_culling_error_is_bounded(fitted):
     P, cov = ds.positions(), ds.coverage()
     S = [0.9, -1.4, 2.1]
     culled = Relighter(r.maps, r.basis, positions=P, coverage=cov, mode="table+cull").point(S, 5.0)
-    exact = relight_reference(r.maps, r.basis, P, cov, point=S, intensity=5.0)
+    exact = relight_reference(r.maps, r.basis, P, cov, position=S, intensity=5.0)
     # each skipped lobe is below exp(-cull^2/2) = 1.1e-3 of its weight
     assert _rel(culled, exact) < 5e-3
 
@@ -69,7 +69,7 @@ def test_float16_maps_close(fitted):
     r = fits["srbf"]
     P, cov = ds.positions(), ds.coverage()
     a = Relighter(r.maps, r.basis, positions=P, coverage=cov, dtype="float16", mode="exact").point([1, -1, 2], 4.0)
-    b = relight_reference(r.maps, r.basis, P, cov, point=[1, -1, 2], intensity=4.0)
+    b = relight_reference(r.maps, r.basis, P, cov, position=[1, -1, 2], intensity=4.0)
     assert _rel(a, b) < 2e-3
 
 
@@ -101,7 +101,7 @@ def test_frozen_replays_follow_the_light(fitted, basis):
     rl = Relighter(r.maps, r.basis, positions=P, coverage=cov)
     assert rl.frozen
     for S, I in (([0.9, -1.4, 2.1], 5.0), ([-1.2, 0.4, 1.7], [1.0, 2.0, 3.0]), ([0.1, 0.2, 3.0], 9.0)):
-        assert _rel(rl.point(S, I), relight_reference(r.maps, r.basis, P, cov, point=S, intensity=I)) < 1e-5
+        assert _rel(rl.point(S, I), relight_reference(r.maps, r.basis, P, cov, position=S, intensity=I)) < 1e-5
     for L in ds.directions[[3, 17, 30]]:
         assert _rel(rl.directional(L), relight_reference(r.maps, r.basis, P, cov, direction=L)) < 1e-5
     for cut, beam, tgt in ((25.0, 15.0, [0, 0, 0.3]), (40.0, 10.0, [0.2, -0.1, 0.0])):
@@ -116,7 +116,7 @@ def test_unfrozen_and_grouped_kernels_agree(fitted):
     S = [0.9, -1.4, 2.1]
     a = Relighter(r.maps, r.basis, positions=P, coverage=cov, freeze=False, group=1).point(S, 5.0)
     b = Relighter(r.maps, r.basis, positions=P, coverage=cov, group=5).point(S, 5.0)
-    ref = relight_reference(r.maps, r.basis, P, cov, point=S, intensity=5.0)
+    ref = relight_reference(r.maps, r.basis, P, cov, position=S, intensity=5.0)
     assert _rel(a, ref) < 1e-5 and _rel(b, ref) < 1e-5
     with pytest.raises(srbf.SrbfError, match="group"):
         Relighter(r.maps, r.basis, group=0)

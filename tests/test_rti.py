@@ -46,7 +46,7 @@ def test_kernels_relight_rti_bases_like_numpy(basis):
     P = np.stack([(xs - W / 2) / W, (ys - H / 2) / H, 0.05 * np.sin(xs)], -1).astype(np.float32)
     rl = Relighter(maps, basis, positions=P, backend="llvm")
     S = [0.4, -0.7, 1.6]
-    np.testing.assert_allclose(rl.point(S, 3.0), relight_reference(maps, basis, P, point=S, intensity=3.0), rtol=2e-4, atol=2e-5)
+    np.testing.assert_allclose(rl.point(S, 3.0), relight_reference(maps, basis, P, position=S, intensity=3.0), rtol=2e-4, atol=2e-5)
     spot = {"position": [0.1, 0.2, 2.0], "target": [0, 0, 0], "cutoff_angle": 30.0, "beam_width": 20.0}
     np.testing.assert_allclose(rl.spot(spot["position"], spot["target"], 30.0, 20.0, 2.0),
                                relight_reference(maps, basis, P, spot=spot, intensity=2.0), rtol=2e-4, atol=2e-5)

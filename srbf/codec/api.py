@@ -11,6 +11,7 @@ import dataclasses
 import math
 import os
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -86,11 +87,11 @@ def _spread_fields(basis):
     return basis.spread, (basis.recipe or {}).get("spread_scale", 1.0)
 
 
-def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, raw: bool = False, raw_dtype: str = "float32",
+def encode_maps(maps, basis: Basis, directions=None, path=None, *, bpp: float | None = 0.05, raw: bool = False, raw_dtype: str = "float32",
                 sampling: dict | None = None, frame: Frame | None = None, irradiance=math.pi, fit_info: dict | None = None,
                 source: str | None = None, allocation: str = "rd", split=(2, 1, 1), levels: int | None = None,
-                chroma_floor: bool = True, workers: int | None = None, processes: int | None = None,
-                held_out: dict | None = None, chroma: str = "luma-direction", options=None) -> EncodeResult:
+                chroma_floor: bool = True, workers: int | None = None,
+                held_out: dict | None = None, chroma: str = "luma-direction", options=None, lights=None) -> EncodeResult:
     """Write relighting maps as a ``.srbf`` file (atomically).
 
     Parameters
@@ -98,8 +99,9 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
     maps : ndarray, shape (k, H, W, 3), float32
     basis : SRBFBasis, SHBasis or PCABasis
         The k functions the maps weight.
-    lights : ndarray, shape (M, 3)
-        Unit directions of the M reference images (their count sets the bit rate).
+    directions : ndarray, shape (M, 3)
+        Unit light directions of the M reference images (their count sets the bit rate).
+        ``lights`` is its old name (deprecated).
     path : output path
     bpp : float
         Target overall bit rate (docs/design.md §2; the real file's bytes, header included).
@@ -136,7 +138,7 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
         ``chroma`` gives way to ``chroma`` when that is not the default.
     workers : int, optional
         Threads that code the planes (default: one per core for large maps; the bytes
-        do not depend on it).  ``processes`` is its old name.
+        do not depend on it).
     held_out : dict, optional
         ``{"every": n, "of": M}``: the lights are the source dataset's without every n-th
         (recorded in the header; ``srbf eval`` then scores the held-out lights).
@@ -156,7 +158,10 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
     if not raw and (bpp is None or not (np.isfinite(bpp) and 0 < bpp <= 64)):
         raise SrbfError(f"--bpp must be in (0, 64], got {bpp}")
     k, H, W, _ = maps.shape
-    dirs = np.asarray(lights, np.float64).reshape(-1, 3)
+    directions = _renamed(directions, lights, "directions", "lights", "encode_maps")
+    if directions is None or path is None:
+        raise SrbfError("encode_maps needs the maps' light directions and an output path")
+    dirs = np.asarray(directions, np.float64).reshape(-1, 3)
     M = len(dirs)
     frame = frame or basis.frame
     header = build_header(k, H, W, basis, lights_header(dirs, frame, sampling, (held_out or {}).get("every")), frame, irradiance, fit_info=fit_info,
@@ -196,7 +201,7 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
         if opt.chroma_maps is not None:
             header["codec"]["chroma_maps"] = int(opt.chroma_maps)  # informative: the other chroma planes are zero
         payloads, rc = wavelet.encode_maps_v2(maps, header["codec"], R, C, target_bytes=target, overhead=overhead,
-                                              workers=workers if workers is not None else processes, order=order,
+                                              workers=workers, order=order,
                                               chroma_maps=opt.chroma_maps)
         chunks = [(m, c, 2, p) for (m, c), p in zip(plane_ids(k, predict), payloads)]
         rc["seconds"] = time.perf_counter() - t0
@@ -209,7 +214,7 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
             raise SrbfError(f"--bpp {bpp} is too low for this file: its header and chunk table alone take {overhead} bytes "
                             f"({bits_per_pixel(overhead, M, W, H):.4f} bpp)")
         payloads, rc = wavelet.encode_maps_to_rate(maps, header["codec"], wavelet.YUV_MATRIX, target_bytes=target, overhead=overhead,
-                                                   workers=workers if workers is not None else processes)
+                                                   workers=workers)
         chunks = [(i // 3, i % 3, 2, p) for i, p in enumerate(payloads)]
         rc["seconds"] = time.perf_counter() - t0
     else:
@@ -219,6 +224,16 @@ def encode_maps(maps, basis: Basis, lights, path, *, bpp: float | None = 0.05, r
     return EncodeResult(path=str(path), file_bytes=nbytes, bpp=bits_per_pixel(nbytes, M, W, H), k=k, basis=basis.kind,
                         fit_method=(fit_info or {}).get("method"), spread=spread, spread_scale=scale,
                         seconds_code=time.perf_counter() - t0, rate_control=rc)
+
+
+def _renamed(new, old, new_name: str, old_name: str, where: str):
+    """The value of a renamed keyword: ``new``, or ``old`` (with a DeprecationWarning); both is an error."""
+    if old is None:
+        return new
+    if new is not None:
+        raise TypeError(f"{where}() got both {new_name}= and its old name {old_name}=")
+    warnings.warn(f"{where}({old_name}=...) is now {where}({new_name}=...)", DeprecationWarning, stacklevel=3)
+    return old
 
 
 def fit_representation(data, basis: str = "srbf", k: int | None = None, method: str | None = None, *, spread_scale=1.0,
@@ -260,10 +275,11 @@ def _check_fitted(fitted: FitResult, data, hold_out) -> None:
         raise SrbfError(f"fitted was fitted to the dataset {src}, not {os.path.realpath(str(data.path))}")
 
 
-def encode(data, path, *, basis: str = "srbf", k: int | None = None, fit_method: str | None = None, bpp: float | None = 0.05,
-           raw: bool = False, raw_dtype: str = "float32", allocation: str = "rd", yuv_split=(2, 1, 1), levels: int | None = None,
+def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str | None = None, bpp: float | None = 0.05,
+           raw: bool = False, raw_dtype: str = "float32", allocation: str = "rd", split=(2, 1, 1), levels: int | None = None,
            fitted: FitResult | None = None, progress=None, chroma_floor: bool = True, spread_scale: float = 1.0,
-           hold_out: int | None = None, epochs: int | None = None, chroma: str = "luma-direction", options=None) -> EncodeResult:
+           hold_out: int | None = None, epochs: int | None = None, chroma: str = "luma-direction", options=None,
+           fit_method: str | None = None, yuv_split=None) -> EncodeResult:
     """Fit a dataset (:func:`srbf.fit`) and write it as a ``.srbf`` file (:func:`encode_maps`).
 
     Parameters
@@ -275,10 +291,12 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, fit_method:
     k : int, optional
         Number of maps (default: the registry's — 25; PTM 6; HSH 9; neural 3, a code of
         9 values); the file holds exactly ``k`` maps.
-    fit_method : {'constrained', 'unconstrained', 'ridge'}, optional
-        Default: 'ridge' for PTM and HSH (as RTI tools fit them), else 'constrained'.
-    bpp, raw, raw_dtype, allocation, levels, chroma_floor, chroma, options
-        As in :func:`encode_maps` (``yuv_split`` is its ``split``).
+    method : {'constrained', 'unconstrained', 'ridge'}, optional
+        The fit's method, as in :func:`srbf.fit` (default: the registry's — 'ridge' for
+        PTM and HSH, as RTI tools fit them, else 'constrained').  ``fit_method`` is its old
+        name (deprecated).
+    bpp, raw, raw_dtype, allocation, split, levels, chroma_floor, chroma, options
+        As in :func:`encode_maps` (``yuv_split`` is the old name of ``split``, deprecated).
     fitted : FitResult, optional
         Reuse a fit instead of fitting again.  It must be a fit of this dataset's images
         (of the lights ``hold_out`` keeps): another dataset, size or light set is refused.
@@ -299,6 +317,9 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, fit_method:
         With ``fit_result`` set.
     """
     t0 = time.perf_counter()
+    method = _renamed(method, fit_method, "method", "fit_method", "encode")
+    if yuv_split is not None:
+        split = _renamed(None, yuv_split, "split", "yuv_split", "encode")
     if not isinstance(data, Dataset):
         raise SrbfError("encode needs a dataset (srbf.read_dataset); use srbf.encode_maps for maps already fitted")
     if not raw and (bpp is None or not (np.isfinite(bpp) and 0 < bpp <= 64)):
@@ -311,13 +332,13 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, fit_method:
         data = data.subset(data.held_out_split(hold_out)[0])
     if fitted is not None:
         _check_fitted(fitted, data, hold_out)
-    res = fitted or fit_representation(data, basis, k, fit_method, spread_scale=spread_scale, epochs=epochs, progress=progress)
+    res = fitted or fit_representation(data, basis, k, method, spread_scale=spread_scale, epochs=epochs, progress=progress)
     t1 = time.perf_counter()
     out = encode_maps(res.maps, res.basis, data.directions, path, bpp=bpp, raw=raw, raw_dtype=raw_dtype, sampling=sampling,
                       frame=data.frame, irradiance=data.irradiance, fit_info=res.info,
                       # the dataset's name, not its path: the same data coded anywhere gives the same bytes
                       source=name, held_out=held,
-                      allocation=allocation, split=yuv_split, levels=levels, chroma_floor=chroma_floor, chroma=chroma, options=options)
+                      allocation=allocation, split=split, levels=levels, chroma_floor=chroma_floor, chroma=chroma, options=options)
     return dataclasses.replace(out, seconds_fit=t1 - t0, spread_search=res.info.get("spread_search"), fit_result=res)
 
 

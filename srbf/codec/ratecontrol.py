@@ -47,12 +47,6 @@ class Estimator:
         self.workers = plane_threads(N, coef.size) if workers is None else max(1, int(workers))
         self.walks = 0
 
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
     def __call__(self, steps, idx=None):
         idx = np.arange(self.coef.shape[0]) if idx is None else np.asarray(idx, np.int64)
         steps = np.asarray(steps, np.float64).reshape(-1)

@@ -349,7 +349,7 @@ class Relighter:
         """Relit image under a point light at ``position`` of radiant intensity ``intensity`` (W/sr)."""
         S, I = self._point_args(position, intensity, falloff)
         if self._pca is not None:
-            return self._reference(point=position, intensity=intensity, falloff=falloff)
+            return self._reference(position=position, intensity=intensity, falloff=falloff)
         return self._run(self._k_point, S, I, falloff, to_numpy=to_numpy)
 
     def _reference(self, **light):

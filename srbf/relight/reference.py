@@ -12,6 +12,7 @@ control image (eq. 4).
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 
@@ -79,14 +80,16 @@ def attenuation(L, d, intensity, irradiance, falloff="inverse_square", spot=None
     return att
 
 
-def relight_reference(maps, basis, positions=None, coverage=None, *, direction=None, point=None, spot=None,
-                      intensity=1.0, falloff="inverse_square", irradiance=math.pi, cull=None, tile: int = 1 << 14) -> np.ndarray:
+def relight_reference(maps, basis, positions=None, coverage=None, *, direction=None, position=None, spot=None,
+                      intensity=1.0, falloff="inverse_square", irradiance=math.pi, cull=None, tile: int = 1 << 14,
+                      point=None) -> np.ndarray:
     """Plain numpy relighting (the tests' reference).
 
     ``maps`` ``(k, H, W, 3)`` and their ``basis``; ``positions`` ``(H, W, 3)`` for point
     and spot lights; ``coverage`` an optional ``(H, W)`` mask.  Exactly one of
-    ``direction`` (unit vector), ``point`` (position) or ``spot`` (dict: position, target,
-    cutoff_angle, beam_width) is given, with ``intensity``, ``falloff`` and the dataset's
+    ``direction`` (unit vector), ``position`` (a point light there) or ``spot`` (dict:
+    position, target, cutoff_angle, beam_width) is given (``point`` is the old name of
+    ``position``, deprecated), with ``intensity``, ``falloff`` and the dataset's
     ``irradiance`` for the local lights.  ``cull`` (SRBF only): lobes whose centre is more
     than ``cull`` spreads from a pixel's L count as 0, as in
     :class:`~srbf.relight.Relighter`.  ``tile``: pixels per batch.
@@ -95,6 +98,11 @@ def relight_reference(maps, basis, positions=None, coverage=None, *, direction=N
     -------
     ndarray, shape (H, W, 3), float32
     """
+    if point is not None:
+        if position is not None:
+            raise TypeError("relight_reference() got both position= and its old name point=")
+        warnings.warn("relight_reference(point=...) is now relight_reference(position=...)", DeprecationWarning, stacklevel=2)
+        position = point
     maps = np.asarray(maps, np.float32)
     k, H, W, _ = maps.shape
     cov = np.ones((H, W), np.float32) if coverage is None else np.asarray(coverage, np.float32)
@@ -103,7 +111,7 @@ def relight_reference(maps, basis, positions=None, coverage=None, *, direction=N
         B = basis.evaluate(unit_vector(direction, "direction")[None])[0].astype(np.float64)
         out = np.einsum("k,kpc->pc", B, flat).reshape(H, W, 3)
         return np.where(cov[..., None] > 0, out, 0.0).astype(np.float32)
-    src = vec3(point if point is not None else spot["position"], "light position")
+    src = vec3(position if position is not None else spot["position"], "light position")
     L, d = light_vectors(positions, src)
     att = attenuation(L, d, intensity, irradiance, falloff, spot)
     Lf = L.reshape(-1, 3)
