@@ -48,6 +48,34 @@ def write_json_atomic(path, obj) -> None:
             f.write("\n")
 
 
+def _read_ahead(jobs, depth: int, start_next: str = "before"):
+    """Run ``jobs`` — zero-argument functions that each start some reads on a pool and
+    return their futures — at most ``depth`` jobs ahead, and yield each job's results (a
+    list, in order of its futures), in job order.  ``start_next='before'`` starts the next
+    job before yielding (reading continues while the consumer works); ``'after'`` only when
+    the consumer asks for the next result (when a job writes into a buffer the consumer
+    holds until then).  If a read fails or the consumer stops, what is pending is cancelled."""
+    it = iter(jobs)
+    pending = collections.deque(job() for job in itertools.islice(it, depth))
+    try:
+        while pending:
+            futs = pending.popleft()
+            res = [f.result() for f in futs]
+            if start_next == "before":
+                job = next(it, None)
+                if job is not None:
+                    pending.append(job())
+            yield res
+            if start_next == "after":
+                job = next(it, None)
+                if job is not None:
+                    pending.append(job())
+    finally:
+        for futs in pending:
+            for f in futs:
+                f.cancel()
+
+
 def _load_manifest(path: str) -> dict:
     mpath = os.path.join(path, "manifest.json")
     if not os.path.isdir(path):
@@ -99,6 +127,7 @@ class Dataset:
     frame: Frame = field(init=False)
     irradiance: np.ndarray = field(init=False)
     sampling: dict = field(init=False)
+    _geometry: dict | None = field(init=False, default=None, repr=False, compare=False)
 
     def __post_init__(self):
         m = self.manifest
@@ -194,16 +223,9 @@ class Dataset:
                 yield i, self.load_image(i)
             return
         with ThreadPoolExecutor(n) as pool:
-            pending = collections.deque()
-            it = iter(idx)
-            for i in itertools.islice(it, depth):
-                pending.append((i, pool.submit(self.load_image, i)))
-            while pending:
-                i, fut = pending.popleft()
-                nxt = next(it, None)
-                if nxt is not None:
-                    pending.append((nxt, pool.submit(self.load_image, nxt)))
-                yield i, fut.result()
+            jobs = ((lambda i=i: [pool.submit(self.load_image, i)]) for i in idx)
+            for i, (img,) in zip(idx, _read_ahead(jobs, depth)):
+                yield i, img
 
     def iter_batches(self, batch: int, indices=None, workers: int | None = None, lines: bool = False):
         """Yield ``(start, images, max |value|)`` for consecutive batches of ``batch`` images,
@@ -236,20 +258,12 @@ class Dataset:
                 buf = bufs[b % len(bufs)]
                 return [pool.submit(read, b0 + j, buf, j) for j in range(min(batch, len(idx) - b0))]
 
-            pending = collections.deque(submit(b) for b in range(len(bufs)))
-            for b, b0 in enumerate(starts):
-                futs = pending.popleft()
-                try:
-                    amax = max((f.result() for f in futs), default=0.0)
-                except BaseException:
-                    for fs in pending:
-                        for f in fs:
-                            f.cancel()
-                    raise
+            # a batch's buffer is read into again two batches later: start it only once the
+            # consumer is done with the batch before (start_next="after")
+            jobs = ((lambda b=b: submit(b)) for b in range(len(starts)))
+            for b, amaxes in enumerate(_read_ahead(jobs, len(bufs), start_next="after")):
                 buf = bufs[b % len(bufs)]
-                yield b0, (buf[:, : len(futs)] if lines else buf[: len(futs)]), amax
-                if b + len(bufs) < len(starts):
-                    pending.append(submit(b + len(bufs)))
+                yield starts[b], (buf[:, : len(amaxes)] if lines else buf[: len(amaxes)]), max(amaxes, default=0.0)
 
     def load_images(self, indices=None, progress=None, workers: int | None = None) -> np.ndarray:
         """Stack of reference images ``(M, H, W, 3)`` float32, in manifest order.
@@ -273,16 +287,10 @@ class Dataset:
                     progress(1)
             return out
         with ThreadPoolExecutor(n) as pool:  # decoded straight into the stack
-            futs = [pool.submit(self.read_image_into, i, out[j]) for j, i in enumerate(idx)]
-            try:
-                for f in futs:
-                    f.result()
-                    if progress:
-                        progress(1)
-            except BaseException:
-                for f in futs:
-                    f.cancel()
-                raise
+            jobs = ((lambda j=j, i=i: [pool.submit(self.read_image_into, i, out[j])]) for j, i in enumerate(idx))
+            for _ in _read_ahead(jobs, len(idx)):
+                if progress:
+                    progress(1)
         return out
 
     # -- held-out splits ----------------------------------------------------------------
@@ -312,6 +320,12 @@ class Dataset:
         return os.path.isfile(os.path.join(self.path, "aov.exr"))
 
     def _aov(self) -> dict:
+        """The channels of ``aov.exr``, read and checked once per Dataset (callers copy)."""
+        if self._geometry is None:
+            self._geometry = self._read_aov()
+        return self._geometry
+
+    def _read_aov(self) -> dict:
         p = os.path.join(self.path, "aov.exr")
         if not os.path.isfile(p):
             raise DatasetError(f"{self.path}: dataset has no aov.exr (per-pixel positions); it was imported without geometry")
@@ -338,7 +352,7 @@ class Dataset:
     def coverage(self) -> np.ndarray:
         """Fraction of each pixel covered by geometry, ``(H, W)`` float32 in [0, 1]."""
         if self.has_geometry:
-            return self._aov()["A"]
+            return self._aov()["A"].copy()
         p = os.path.join(self.path, "mask.exr")
         if os.path.isfile(p):
             ch = read_channels(p)

@@ -87,3 +87,28 @@ def test_shared_light_dicts_get_their_own_images(tmp_path):
     ds = read_dataset(tmp_path / "d")
     assert [ds.image_path(i) for i in range(3)] == [os.path.join(ds.path, "images", f"{i:04d}.exr") for i in range(3)]
     np.testing.assert_array_equal(ds.load_images(), imgs)
+
+
+def test_geometry_is_read_once_and_handed_out_as_copies(tmp_path, monkeypatch):
+    """positions(), normals() and coverage() read aov.exr once per Dataset, and what they
+    return is the caller's to change."""
+    import srbf.dataset as dsmod
+
+    w = DatasetWriter(tmp_path / "d", {"width": 5, "height": 4, "pole": [0, 0, 1], "sampling": "list",
+                                       "lights": [{"direction": [0, 0, 1]}, {"direction": [0.6, 0, 0.8]}]})
+    rng = np.random.default_rng(3)
+    P, N, A = rng.random((4, 5, 3)), rng.random((4, 5, 3)), rng.random((4, 5))
+    w.write_aov(P, N, A)
+    for i in range(2):
+        w.write_image(i, rng.random((4, 5, 3)).astype(np.float32))
+    reads = []
+    real = dsmod.read_channels
+    monkeypatch.setattr(dsmod, "read_channels", lambda p: reads.append(p) or real(p))
+    ds = read_dataset(tmp_path / "d")
+    np.testing.assert_array_equal(ds.positions(), P.astype(np.float32))
+    np.testing.assert_array_equal(ds.normals(), N.astype(np.float32))
+    cov = ds.coverage()
+    np.testing.assert_array_equal(cov, A.astype(np.float32))
+    cov[:] = -1
+    np.testing.assert_array_equal(ds.coverage(), A.astype(np.float32))
+    assert len(reads) == 1
