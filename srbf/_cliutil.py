@@ -79,6 +79,10 @@ def run_cli(parser, fn, argv=None) -> int:
         return int(fn(args) or 0)
     except (SrbfError, BackendError, FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as e:
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        param = getattr(e, "param", None)
+        if param:  # the library names its parameter; a command line user knows the flag
+            flag = "--" + param.replace("_", "-")
+            msg = flag + msg[len(param):] if msg.startswith(param) else f"{msg} ({flag})"
         if isinstance(e, OSError) and e.filename:
             msg = f"{e.filename}: {e.strerror}"
         print(f"{prog}: error: {msg}", file=sys.stderr)

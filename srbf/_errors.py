@@ -1,10 +1,19 @@
 """Exception types of the srbf library."""
+from __future__ import annotations
 
 __all__ = ["SrbfError", "FormatError", "DatasetError", "BackendError"]
 
 
 class SrbfError(ValueError):
-    """Bad input; the message is one line for the user (the CLIs exit with status 2)."""
+    """Bad input; the message is one line for the user (the CLIs exit with status 2).
+
+    ``param`` names the argument at fault, as the library calls it (``bpp``,
+    ``hold_out``); the command lines put their flag (``--bpp``, ``--hold-out``) in its
+    place, so library messages never speak of flags."""
+
+    def __init__(self, message="", param: str | None = None):
+        super().__init__(message)
+        self.param = param
 
 
 class DatasetError(SrbfError):

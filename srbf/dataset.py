@@ -310,7 +310,7 @@ class Dataset:
         held out (the split of ``srbf encode --hold-out`` and ``srbf bench relit``)."""
         n = int(every)
         if not 2 <= n <= self.n_lights:
-            raise SrbfError(f"--hold-out must be in 2..{self.n_lights} (every n-th light held out), got {every}")
+            raise SrbfError(f"hold_out must be in 2..{self.n_lights} (every n-th light held out), got {every}", param="hold_out")
         held = list(range(0, self.n_lights, n))
         return [i for i in range(self.n_lights) if i % n], held
 

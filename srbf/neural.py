@@ -227,7 +227,7 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
     frame = frame or Frame()
     code = int(code)
     if code < 3 or code % 3 or code > 96:
-        raise SrbfError(f"--k for the neural basis is its code size: a multiple of 3 in 3..96, got {code}")
+        raise SrbfError(f"code must be a multiple of 3 in 3..96 (3 values per code map), got {code}", param="code")
     M, H, W, _ = imgs.shape
     P = H * W
     # every pixel, background included: reconstructions are scored there too, so it must learn to stay dark

@@ -299,3 +299,20 @@ def inspect_params(f):
     import inspect
 
     return list(inspect.signature(f).parameters)
+
+
+def test_library_errors_name_parameters_and_the_cli_names_flags(small_dataset, tmp_path):
+    """A library error speaks of the API's parameter (``bpp``, ``hold_out``); the command
+    line turns it into its flag (``--bpp``, ``--hold-out``)."""
+    ds = srbf.read_dataset(small_dataset)
+    with pytest.raises(srbf.SrbfError, match=r"^bpp must be in \(0, 64\]") as e:
+        srbf.encode(ds, tmp_path / "x.srbf", bpp=100.0)
+    assert e.value.param == "bpp" and "--" not in str(e.value)
+    with pytest.raises(srbf.SrbfError, match="^hold_out must be") as e:
+        ds.held_out_split(1)
+    assert e.value.param == "hold_out"
+    r = run_module("srbf", "encode", small_dataset, "-o", tmp_path / "x.srbf", "--bpp", "100")
+    assert r.returncode == 2 and "error: --bpp must be in (0, 64]" in r.stderr, r.stderr
+    r = run_module("srbf", "encode", small_dataset, "-o", tmp_path / "x.srbf", "--hold-out", "100000")
+    assert r.returncode == 2 and "error: --hold-out must be" in r.stderr, r.stderr
+    assert not (tmp_path / "x.srbf").exists()

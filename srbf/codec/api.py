@@ -156,7 +156,7 @@ def encode_maps(maps, basis: Basis, directions=None, path=None, *, bpp: float | 
     if raw_dtype not in _RAW:
         raise SrbfError(f"raw dtype must be float32 or float16, not {raw_dtype!r}")
     if not raw and (bpp is None or not (np.isfinite(bpp) and 0 < bpp <= 64)):
-        raise SrbfError(f"--bpp must be in (0, 64], got {bpp}")
+        raise SrbfError(f"bpp must be in (0, 64], got {bpp}", param="bpp")
     k, H, W, _ = maps.shape
     directions = _renamed(directions, lights, "directions", "lights", "encode_maps")
     if directions is None or path is None:
@@ -169,7 +169,7 @@ def encode_maps(maps, basis: Basis, directions=None, path=None, *, bpp: float | 
     if raw:
         name, code, dt = _RAW[raw_dtype]
         if raw_dtype == "float16" and np.abs(maps).max() > np.finfo(np.float16).max:
-            raise SrbfError(f"the maps reach {np.abs(maps).max():.3g}, beyond float16 (65504): store them as float32 (without --half)")
+            raise SrbfError(f"the maps reach {np.abs(maps).max():.3g}, beyond float16 (65504): store them as float32", param="half")
         header["colour"] = {"space": "rgb"}
         header["codec"] = {"name": name}
         chunks = [(i, c, code, np.ascontiguousarray(maps[i, :, :, c], dtype=dt).tobytes()) for i in range(k) for c in range(3)]
@@ -196,8 +196,8 @@ def encode_maps(maps, basis: Basis, directions=None, path=None, *, bpp: float | 
         overhead = file_size(header, [0] * n_planes(k, predict))
         target = bpp * M * W * H / 8.0
         if target - overhead < n_planes(k, predict) * 8:
-            raise SrbfError(f"--bpp {bpp} is too low for this file: its header and chunk table alone take {overhead} bytes "
-                            f"({bits_per_pixel(overhead, M, W, H):.4f} bpp)")
+            raise SrbfError(f"bpp {bpp} is too low for this file: its header and chunk table alone take {overhead} bytes "
+                            f"({bits_per_pixel(overhead, M, W, H):.4f} bpp)", param="bpp")
         if opt.chroma_maps is not None:
             header["codec"]["chroma_maps"] = int(opt.chroma_maps)  # informative: the other chroma planes are zero
         payloads, rc = wavelet.encode_maps_v2(maps, header["codec"], R, C, target_bytes=target, overhead=overhead,
@@ -211,8 +211,8 @@ def encode_maps(maps, basis: Basis, directions=None, path=None, *, bpp: float | 
         overhead = file_size(header, [0] * (3 * k))
         target = bpp * M * W * H / 8.0
         if target - overhead < 3 * k * 8:
-            raise SrbfError(f"--bpp {bpp} is too low for this file: its header and chunk table alone take {overhead} bytes "
-                            f"({bits_per_pixel(overhead, M, W, H):.4f} bpp)")
+            raise SrbfError(f"bpp {bpp} is too low for this file: its header and chunk table alone take {overhead} bytes "
+                            f"({bits_per_pixel(overhead, M, W, H):.4f} bpp)", param="bpp")
         payloads, rc = wavelet.encode_maps_to_rate(maps, header["codec"], wavelet.YUV_MATRIX, target_bytes=target, overhead=overhead,
                                                    workers=workers)
         chunks = [(i // 3, i % 3, 2, p) for i, p in enumerate(payloads)]
@@ -323,7 +323,7 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
     if not isinstance(data, Dataset):
         raise SrbfError("encode needs a dataset (srbf.read_dataset); use srbf.encode_maps for maps already fitted")
     if not raw and (bpp is None or not (np.isfinite(bpp) and 0 < bpp <= 64)):
-        raise SrbfError(f"--bpp must be in (0, 64], got {bpp}")
+        raise SrbfError(f"bpp must be in (0, 64], got {bpp}", param="bpp")
     held = None
     name = os.path.basename(os.path.normpath(str(data.path)))
     sampling = data.sampling  # the full set's: the header then names the kept lights as that set without every n-th

@@ -109,7 +109,7 @@ def area_samples(centre, edge_u, edge_v, samples: int = 64):
         raise SrbfError("the area light's edges must span a rectangle (EDGE_U x EDGE_V is zero)")
     s = int(round(math.sqrt(int(samples))))
     if s * s != int(samples) or not 1 <= s <= 64:
-        raise SrbfError(f"--samples must be a square in 1..4096 (4, 16, 64, ...), got {samples}")
+        raise SrbfError(f"samples must be a square in 1..4096 (4, 16, 64, ...), got {samples}", param="samples")
     t = (np.arange(s) + 0.5) / s - 0.5
     a, b = np.meshgrid(t, t, indexing="ij")
     pts = C[None, :] + a.reshape(-1, 1) * U[None, :] + b.reshape(-1, 1) * V[None, :]

@@ -338,7 +338,7 @@ class Relighter:
 
     def _point_args(self, position, intensity, falloff):
         if not self._has_pos:
-            raise SrbfError("point and spot lights need per-pixel positions (a dataset with aov.exr: --positions DATASET)")
+            raise SrbfError("point and spot lights need per-pixel positions (a dataset with aov.exr)", param="positions")
         check_falloff(falloff)
         dr, m = self.dr, self.m
         S = self._opaque3(vec3(position, "light position"))
@@ -400,7 +400,7 @@ class Relighter:
         number or RGB) on the side ``edge_u × edge_v`` points to, as ``samples``
         stratified point lights with the cosine at the emitter and the 1/d² falloff."""
         if not self._has_pos:
-            raise SrbfError("area lights need per-pixel positions (a dataset with aov.exr: --positions DATASET)")
+            raise SrbfError("area lights need per-pixel positions (a dataset with aov.exr)", param="positions")
         if self._pca is not None:
             raise SrbfError("area lights need a closed-form basis (srbf, sh, ptm, hsh), not PCA")
         pts, n, dA = area_samples(centre, edge_u, edge_v, samples)

@@ -54,7 +54,7 @@ class NeuralRelighter:
 
     def _lit(self, src, intensity, falloff, spot=None):
         if self._pos is None:
-            raise SrbfError("point and spot lights need per-pixel positions (--positions DATASET)")
+            raise SrbfError("point and spot lights need per-pixel positions (a dataset with aov.exr)", param="positions")
         t = time.perf_counter()
         L, d = light_vectors(self._pos, vec3(src, "light position"))
         img = self.basis.render(self.maps, L) * attenuation(L, d, intensity, self.E, check_falloff(falloff), spot)

@@ -83,7 +83,7 @@ def build_bundle(dec: Decoded, positions=None, coverage=None, maps: str = "f16",
     if not isinstance(dec, Decoded) or not dec.complete:
         raise SrbfError("the viewer needs all maps of a decoded file")
     if maps not in MAPS:
-        raise SrbfError(f"--maps must be f16 or u8, not {maps!r}")
+        raise SrbfError(f"maps must be f16 or u8, not {maps!r}", param="maps")
     kind = dec.basis.kind
     if kind not in ("srbf", "sh", "hsh", "ptm"):
         raise SrbfError(f"the viewer relights SRBF, SH, HSH and PTM files, not {kind!r}")
@@ -193,10 +193,10 @@ def serve(files: dict, port: int = 0):
     """An HTTP server for ``files`` on 127.0.0.1 only (``port`` 0: any free port), started in
     a thread; returns ``(server, url)``.  Stop it with ``server.shutdown()``."""
     if not 0 <= int(port) <= 65535:
-        raise SrbfError(f"--port must be in 0..65535, got {port}")
+        raise SrbfError(f"port must be in 0..65535, got {port}", param="port")
     try:
         srv = _Server(("127.0.0.1", int(port)), _handler(files))
     except OSError as e:
-        raise SrbfError(f"--port {port}: cannot listen on 127.0.0.1 ({e.strerror or e})") from None
+        raise SrbfError(f"port {port}: cannot listen on 127.0.0.1 ({e.strerror or e})", param="port") from None
     threading.Thread(target=srv.serve_forever, daemon=True).start()
     return srv, f"http://127.0.0.1:{srv.server_address[1]}/index.html"
