@@ -254,64 +254,24 @@ def fit(
         ``maps`` of shape (k, H, W, 3) float32.
     """
     t0 = time.perf_counter()
-    if isinstance(basis, str):
-        if basis not in BASES:
-            raise SrbfError(f"basis must be one of {', '.join(BASES)}, not {basis!r}" + (" (a neural representation is trained: "
-                            "srbf.encode(..., basis='neural') or srbf.neural.train_neural)" if basis == "neural" else ""))
-        if k is None:
-            k = basis_spec(basis).default_k
-            if basis == "pca":
-                k = min(k, data.n_lights if hasattr(data, "n_lights") else len(data))
-        if method is None:
-            method = "constrained" if basis == "pca" else basis_spec(basis).default_method
-    elif method is None:
-        method = "ridge" if getattr(basis, "kind", None) in RTI_BASES else "constrained"
+    k, method = _defaults(data, basis, k, method)
     if method not in METHODS:
         raise SrbfError(f"method must be one of {', '.join(METHODS)}, not {method!r}")
     if solver not in ("newton", "bisection"):
         raise SrbfError(f"solver must be 'newton' or 'bisection', not {solver!r}")
     if not (0 < tol < 0.5):
         raise SrbfError(f"tol must be in (0, 0.5), got {tol}")
-    is_ds = hasattr(data, "load_image") and hasattr(data, "manifest")
-    if is_ds:
-        directions = data.directions
-        frame = frame or data.frame
-        M, H, W = data.n_lights, data.height, data.width
-        if weights is None:
-            weights = dataset_weights(data)
-        images = None
-    else:
-        images = _check_images(data)
-        M, H, W = images.shape[:3]
-        if directions is None:
-            raise SrbfError("directions are required with an image array")
-    directions = check_unit(directions, "light direction")
-    if directions.shape != (M, 3):
-        raise SrbfError(f"directions must have shape ({M}, 3), got {directions.shape}")
-    frame = frame or Frame()
-    if weights is None:
-        weights = voronoi_weights(directions, frame.pole)
-    weights = np.asarray(weights, np.float64)
-    if weights.shape != (M,) or not np.all(np.isfinite(weights)) or np.any(weights < 0):
-        raise SrbfError(f"weights must be {M} finite non-negative numbers")
-    P = H * W * 3
+    ds, images, directions, weights, frame = _inputs(data, directions, weights, frame)
+    src = ds if ds is not None else images
+    M = len(directions)
+    H, W = (ds.height, ds.width) if ds is not None else images.shape[1:3]
 
     if not (isinstance(spread_scale, (int, float)) and spread_scale == 1.0) and not (isinstance(basis, str) and basis == "srbf"):
         what = repr(basis) if isinstance(basis, str) else f"a {getattr(basis, 'kind', type(basis).__name__)} basis object"
         raise SrbfError(f"a spread scale applies to basis='srbf' only (a basis object carries its own spread), not {what}")
     if isinstance(basis, str) and basis == "pca":
-        return _sourced(_fit_pca(data if is_ds else images, directions, k, frame, progress, t0), data if is_ds else None)
-    search = None
-    if isinstance(spread_scale, str) and spread_scale == "auto":
-        spread_scale, search = _search_spread(data if is_ds else images, directions, k, frame, method, tol, solver)
-    try:
-        spread_scale = float(spread_scale)
-    except (TypeError, ValueError):
-        raise SrbfError(f"spread scale must be a number in [0.1, 4] or 'auto', got {spread_scale!r}") from None
-    if isinstance(basis, str):
-        basis = make_basis(basis, k, directions, frame)
-        if basis.kind == "srbf":
-            basis = basis.scaled(spread_scale)
+        return _sourced(_fit_pca(src, directions, k, frame, progress, t0), ds)
+    basis, search = _resolve_basis(src, basis, k, directions, frame, method, tol, solver, spread_scale)
     k = basis.k
     if k > M:
         log.warning("k = %d basis functions from only %d lights: the fit is underdetermined%s", k, M,
@@ -322,42 +282,10 @@ def fit(
     if method == "ridge" and not (ridge >= 0 and np.isfinite(ridge)):
         raise SrbfError(f"ridge lambda must be finite and >= 0, got {ridge}")
 
-    # projections z = (GU)^T beta and energies, per pixel-channel
     t1 = time.perf_counter()
-    wq32 = weights.astype(np.float32)
-    if is_ds:
-        # streamed: float32 projections (the size of the maps) and two batches of images
-        # of at most STREAM_BATCH_BYTES each, whatever M is.  The readers keep every core
-        # busy decoding, so BLAS runs on one thread (with two, ding512 took 1.9 s longer)
-        with threadpool_limits(1, user_api="blas"):
-            z, energy = project_stream(data, prob.A, wq32, batch_size(batch, M, P), progress)
-    else:
-        X = images.reshape(M, P)
-        amax = max_abs(X)  # one pass: NaN if a value is NaN, inf if one is infinite
-        if not np.isfinite(amax):
-            raise SrbfError("images contain NaN or Inf")
-        if not amax <= MAX_VALUE:
-            raise SrbfError(f"images: values reach {amax:.3g}; the fit takes |value| <= {MAX_VALUE:g} (its squares are summed in float32)")
-        # the streamed fit's arithmetic on the same batches of lights, so that an array
-        # and a dataset of the same images give the same weights bit for bit
-        with threadpool_limits(1, user_api="blas"):  # the column tiles run in threads instead
-            z, energy = project_array(X, prob.A, wq32, batch_size(batch, M, P))
+    z, energy = _project(prob, ds, images, weights, batch, progress)
     t2 = time.perf_counter()
-
-    # the streamed fit writes the weights over the float32 projections they replace
-    maps = z if z.dtype == np.float32 else np.empty((k, P), np.float32)
-    lam = np.empty(P, np.float32)
-    n_o = np.empty(P, np.float32)
-    def solve(c0):
-        c1 = min(P, c0 + tile)
-        w, l, n = _solve_tile(prob, z[:, c0:c1].astype(np.float64), energy[c0:c1], method, tol, solver, ridge)
-        maps[:, c0:c1] = w  # (over z's own tile when streamed: already read above)
-        lam[c0:c1] = l
-        n_o[c0:c1] = n
-
-    # tiles are independent and numpy releases the GIL in their array operations
-    starts = list(range(0, P, tile))
-    map_threads(lambda i: solve(starts[i]), len(starts), plane_threads(len(starts), P))
+    maps, lam, n_o = _solve_tiles(prob, z, energy, method, tol, solver, ridge, tile)
     t3 = time.perf_counter()
     info = {
         "spread_search": search,
@@ -372,8 +300,112 @@ def fit(
         "seconds_solve": t3 - t2,
         "seconds": t3 - t0,
     }
-    return _sourced(FitResult(maps.reshape(k, H, W, 3), basis, lam.reshape(H, W, 3), n_o.reshape(H, W, 3), info, directions),
-                    data if is_ds else None)
+    return _sourced(FitResult(maps.reshape(k, H, W, 3), basis, lam.reshape(H, W, 3), n_o.reshape(H, W, 3), info, directions), ds)
+
+
+def _defaults(data, basis, k, method):
+    """``(k, method)`` with the registry's defaults for a named basis (a basis object has its own k)."""
+    if isinstance(basis, str):
+        if basis not in BASES:
+            raise SrbfError(f"basis must be one of {', '.join(BASES)}, not {basis!r}" + (" (a neural representation is trained: "
+                            "srbf.encode(..., basis='neural') or srbf.neural.train_neural)" if basis == "neural" else ""))
+        if k is None:
+            k = basis_spec(basis).default_k
+            if basis == "pca":
+                k = min(k, data.n_lights if hasattr(data, "n_lights") else len(data))
+        if method is None:
+            method = "constrained" if basis == "pca" else basis_spec(basis).default_method
+    elif method is None:
+        method = "ridge" if getattr(basis, "kind", None) in RTI_BASES else "constrained"
+    return k, method
+
+
+def _inputs(data, directions, weights, frame):
+    """``(dataset or None, images or None, directions, weights, frame)``, checked: a dataset
+    brings its own lights, frame and quadrature weights; an image array needs directions."""
+    if hasattr(data, "load_image") and hasattr(data, "manifest"):
+        ds, images = data, None
+        directions, frame = data.directions, frame or data.frame
+        M = data.n_lights
+        if weights is None:
+            weights = dataset_weights(data)
+    else:
+        ds, images = None, _check_images(data)
+        M = images.shape[0]
+        if directions is None:
+            raise SrbfError("directions are required with an image array")
+    directions = check_unit(directions, "light direction")
+    if directions.shape != (M, 3):
+        raise SrbfError(f"directions must have shape ({M}, 3), got {directions.shape}")
+    frame = frame or Frame()
+    if weights is None:
+        weights = voronoi_weights(directions, frame.pole)
+    weights = np.asarray(weights, np.float64)
+    if weights.shape != (M,) or not np.all(np.isfinite(weights)) or np.any(weights < 0):
+        raise SrbfError(f"weights must be {M} finite non-negative numbers")
+    return ds, images, directions, weights, frame
+
+
+def _resolve_basis(src, basis, k, directions, frame, method, tol, solver, spread_scale):
+    """The basis object to fit (a named SRBF basis at its spread scale, searched for
+    ``'auto'``) and the search's record (or None)."""
+    search = None
+    if isinstance(spread_scale, str) and spread_scale == "auto":
+        spread_scale, search = _search_spread(src, directions, k, frame, method, tol, solver)
+    try:
+        spread_scale = float(spread_scale)
+    except (TypeError, ValueError):
+        raise SrbfError(f"spread scale must be a number in [0.1, 4] or 'auto', got {spread_scale!r}") from None
+    if isinstance(basis, str):
+        basis = make_basis(basis, k, directions, frame)
+        if basis.kind == "srbf":
+            basis = basis.scaled(spread_scale)
+    return basis, search
+
+
+def _project(prob, ds, images, weights, batch, progress):
+    """The projections ``z = (GU)ᵀ β`` and energies per pixel-channel, streamed from a
+    dataset or computed on an array in the same batches (the same bits either way)."""
+    M = len(weights)
+    P = (ds.height * ds.width if ds is not None else images.shape[1] * images.shape[2]) * 3
+    wq32 = weights.astype(np.float32)
+    if ds is not None:
+        # streamed: float32 projections (the size of the maps) and two batches of images
+        # of at most STREAM_BATCH_BYTES each, whatever M is.  The readers keep every core
+        # busy decoding, so BLAS runs on one thread (with two, ding512 took 1.9 s longer)
+        with threadpool_limits(1, user_api="blas"):
+            return project_stream(ds, prob.A, wq32, batch_size(batch, M, P), progress)
+    X = images.reshape(M, P)
+    amax = max_abs(X)  # one pass: NaN if a value is NaN, inf if one is infinite
+    if not np.isfinite(amax):
+        raise SrbfError("images contain NaN or Inf")
+    if not amax <= MAX_VALUE:
+        raise SrbfError(f"images: values reach {amax:.3g}; the fit takes |value| <= {MAX_VALUE:g} (its squares are summed in float32)")
+    # the streamed fit's arithmetic on the same batches of lights, so that an array
+    # and a dataset of the same images give the same weights bit for bit
+    with threadpool_limits(1, user_api="blas"):  # the column tiles run in threads instead
+        return project_array(X, prob.A, wq32, batch_size(batch, M, P))
+
+
+def _solve_tiles(prob, z, energy, method, tol, solver, ridge, tile):
+    """Weights, λ and N_o per pixel-channel, tile by tile in threads; the weights are
+    written over float32 projections (the streamed fit's), else into a new array."""
+    k, P = z.shape
+    maps = z if z.dtype == np.float32 else np.empty((k, P), np.float32)
+    lam = np.empty(P, np.float32)
+    n_o = np.empty(P, np.float32)
+
+    def solve(c0):
+        c1 = min(P, c0 + tile)
+        w, l, n = _solve_tile(prob, z[:, c0:c1].astype(np.float64), energy[c0:c1], method, tol, solver, ridge)
+        maps[:, c0:c1] = w  # (over z's own tile when streamed: already read above)
+        lam[c0:c1] = l
+        n_o[c0:c1] = n
+
+    # tiles are independent and numpy releases the GIL in their array operations
+    starts = list(range(0, P, tile))
+    map_threads(lambda i: solve(starts[i]), len(starts), plane_threads(len(starts), P))
+    return maps, lam, n_o
 
 
 def _sourced(res: FitResult, ds) -> FitResult:
