@@ -14,6 +14,7 @@ radiance R on the side ``U × V`` points to.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import os
 import sys
 
@@ -79,7 +80,7 @@ def render_groundtruth(scene_path, dataset_path, points=(), spots=(), intensity=
             light["envmap"] = f"env-{light['map_sha256']}-{light['cone_deg']:.2f}.exr"
         same = next((e for e in existing if {k: v for k, v in e.items() if k != "image"} == light), None)
         if same is not None and os.path.isfile(os.path.join(gdir, same["image"])):
-            continue
+            continue  # rendered already (a rerun renders only what is missing)
         if light["type"] == "envmap":
             path = os.path.join(gdir, light["envmap"])
             write_rgb(path, mask_to_cone(maps[light["map_sha256"]], cone))
@@ -88,9 +89,14 @@ def render_groundtruth(scene_path, dataset_path, points=(), spots=(), intensity=
             kw = {k: v for k, v in light.items() if k not in ("type", "falloff")}
         sc = LoadedScene(spec, light=light["type"], **kw)
         img = sc.render()
-        light["image"] = f"{len(existing):04d}.exr"
+        if same is not None:  # its entry stays; its deleted image is rendered again, under its own name
+            light = same
+        else:  # a name no entry uses and no file has: never another light's image
+            used = {e["image"] for e in existing}
+            light["image"] = next(n for n in (f"{j:04d}.exr" for j in itertools.count())
+                                  if n not in used and not os.path.exists(os.path.join(gdir, n)))
+            existing.append(light)
         write_rgb(os.path.join(gdir, light["image"]), img)
-        existing.append(light)
         new.append(light)
         write_json_atomic(jpath, {"format": "srbf-groundtruth", "version": 1,
                                   "units": "intensity W/sr (irradiance I/d^2); envmap and area radiance W/(m^2 sr)", "lights": existing})

@@ -6,10 +6,30 @@ from __future__ import annotations
 import math
 import os
 import re
+import stat
 
 import numpy as np
 
 from ._errors import SrbfError
+
+
+def regular_file(path, what: str = "file") -> str:
+    """``path`` as a string if it is an existing regular file (symlinks followed); a device,
+    FIFO, socket or directory is refused before anything reads it (``/dev/zero`` would be
+    read until memory runs out, a FIFO would hang)."""
+    path = os.fspath(path)
+    if "\0" in path:
+        raise SrbfError(f"{path!r}: a file name cannot contain a NUL byte")
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise SrbfError(f"{path}: no such {what}") from None
+    except OSError as e:
+        raise SrbfError(f"{path}: cannot read the {what} ({e.strerror or e})") from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = "a directory" if stat.S_ISDIR(st.st_mode) else "a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device or socket"
+        raise SrbfError(f"{path}: the {what} is {kind}, not a regular file; refusing to read it")
+    return path
 
 __all__ = ["vec3", "unit_vector", "check_unit", "parse_vec3", "parse_wh", "parse_intensity", "parse_spot", "check_output", "get_int",
            "get_number", "get_vec3", "get_irradiance", "memory_budget", "parse_envmap", "parse_area"]

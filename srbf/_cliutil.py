@@ -77,7 +77,7 @@ def run_cli(parser, fn, argv=None) -> int:
     logging.getLogger("distributed").setLevel(logging.WARNING)
     try:
         return int(fn(args) or 0)
-    except (SrbfError, BackendError, FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as e:
+    except (SrbfError, BackendError, OSError) as e:  # any operating-system error: one line naming the path and the reason
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
         param = getattr(e, "param", None)
         if param:  # the library names its parameter; a command line user knows the flag

@@ -76,6 +76,15 @@ def _read_ahead(jobs, depth: int, start_next: str = "before"):
                 f.cancel()
 
 
+def _check_inside(name: str, where: str) -> None:
+    """A file a manifest names is an input: it must lie inside the dataset directory (a
+    relative path that does not climb out of it), so that no command reads — or, taking
+    it for an output elsewhere, overwrites — a file outside."""
+    norm = os.path.normpath(name) if name else ""
+    if not name or "\0" in name or os.path.isabs(name) or norm == ".." or norm.startswith(".." + os.sep) or norm == ".":
+        raise DatasetError(f"{where}: file {name!r} is not inside the dataset directory (manifest names must be relative paths within it)")
+
+
 def _load_manifest(path: str) -> dict:
     mpath = os.path.join(path, "manifest.json")
     if not os.path.isdir(path):
@@ -147,6 +156,7 @@ class Dataset:
         for i, x in enumerate(lights):
             if not isinstance(x.get("image", ""), str):
                 raise DatasetError(f"{where}: light #{i}: field 'image' must be a file name")
+            _check_inside(x.get("image", image_name(i)), f"{where}: light #{i}")
         try:
             self.directions = check_unit(dirs, "light direction")
         except SrbfError as e:
@@ -381,6 +391,7 @@ class Dataset:
             where = f"{p}: light #{i}"
             if not isinstance(e, dict) or e.get("type") not in ("point", "spot", "envmap", "area") or not isinstance(e.get("image"), str):
                 raise DatasetError(f"{where}: needs 'type' (point, spot, envmap or area) and 'image'")
+            _check_inside(e["image"], where)
             if e["type"] == "envmap":
                 if not isinstance(e.get("envmap"), str) or "/" in e["envmap"] or ".." in e["envmap"]:
                     raise DatasetError(f"{where}: field 'envmap' must name the map's file in groundtruth/")

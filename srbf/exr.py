@@ -11,6 +11,7 @@ import tempfile
 import numpy as np
 
 from . import _exrzip
+from ._checks import regular_file
 from ._errors import SrbfError
 
 __all__ = ["read_rgb", "read_rgb_into", "read_planar_into", "planar_to_rgb", "write_rgb", "read_channels", "write_channels", "atomic_path", "remove_stale_temporaries"]
@@ -114,6 +115,16 @@ def _openexr():
     return OpenEXR
 
 
+def _write_exr(f, tmp: str, path) -> None:
+    """``f.write(tmp)``; OpenEXR reports a full disk or a size limit as a bare RuntimeError
+    naming the temporary: one line naming ``path`` and the reason instead."""
+    try:
+        f.write(tmp)
+    except RuntimeError as e:
+        reason = str(e).splitlines()[0].rsplit('". ', 1)[-1].strip().rstrip(".") if str(e) else type(e).__name__
+        raise SrbfError(f"{os.fspath(path)}: cannot write the EXR ({reason})") from None
+
+
 def write_rgb(path, image, half: bool = False) -> None:
     """Write an ``(H, W, 3)`` image to ``path`` as an RGB EXR, atomically (ZIP compression;
     float16 channels with ``half``, else float32)."""
@@ -124,7 +135,7 @@ def write_rgb(path, image, half: bool = False) -> None:
     OpenEXR = _openexr()
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     with atomic_path(path, ".exr") as tmp:
-        OpenEXR.File(header, {"RGB": img}).write(tmp)
+        _write_exr(OpenEXR.File(header, {"RGB": img}), tmp, path)
 
 
 def write_channels(path, channels: dict) -> None:
@@ -133,7 +144,7 @@ def write_channels(path, channels: dict) -> None:
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     data = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in channels.items()}
     with atomic_path(path, ".exr") as tmp:
-        OpenEXR.File(header, data).write(tmp)
+        _write_exr(OpenEXR.File(header, data), tmp, path)
 
 
 def read_channels(path) -> dict:
@@ -144,9 +155,7 @@ def read_channels(path) -> dict:
     SrbfError
         If the file is missing or cannot be decoded.
     """
-    path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise SrbfError(f"{path}: no such EXR file")
+    path = regular_file(path, "EXR file")
     fast = _exrzip.read_channels_fast(path)  # srbf's own files: libdeflate + compiled ZIP filter
     if fast is not None:
         return fast
@@ -183,7 +192,8 @@ def _read_rgb_openexr(path) -> np.ndarray:
 
 def read_rgb(path) -> np.ndarray:
     """Read the RGB EXR at ``path`` as ``(H, W, 3)`` float32 (a one-channel file is replicated)."""
-    fast = _exrzip.read_rgb_fast(os.fspath(path))
+    path = regular_file(path, "EXR file")
+    fast = _exrzip.read_rgb_fast(path)
     if fast is not None:
         return fast[0]
     return _read_rgb_openexr(path)
@@ -213,7 +223,7 @@ def read_planar_into(path, out: np.ndarray, expected: str = "the expected") -> f
 
 
 def _read_into(path, out, planar: bool, expected: str) -> float:
-    path = os.fspath(path)
+    path = regular_file(path, "EXR file")
     fast = (_exrzip.read_planar_fast if planar else _exrzip.read_rgb_fast)(path, out)
     if fast is not None:
         return fast[1]

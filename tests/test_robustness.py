@@ -360,3 +360,109 @@ def test_random_header_fields(files, tmp_path_factory, which, path, value):
     _outcome_ok(run("srbf", "decode", bad, "-o", d / "out"), [os.path.join(d, "out", "images", "0000.exr")])
     _outcome_ok(run("srbf", "relight", bad, "--direction", "0.2,0.1,0.9", "-o", d / "r.exr"), [str(d / "r.exr")])
     assert not temporaries(d)
+
+
+# -- second sweep (#27): inputs a manifest names, ground truth that is appended to, special files
+
+
+def _tree_bytes(d):
+    return {os.path.relpath(os.path.join(dp, f), d): open(os.path.join(dp, f), "rb").read()
+            for dp, _, fs in os.walk(d) for f in fs}
+
+
+def test_manifest_names_outside_the_dataset_are_refused(small_dataset, tmp_path):
+    """A manifest whose image is an absolute path or climbs out of the dataset is refused
+    (it was read, and ``srbf encode DS -o THAT_FILE`` then overwrote it with exit 0)."""
+    victim = tmp_path / "victim.exr"
+    shutil.copy(os.path.join(small_dataset, "images", "0000.exr"), victim)
+    before = victim.read_bytes()
+    for name in (str(victim), "../victim.exr", "images/../../victim.exr", "", "images/\0.exr"):
+        ds = tmp_path / f"ds{abs(hash(name))}"
+        shutil.copytree(small_dataset, ds)
+        m = json.loads((ds / "manifest.json").read_text())
+        m["lights"][0]["image"] = name
+        (ds / "manifest.json").write_text(json.dumps(m))
+        with pytest.raises(srbf.DatasetError, match="not inside the dataset directory|NUL"):
+            srbf.read_dataset(ds)
+        r = subprocess.run([sys.executable, "-m", "srbf", "encode", ds, "-o", victim, "--k", "4", "--raw"], capture_output=True, text=True)
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
+        assert victim.read_bytes() == before
+
+
+@pytest.mark.parametrize("kind", ["fifo", "device", "directory"])
+def test_special_files_are_refused_not_read(small_dataset, tmp_path, kind):
+    """A dataset image or an environment map that is a FIFO, /dev/zero or a directory is
+    refused before anything reads it (a FIFO hung, /dev/zero filled the memory)."""
+    ds = tmp_path / "ds"
+    shutil.copytree(small_dataset, ds)
+    img = ds / "images" / "0003.exr"
+    img.unlink()
+    if kind == "fifo":
+        os.mkfifo(img)
+    elif kind == "device":
+        os.symlink("/dev/zero", img)
+    else:
+        img.mkdir()
+    r = subprocess.run([sys.executable, "-m", "srbf", "encode", ds, "-o", tmp_path / "x.srbf", "--k", "4", "--raw"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "not a regular file" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not (tmp_path / "x.srbf").exists()
+    with pytest.raises(srbf.SrbfError, match="not a regular file"):
+        srbf.read_rgb(img)
+    if kind != "directory":
+        from srbf.envmaps import load_envmap
+
+        with pytest.raises(srbf.SrbfError, match="not a regular file"):
+            load_envmap(str(img))
+
+
+def test_ground_truth_names_are_unique_and_a_rerun_repairs(small_dataset, test_scene, tmp_path):
+    """Removing an entry and adding a light never overwrites another light's image (it
+    did: new images were named by the entry count); a deleted image is rendered again,
+    under its own name, without a second entry."""
+    from pipeline import render_groundtruth
+
+    ds = tmp_path / "ds"
+    shutil.copytree(small_dataset, ds)
+    pts = [[0.6, -1.0, 2.6], [-0.5, -1.2, 2.4], [0.2, 1.0, 2.8]]
+    render_groundtruth(test_scene, ds, points=pts[:2], intensity=20.0, spp=4, progress=False)
+    g = ds / "groundtruth"
+    j = json.loads((g / "groundtruth.json").read_text())
+    assert [e["image"] for e in j["lights"]] == ["0000.exr", "0001.exr"]
+    second = (g / "0001.exr").read_bytes()
+    j["lights"] = j["lights"][1:]  # the user removes the first entry (its image stays)
+    (g / "groundtruth.json").write_text(json.dumps(j))
+    render_groundtruth(test_scene, ds, points=[pts[2]], intensity=20.0, spp=4, progress=False)
+    j = json.loads((g / "groundtruth.json").read_text())
+    names = [e["image"] for e in j["lights"]]
+    assert len(set(names)) == len(names) == 2 and "0001.exr" in names and "0000.exr" not in names
+    assert (g / "0001.exr").read_bytes() == second
+    (g / "0001.exr").unlink()
+    render_groundtruth(test_scene, ds, points=[pts[1]], intensity=20.0, spp=4, progress=False)
+    j2 = json.loads((g / "groundtruth.json").read_text())
+    assert [e["image"] for e in j2["lights"]] == names and (g / "0001.exr").read_bytes() == second
+
+
+def _limited_file_size():
+    import signal
+
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes past the limit fail with EFBIG, like a full disk
+    resource.setrlimit(resource.RLIMIT_FSIZE, (2048, 2048))
+
+
+def test_operating_system_errors_are_one_line(small_dataset, tmp_path):
+    """A write that the system refuses (here: past a file-size limit, as a full disk does;
+    a name too long) is one line naming the path and the reason, exit 2, no temporary left
+    (OpenEXR's RuntimeError used to reach the user as a traceback)."""
+    f = tmp_path / "m.srbf"
+    srbf.encode(srbf.read_dataset(small_dataset), f, basis="sh", k=4, raw=True)
+    out = tmp_path / "out"
+    out.mkdir()
+    r = subprocess.run([sys.executable, "-m", "srbf", "relight", f, "--direction", "0,0,1", "-o", out / "big.exr"],
+                       capture_output=True, text=True, preexec_fn=_limited_file_size, timeout=300)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "big.exr: cannot write" in r.stderr, r.stderr
+    assert os.listdir(out) == []
+    long = out / ("x" * 300 + ".exr")
+    r = subprocess.run([sys.executable, "-m", "srbf", "relight", f, "--direction", "0,0,1", "-o", long], capture_output=True, text=True)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "name too long" in r.stderr.lower(), r.stderr
+    assert os.listdir(out) == []
