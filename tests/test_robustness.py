@@ -23,7 +23,7 @@ import srbf
 from srbf.codec.container import MAGIC, read_chunks, read_header, write_file
 from srbf.exr import remove_stale_temporaries
 
-from .conftest import ROOT, shared_path
+from .conftest import ROOT, run_module, shared_path
 
 LIMIT = 2 << 30
 
@@ -466,3 +466,26 @@ def test_operating_system_errors_are_one_line(small_dataset, tmp_path):
     r = subprocess.run([sys.executable, "-m", "srbf", "relight", f, "--direction", "0,0,1", "-o", long], capture_output=True, text=True)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "name too long" in r.stderr.lower(), r.stderr
     assert os.listdir(out) == []
+
+
+def test_decode_is_all_or_nothing(small_dataset, tmp_path):
+    """``srbf decode -o DIR`` writes the whole dataset or nothing: a failure part-way (here
+    a file-size limit, as a full disk) leaves no DIR and no hidden sibling; a foreign
+    non-empty DIR is refused untouched; a previous decode of the same file is replaced."""
+    f = tmp_path / "m.srbf"
+    srbf.encode(srbf.read_dataset(small_dataset), f, basis="sh", k=4, raw=True)
+    work = tmp_path / "w"
+    work.mkdir()
+    r = subprocess.run([sys.executable, "-m", "srbf", "decode", f, "-o", work / "out"], capture_output=True, text=True,
+                       preexec_fn=_limited_file_size, timeout=300)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and str(work / "out") in r.stderr, r.stderr
+    assert ".partial" not in r.stderr and os.listdir(work) == []
+    mine = work / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("mine")
+    r = run_module("srbf", "decode", f, "-o", mine)
+    assert r.returncode == 2 and "holds no decoded dataset" in r.stderr and _tree_bytes(mine) == {"notes.txt": b"mine"}
+    for _ in range(2):  # the second run replaces the first, whole
+        assert run_module("srbf", "decode", f, "-o", work / "out").returncode == 0
+        assert srbf.read_dataset(work / "out").n_lights == srbf.read_dataset(small_dataset).n_lights
+    assert sorted(os.listdir(work)) == ["mine", "out"]
