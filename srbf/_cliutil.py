@@ -9,7 +9,9 @@ import logging
 import math
 import os
 import re
+import signal
 import sys
+import threading
 
 from ._errors import BackendError, SrbfError
 
@@ -75,8 +77,16 @@ def run_cli(parser, fn, argv=None) -> int:
         return 2
     logging.basicConfig(level=logging.DEBUG if getattr(args, "verbose", False) else logging.INFO, format="%(name)s: %(message)s", stream=sys.stderr)
     logging.getLogger("distributed").setLevel(logging.WARNING)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminate)  # like Ctrl-C: temporaries are removed on the way out
     try:
         return int(fn(args) or 0)
+    except BrokenPipeError:
+        try:
+            sys.stdout = open(os.devnull, "w")
+        except OSError:
+            pass
+        return 1
     except (SrbfError, BackendError, OSError) as e:  # any operating-system error: one line naming the path and the reason
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
         param = getattr(e, "param", None)
@@ -87,15 +97,18 @@ def run_cli(parser, fn, argv=None) -> int:
             msg = f"{e.filename}: {e.strerror}"
         print(f"{prog}: error: {msg}", file=sys.stderr)
         return 3 if isinstance(e, BackendError) else 2
-    except KeyboardInterrupt:
-        print(f"{prog}: interrupted", file=sys.stderr)
-        return 130
-    except BrokenPipeError:
-        try:
-            sys.stdout = open(os.devnull, "w")
-        except OSError:
-            pass
-        return 1
+    except KeyboardInterrupt as e:
+        term = isinstance(e, Terminated)
+        print(f"{prog}: {'terminated' if term else 'interrupted'}", file=sys.stderr)
+        return 143 if term else 130
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C's KeyboardInterrupt so that the same clean-up runs."""
+
+
+def _terminate(signum, frame):
+    raise Terminated()
 
 
 def _ranged(name: str, lo, hi, cast, what: str):

@@ -83,7 +83,11 @@ class atomic_path:
             fd, self.tmp = tempfile.mkstemp(prefix=f"{_TMP}{os.getpid()}-", suffix="-" + os.path.basename(self.path) + self.suffix, dir=d)
         except OSError as e:
             raise SrbfError(f"{self.path}: cannot write ({e.strerror or e})") from None
-        os.close(fd)
+        try:
+            os.close(fd)
+        except BaseException:  # Ctrl-C or SIGTERM right here: the temporary is not left behind
+            self._discard()
+            raise
         return self.tmp
 
     def __exit__(self, exc_type, exc, tb):

@@ -489,3 +489,36 @@ def test_decode_is_all_or_nothing(small_dataset, tmp_path):
         assert run_module("srbf", "decode", f, "-o", work / "out").returncode == 0
         assert srbf.read_dataset(work / "out").n_lights == srbf.read_dataset(small_dataset).n_lights
     assert sorted(os.listdir(work)) == ["mine", "out"]
+
+
+def test_sigterm_is_handled_like_ctrl_c(test_scene, tmp_path):
+    """SIGTERM during a render: exit 143 with one line, no temporary left, every image on
+    disk complete; the rerun resumes and finishes (SIGTERM used to kill it outright)."""
+    import signal
+    import time
+
+    out = tmp_path / "ds"
+    cmd = [sys.executable, "-m", "pipeline", "render", test_scene, "-o", out, "--grid", "6x8", "--size", "48x32", "--spp", "64"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.time()
+        while not list((out / "images").glob("0*.exr")) if (out / "images").is_dir() else True:
+            assert p.poll() is None and time.time() - t0 < 300, "the render ended before its first image"
+            time.sleep(0.05)
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    if p.returncode == 0:
+        pytest.skip("the render finished before SIGTERM arrived")
+    assert p.returncode == 143 and err.strip().splitlines()[-1].endswith("terminated"), err[-2000:]
+    assert "Traceback" not in err
+    assert not [f for f in _tree_bytes(out) if ".tmp-" in f]
+    ds = srbf.read_dataset(out)
+    for i in range(ds.n_lights):  # whatever is on disk is whole
+        if os.path.exists(ds.image_path(i)):
+            assert ds.load_image(i).shape == (32, 48, 3)
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert srbf.read_dataset(out).load_images().shape == (48, 32, 48, 3)
