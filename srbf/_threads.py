@@ -7,10 +7,12 @@ arrays give exactly the serial bytes without copying anything per worker.  Below
 """
 from __future__ import annotations
 
+import collections
+import itertools
 import os
 from concurrent.futures import ThreadPoolExecutor
 
-__all__ = ["THREAD_MIN_COEFFICIENTS", "plane_threads", "map_threads"]
+__all__ = ["THREAD_MIN_COEFFICIENTS", "plane_threads", "map_threads", "read_ahead"]
 
 THREAD_MIN_COEFFICIENTS = 1 << 16
 
@@ -29,3 +31,31 @@ def map_threads(fn, n: int, threads: int) -> list:
         return [fn(i) for i in range(n)]
     with ThreadPoolExecutor(min(threads, n)) as ex:
         return list(ex.map(fn, range(n)))
+
+
+def read_ahead(jobs, depth: int, start_next: str = "before"):
+    """Run ``jobs`` — zero-argument functions that each start some reads on a pool and
+    return their futures — at most ``depth`` jobs ahead, and yield each job's results (a
+    list, in order of its futures), in job order.  ``start_next='before'`` starts the next
+    job before yielding (reading continues while the consumer works); ``'after'`` only when
+    the consumer asks for the next result (when a job writes into a buffer the consumer
+    holds until then).  If a read fails or the consumer stops, what is pending is cancelled."""
+    it = iter(jobs)
+    pending = collections.deque(job() for job in itertools.islice(it, depth))
+    try:
+        while pending:
+            futs = pending.popleft()
+            res = [f.result() for f in futs]
+            if start_next == "before":
+                job = next(it, None)
+                if job is not None:
+                    pending.append(job())
+            yield res
+            if start_next == "after":
+                job = next(it, None)
+                if job is not None:
+                    pending.append(job())
+    finally:
+        for futs in pending:
+            for f in futs:
+                f.cancel()

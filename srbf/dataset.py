@@ -11,8 +11,6 @@
 """
 from __future__ import annotations
 
-import collections
-import itertools
 import json
 import math
 import os
@@ -23,6 +21,7 @@ import numpy as np
 
 from ._checks import get_int, get_irradiance, get_number, get_vec3, memory_budget
 from ._errors import DatasetError, SrbfError
+from ._threads import read_ahead as _read_ahead
 from .exr import atomic_path, read_channels, read_planar_into, read_rgb, read_rgb_into, remove_stale_temporaries, write_channels, write_rgb
 from .sphere import Frame, check_unit, grid_directions, hammersley
 
@@ -46,34 +45,6 @@ def write_json_atomic(path, obj) -> None:
         with open(tmp, "w") as f:
             json.dump(obj, f, indent=1)
             f.write("\n")
-
-
-def _read_ahead(jobs, depth: int, start_next: str = "before"):
-    """Run ``jobs`` — zero-argument functions that each start some reads on a pool and
-    return their futures — at most ``depth`` jobs ahead, and yield each job's results (a
-    list, in order of its futures), in job order.  ``start_next='before'`` starts the next
-    job before yielding (reading continues while the consumer works); ``'after'`` only when
-    the consumer asks for the next result (when a job writes into a buffer the consumer
-    holds until then).  If a read fails or the consumer stops, what is pending is cancelled."""
-    it = iter(jobs)
-    pending = collections.deque(job() for job in itertools.islice(it, depth))
-    try:
-        while pending:
-            futs = pending.popleft()
-            res = [f.result() for f in futs]
-            if start_next == "before":
-                job = next(it, None)
-                if job is not None:
-                    pending.append(job())
-            yield res
-            if start_next == "after":
-                job = next(it, None)
-                if job is not None:
-                    pending.append(job())
-    finally:
-        for futs in pending:
-            for f in futs:
-                f.cancel()
 
 
 def _check_inside(name: str, where: str) -> None:
