@@ -522,3 +522,23 @@ def test_sigterm_is_handled_like_ctrl_c(test_scene, tmp_path):
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     assert srbf.read_dataset(out).load_images().shape == (48, 32, 48, 3)
+
+
+def test_export_web_is_all_or_nothing_and_spares_a_users_files(small_dataset, tmp_path):
+    """``srbf export-web -o DIR`` never replaces a user's own files (it overwrote an
+    ``index.html``), replaces an earlier export whole, and leaves nothing after a failure."""
+    f = tmp_path / "m.srbf"
+    srbf.encode(srbf.read_dataset(small_dataset), f, basis="sh", k=4, raw=True)
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "index.html").write_text("<p>my page</p>")
+    r = run_module("srbf", "export-web", f, "-o", site)
+    assert r.returncode == 2 and "holds no earlier viewer export" in r.stderr and _tree_bytes(site) == {"index.html": b"<p>my page</p>"}
+    out = tmp_path / "web"
+    for _ in range(2):
+        assert run_module("srbf", "export-web", f, "-o", out, "--positions", small_dataset).returncode == 0
+    assert "bundle.json" in os.listdir(out) and sorted(os.listdir(tmp_path)) == ["m.srbf", "site", "web"]
+    r = subprocess.run([sys.executable, "-m", "srbf", "export-web", f, "-o", tmp_path / "web2"], capture_output=True, text=True,
+                       preexec_fn=_limited_file_size, timeout=300)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and str(tmp_path / "web2") in r.stderr, r.stderr
+    assert sorted(os.listdir(tmp_path)) == ["m.srbf", "site", "web"]

@@ -17,6 +17,7 @@ import http.server
 import json
 import logging
 import os
+import shutil
 import socketserver
 import threading
 import urllib.parse
@@ -27,7 +28,6 @@ import numpy as np
 from .._errors import SrbfError
 from ..codec import Decoded
 from ..colour import png_bytes
-from ..exr import atomic_path
 from ..relight.poly import fit_lobe_polynomial
 
 __all__ = ["build_bundle", "export_web", "export_web_files", "serve", "u8_round_trip", "BUNDLE_VERSION", "MAPS"]
@@ -131,16 +131,50 @@ def build_bundle(dec: Decoded, positions=None, coverage=None, maps: str = "f16",
     return files
 
 
+def _previous_bundle(out_dir: str) -> bool:
+    """Whether ``out_dir`` holds only what an earlier export wrote (its ``bundle.json`` says
+    ``srbf-web``, and every file is one a bundle has)."""
+    names = set(os.listdir(out_dir))
+    try:
+        with open(os.path.join(out_dir, "bundle.json")) as f:
+            meta = json.load(f)
+    except (OSError, ValueError):
+        return False
+    known = {"index.html", "viewer.js", "bundle.json", "maps.f16", "geometry.f32"}
+    return isinstance(meta, dict) and meta.get("format") == "srbf-web" and all(
+        n in known or (n.startswith("map") and n.endswith(".png")) for n in names)
+
+
 def export_web_files(files: dict, out_dir) -> dict:
-    """Write a bundle's files into ``out_dir`` (each atomically); returns ``{name: bytes}``."""
-    out_dir = os.fspath(out_dir)
-    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
-        raise SrbfError(f"{out_dir}: exists and is not a directory")
-    os.makedirs(out_dir, exist_ok=True)
-    for name, data in files.items():
-        with atomic_path(os.path.join(out_dir, name)) as tmp:
-            with open(tmp, "wb") as f:
+    """Write a bundle's files into ``out_dir``, all or nothing: into a hidden sibling first,
+    renamed into place when complete.  ``out_dir`` may be new, empty, or an earlier export
+    (replaced whole); a directory holding anything else is refused untouched, so a user's
+    own ``index.html`` is never overwritten.  Returns ``{name: bytes}``."""
+    out_dir = os.path.abspath(os.fspath(out_dir))
+    if os.path.lexists(out_dir):
+        if not os.path.isdir(out_dir) or os.path.islink(out_dir):
+            raise SrbfError(f"{out_dir}: exists and is not a directory")
+        if os.listdir(out_dir) and not _previous_bundle(out_dir):
+            raise SrbfError(f"{out_dir}: directory is not empty and holds no earlier viewer export; choose another -o")
+    tmp = os.path.join(os.path.dirname(out_dir), f".{os.path.basename(out_dir)}.partial-{os.getpid()}")
+    try:
+        os.makedirs(tmp)
+        for name, data in files.items():
+            with open(os.path.join(tmp, name), "wb") as f:
                 f.write(data)
+        if os.path.exists(out_dir):
+            old = tmp + ".old"
+            os.rename(out_dir, old)
+            os.rename(tmp, out_dir)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.rename(tmp, out_dir)
+    except OSError as e:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise SrbfError(f"{out_dir}: cannot write the viewer ({e.strerror or e})") from None
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     return {n: len(b) for n, b in files.items()}
 
 
