@@ -295,11 +295,11 @@ def _cmd_view(a):
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, _raise_interrupt)
     srv, url = serve(files, a.port)
-    print(url, flush=True)
-    print(f"serving {a.file} on 127.0.0.1 only; Ctrl-C stops", file=sys.stderr)
-    if not a.no_browser:
-        webbrowser.open(url)
-    try:
+    try:  # from here on a signal stops the server cleanly (a client may act on the URL at once)
+        print(url, flush=True)
+        print(f"serving {a.file} on 127.0.0.1 only; Ctrl-C stops", file=sys.stderr)
+        if not a.no_browser:
+            webbrowser.open(url)
         while True:
             time.sleep(3600)
     except KeyboardInterrupt:

@@ -245,3 +245,56 @@ def test_pca_and_outputs_inside_inputs_are_refused(coded, tmp_path):
     copy = shutil.copytree(ds.path, tmp_path / "ds")
     r = run_module("srbf", "export-web", files["sh"], "-o", copy / "w", "--positions", copy)
     assert r.returncode == 2 and "input" in r.stderr and not (copy / "w").exists()
+
+
+def test_view_server_holds_under_load_and_refuses_a_foreign_host(coded, capfd):
+    """200 concurrent clients are all answered; 200 idle sockets hold no thread (a normal
+    client is still answered at once); a page under another name (DNS rebinding) gets 403;
+    a client that hangs up mid-download leaves no traceback (#27 class 7)."""
+    import socket
+    import threading
+    import time
+    from concurrent.futures import ThreadPoolExecutor
+
+    ds, files = coded
+    bundle = build_bundle(srbf.decode(files["srbf"]), ds.positions(), ds.coverage())
+    srv, url = serve(bundle)
+    port = srv.server_address[1]
+    base = f"http://127.0.0.1:{port}"
+    try:
+        def get(_):
+            with urllib.request.urlopen(base + "/bundle.json", timeout=60) as r:
+                return r.status, len(r.read())
+
+        t0 = time.monotonic()
+        with ThreadPoolExecutor(200) as ex:
+            got = list(ex.map(get, range(200)))
+        took = time.monotonic() - t0
+        assert got == [(200, len(bundle["bundle.json"]))] * 200 and took < 60, took
+        idle = [socket.create_connection(("127.0.0.1", port)) for _ in range(200)]
+        try:
+            time.sleep(0.5)
+            t0 = time.monotonic()
+            assert get(0)[0] == 200
+            assert time.monotonic() - t0 < 5
+            assert threading.active_count() < 60  # idle sockets hold no thread
+        finally:
+            for s in idle:
+                s.close()
+        req = urllib.request.Request(base + "/bundle.json", headers={"Host": f"evil.example:{port}"})
+        with pytest.raises(urllib.error.HTTPError) as e:
+            urllib.request.urlopen(req, timeout=10)
+        assert e.value.code == 403
+        with urllib.request.urlopen(urllib.request.Request(base + "/", headers={"Host": f"localhost:{port}"}), timeout=10) as r:
+            assert r.status == 200
+        for _ in range(5):  # hang up after the headers of the largest file
+            s = socket.create_connection(("127.0.0.1", port))
+            s.sendall(f"GET /maps.f16 HTTP/1.0\r\nHost: 127.0.0.1:{port}\r\n\r\n".encode())
+            s.recv(100)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, b"\1\0\0\0\0\0\0\0")  # reset, not a clean close
+            s.close()
+        time.sleep(1.0)
+    finally:
+        srv.shutdown()
+        srv.server_close()
+    assert "Traceback" not in capfd.readouterr().err

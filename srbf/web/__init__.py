@@ -17,10 +17,14 @@ import http.server
 import json
 import logging
 import os
+import selectors
 import shutil
-import socketserver
+import socket
+import sys
 import threading
+import time
 import urllib.parse
+from concurrent.futures import ThreadPoolExecutor
 from importlib import resources
 
 import numpy as np
@@ -198,6 +202,9 @@ def _handler(files: dict):
             self._answer(False)
 
         def _answer(self, body: bool):
+            if self.headers.get("Host", "") not in self.server.hosts:  # DNS rebinding: only our own name
+                self.send_error(403, "unexpected Host header")
+                return
             path = urllib.parse.urlsplit(self.path).path
             name = "index.html" if path in ("", "/") else path[1:] if path.startswith("/") else None
             data = files.get(name) if name and "/" not in name and "%" not in name else None
@@ -218,9 +225,80 @@ def _handler(files: dict):
     return Handler
 
 
-class _Server(socketserver.ThreadingMixIn, http.server.HTTPServer):
-    daemon_threads = True
+class _Server(http.server.HTTPServer):
+    """The viewer's server: a deep listen queue, a bounded pool of handler threads, and
+    connections handed to the pool only once they have sent something — so idle sockets
+    hold no thread (they are closed after ``IDLE_SECONDS``), a slow client at most one
+    thread for ``REQUEST_SECONDS`` per read, and a client that hangs up mid-download is
+    no error worth a traceback."""
+
     allow_reuse_address = True
+    request_queue_size = 256
+    WORKERS = 16
+    IDLE_SECONDS = 30.0
+    REQUEST_SECONDS = 10.0
+
+    def __init__(self, address, handler):
+        super().__init__(address, handler)
+        port = self.server_address[1]
+        self.hosts = {f"127.0.0.1:{port}", f"localhost:{port}"}
+        self._pool = ThreadPoolExecutor(self.WORKERS, thread_name_prefix="srbf-view")
+        self._sel = selectors.DefaultSelector()
+        self._lock = threading.Lock()
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._sel.register(self._wake_r, selectors.EVENT_READ, None)
+        self._closing = False
+        self._waiter = threading.Thread(target=self._wait_for_requests, daemon=True)
+        self._waiter.start()
+
+    def process_request(self, request, client_address):
+        """Park the connection until it is readable (or idle too long)."""
+        with self._lock:
+            self._sel.register(request, selectors.EVENT_READ, (client_address, time.monotonic()))
+        self._wake_w.send(b"x")
+
+    def _wait_for_requests(self):
+        while not self._closing:
+            for key, _ in self._sel.select(timeout=1.0):
+                if key.data is None:
+                    self._wake_r.recv(4096)
+                    continue
+                with self._lock:
+                    self._sel.unregister(key.fileobj)
+                self._pool.submit(self._handle, key.fileobj, key.data[0])
+            now = time.monotonic()
+            with self._lock:
+                idle = [k for k in self._sel.get_map().values() if k.data is not None and now - k.data[1] > self.IDLE_SECONDS]
+                for k in idle:
+                    self._sel.unregister(k.fileobj)
+            for k in idle:
+                self.shutdown_request(k.fileobj)
+
+    def _handle(self, request, client_address):
+        try:
+            request.settimeout(self.REQUEST_SECONDS)
+            self.finish_request(request, client_address)
+        except Exception:
+            self.handle_error(request, client_address)
+        finally:
+            self.shutdown_request(request)
+
+    def handle_error(self, request, client_address):
+        exc = sys.exc_info()[1]
+        if isinstance(exc, (ConnectionError, TimeoutError, socket.timeout)):
+            return  # the client hung up or stalled: its business, not the user's terminal
+        log.warning("view: error answering %s: %s", client_address[0], exc)
+
+    def server_close(self):
+        self._closing = True
+        self._wake_w.send(b"x")
+        super().server_close()
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        with self._lock:
+            for k in list(self._sel.get_map().values()):
+                if k.data is not None:
+                    self._sel.unregister(k.fileobj)
+                    self.shutdown_request(k.fileobj)
 
 
 def serve(files: dict, port: int = 0):
