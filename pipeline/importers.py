@@ -27,6 +27,8 @@ def _imread(path: str) -> np.ndarray:
     """Read an image keeping its bit depth (16-bit PNG through imagecodecs)."""
     if not os.path.isfile(path):
         raise SrbfError(f"{path}: image file does not exist")
+    if os.path.getsize(path) == 0:
+        raise SrbfError(f"{path}: the image file is empty")
     try:
         if path.lower().endswith(".png"):
             import imagecodecs
@@ -39,9 +41,27 @@ def _imread(path: str) -> np.ndarray:
     except Exception as e:
         raise SrbfError(f"{path}: cannot read image ({e})") from None
     a = np.asarray(a)
+    if a.ndim == 3 and a.shape[-1] in (1, 2):  # grey, grey + alpha: the alpha is not light
+        a = a[..., 0]
     if a.ndim == 2:
         a = np.repeat(a[..., None], 3, axis=-1)
+    if a.ndim != 3 or a.shape[-1] < 3 or a.dtype not in (np.uint8, np.uint16, np.float32, np.float64):
+        raise SrbfError(f"{path}: not a grey, RGB or RGBA image of 8 or 16 bits or floats (shape {a.shape}, {a.dtype})")
     return a[..., :3]
+
+
+def _png_header(path: str):
+    """``(width, height, bit depth)`` from a PNG's IHDR, or None for anything else."""
+    if not path.lower().endswith(".png"):
+        return None
+    try:
+        with open(path, "rb") as f:
+            b = f.read(26)
+    except OSError:
+        return None
+    if len(b) < 26 or b[:8] != b"\x89PNG\r\n\x1a\n" or b[12:16] != b"IHDR":
+        return None
+    return int.from_bytes(b[16:20], "big"), int.from_bytes(b[20:24], "big"), b[24]
 
 
 def _to_float(a: np.ndarray) -> np.ndarray:
@@ -77,10 +97,15 @@ def _write(out, images, dirs, intens, mask, source, gamma, progress, extra=None)
     from tqdm import tqdm
 
     n_new = 0
+    depth = None
     for i in tqdm(range(len(images)), desc="import", unit="img", file=sys.stderr, disable=not progress or None):
         if w.image_done(i):
             continue
-        a = _to_float(_imread(images[i]))
+        raw = _imread(images[i])
+        depth = depth or raw.dtype
+        if raw.dtype != depth:  # an 8-bit image among 16-bit ones would be taken with the wrong curve and scale
+            raise SrbfError(f"{images[i]}: {raw.dtype} pixels among {depth} images; a capture's images must share one bit depth")
+        a = _to_float(raw)
         if a.shape[:2] != (H, W):
             raise SrbfError(f"{images[i]}: size {a.shape[1]}x{a.shape[0]} differs from the mask's {W}x{H}")
         if gamma == "srgb":
@@ -180,12 +205,21 @@ def import_lp(src, out, gamma: str = "auto", progress=True) -> dict:
     if gamma not in ("auto", "srgb", "linear"):
         raise SrbfError(f"--gamma must be auto, srgb or linear, not {gamma!r}")
     base = os.path.dirname(os.path.abspath(src))
-    rows = [l.split() for l in open(src).read().splitlines() if l.strip() and not l.startswith("#")]
+    try:
+        with open(src, encoding="utf-8") as f:
+            text = f.read()
+    except UnicodeDecodeError as e:
+        raise SrbfError(f"{src}: not UTF-8 text (byte {e.start}); image names must be UTF-8") from None
+    if "\0" in text:
+        raise SrbfError(f"{src}: contains a NUL byte")
+    rows = [l.split() for l in text.splitlines() if l.strip() and not l.startswith("#")]
     try:
         n = int(rows[0][0])
         rows = rows[1 : n + 1]
     except (ValueError, IndexError):
         raise SrbfError(f"{src}: first line must be the number of images") from None
+    if n < 1:
+        raise SrbfError(f"{src}: the count on its first line must be at least 1, got {n}")
     if len(rows) != n or any(len(r) < 4 for r in rows):
         raise SrbfError(f"{src}: expected {n} lines 'IMAGE X Y Z'")
     images = [r[0] if os.path.isabs(r[0]) else os.path.join(base, r[0]) for r in rows]
@@ -198,6 +232,17 @@ def import_lp(src, out, gamma: str = "auto", progress=True) -> dict:
         raise SrbfError(f"{src}: a light direction is the zero vector")
     dirs = dirs / nrm[:, None]  # .lp files are often only roughly normalized
     first = _imread(images[0])
+    # before anything is written: every image exists and is not empty, and PNGs (their
+    # headers, not their pixels) have the first one's size and bit depth
+    head0 = _png_header(images[0])
+    for p in images[1:]:
+        if not os.path.isfile(p) or os.path.getsize(p) == 0:
+            _imread(p)  # its own one-line error
+        head = _png_header(p)
+        if head0 and head and head[:2] != head0[:2]:
+            raise SrbfError(f"{p}: size {head[0]}x{head[1]} differs from {images[0]}'s {head0[0]}x{head0[1]}")
+        if head0 and head and head[2] != head0[2]:
+            raise SrbfError(f"{p}: {head[2]}-bit among {head0[2]}-bit images; a capture's images must share one bit depth")
     if gamma == "auto":
         gamma = "srgb" if first.dtype == np.uint8 else "linear"
     mask = np.ones(first.shape[:2], bool)

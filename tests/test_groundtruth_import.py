@@ -3,6 +3,7 @@ import os
 import shutil
 
 import numpy as np
+import pytest
 
 from srbf import read_dataset
 
@@ -114,3 +115,40 @@ def test_import_lp(tmp_path):
 def test_import_missing_source_exit_2(tmp_path):
     r = run_module("pipeline", "import", "diligent", tmp_path / "nope", "-o", tmp_path / "x")
     assert r.returncode == 2 and "not a directory" in r.stderr
+
+
+@pytest.mark.parametrize("case", ["count 0", "grey+alpha", "non-UTF-8 name", "empty image", "16-bit then 8-bit"])
+def test_lp_import_edge_cases_are_one_line_and_write_nothing(tmp_path, case):
+    """The sweep's `.lp` cases (#27 class 8): each is one line and exit 2 with nothing
+    written — except grey+alpha, which imports (the alpha is not light)."""
+    import imagecodecs
+
+    rng = np.random.default_rng(1)
+    names = ["a.png", "b.png", "c.png"]
+    for i, n in enumerate(names):
+        if case == "grey+alpha":
+            a = rng.integers(0, 256, (10, 12, 2), dtype=np.uint8)
+        elif case == "16-bit then 8-bit" and i == 0:
+            a = rng.integers(0, 65536, (10, 12, 3), dtype=np.uint16)
+        else:
+            a = rng.integers(0, 256, (10, 12, 3), dtype=np.uint8)
+        (tmp_path / n).write_bytes(imagecodecs.png_encode(a))
+    if case == "empty image":
+        (tmp_path / "c.png").write_bytes(b"")
+    dirs = ["0 0 1", "0.6 0 0.8", "0 0.6 0.8"]
+    body = "".join(f"{n} {d}\n" for n, d in zip(names, dirs))
+    lp = tmp_path / "set.lp"
+    if case == "count 0":
+        lp.write_text("0\n" + body)
+    elif case == "non-UTF-8 name":
+        lp.write_bytes(b"3\n" + body.replace("a.png", "\xe9.png").encode("latin-1"))
+    else:
+        lp.write_text("3\n" + body)
+    r = run_module("pipeline", "import", "lp", lp, "-o", tmp_path / "ds")
+    if case == "grey+alpha":
+        assert r.returncode == 0, r.stderr
+        img = read_dataset(tmp_path / "ds").load_image(0)
+        assert np.array_equal(img[..., 0], img[..., 1]) and np.array_equal(img[..., 1], img[..., 2])
+        return
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert not (tmp_path / "ds").exists()
