@@ -13,6 +13,16 @@ import numpy as np
 from ._errors import SrbfError
 
 
+def ordinal(n) -> str:
+    """``2`` → ``'2nd'``, ``3`` → ``'3rd'``, ``8`` → ``'8th'``, ``11`` → ``'11th'``, ``21`` → ``'21st'``."""
+    try:
+        n = int(n)
+    except (TypeError, ValueError):
+        return f"{n}-th"
+    suffix = "th" if 10 <= n % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
+    return f"{n}{suffix}"
+
+
 def regular_file(path, what: str = "file") -> str:
     """``path`` as a string if it is an existing regular file (symlinks followed); a device,
     FIFO, socket or directory is refused before anything reads it (``/dev/zero`` would be

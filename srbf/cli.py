@@ -14,7 +14,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from . import bench, registry
-from ._checks import check_output, parse_area, parse_intensity, parse_spot, parse_vec3, unit_vector
+from ._checks import check_output, ordinal, parse_area, parse_intensity, parse_spot, parse_vec3, unit_vector
 from ._cliutil import float_in, int_in, positive_float, print_json, progress_bar, run_cli
 from ._errors import SrbfError
 from ._version import __version__
@@ -249,7 +249,7 @@ def _cmd_eval(a):
               f"{r['bpp']:.4f} bpp ({r['file_bytes']} bytes); {r['basis']} k={r['k']} {r['codec']}")
         if "held_out" in r:
             h = r["held_out"]
-            print(f"  held out (every {h['every']}-th light, {h['n']}): PSNR {h['psnr_db']:.2f} dB, SSIM {h['ssim']:.4f}")
+            print(f"  held out (every {ordinal(h['every'])} light, {h['n']}): PSNR {h['psnr_db']:.2f} dB, SSIM {h['ssim']:.4f}")
         for g in r.get("groundtruth", []):
             if g.get("skipped"):
                 print(f"  groundtruth {g['light']} ({g['type']}): skipped, {g['skipped']}")
@@ -384,7 +384,7 @@ def _cmd_info(a):
     print(f"  basis {b.get('kind')} {what}  size {h.get('width')}x{h.get('height')}")
     src = h.get("source", {})
     if src.get("held_out"):
-        print(f"  fitted without every {src['held_out'].get('every')}-th of {src['held_out'].get('of')} lights (srbf eval scores those)")
+        print(f"  fitted without every {ordinal(src['held_out'].get('every'))} of {src['held_out'].get('of')} lights (srbf eval scores those)")
     codec = dict(h.get("codec", {}))
     if codec.get("name") == "wavelet-v1":
         v = codec.get("version", 1)

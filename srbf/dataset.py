@@ -290,6 +290,8 @@ class Dataset:
         """``(kept, held)`` light indices: every ``every``-th light (0, every, 2·every, …) is
         held out (the split of ``srbf encode --hold-out`` and ``srbf bench relit``)."""
         n = int(every)
+        if self.n_lights < 3:
+            raise SrbfError(f"hold_out: a dataset of {self.n_lights} light(s) has none to spare for holding out", param="hold_out")
         if not 2 <= n <= self.n_lights:
             raise SrbfError(f"hold_out must be in 2..{self.n_lights} (every n-th light held out), got {every}", param="hold_out")
         held = list(range(0, self.n_lights, n))

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from ._checks import check_unit
+from ._checks import check_unit, ordinal
 from ._errors import SrbfError
 from .codec import Decoded, decode
 from .dataset import Dataset, read_dataset
@@ -150,7 +150,7 @@ def held_out_of(header: dict, ds: Dataset, path) -> tuple | None:
     except (KeyError, TypeError, ValueError):
         raise SrbfError(f"{path}: bad 'held_out' in the header's source") from None
     if of != ds.n_lights:
-        raise SrbfError(f"{path} was fitted without every {every}-th of {of} lights, but {ds.path} has {ds.n_lights}")
+        raise SrbfError(f"{path} was fitted without every {ordinal(every)} of {of} lights, but {ds.path} has {ds.n_lights}")
     return every, ds.held_out_split(every)[1]
 
 

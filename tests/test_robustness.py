@@ -542,3 +542,29 @@ def test_export_web_is_all_or_nothing_and_spares_a_users_files(small_dataset, tm
                        preexec_fn=_limited_file_size, timeout=300)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and str(tmp_path / "web2") in r.stderr, r.stderr
     assert sorted(os.listdir(tmp_path)) == ["m.srbf", "site", "web"]
+
+
+def test_small_messages_say_what_they_mean(small_dataset, tmp_path):
+    """#27 class 9: ordinals are English ("every 2nd", not "every 2-th"); a dataset too
+    small to hold lights out says so instead of "must be in 2..1"; a NUL in a manifest's
+    file name is one line."""
+    from srbf._checks import ordinal
+
+    assert [ordinal(n) for n in (1, 2, 3, 4, 11, 12, 13, 21, 22, 23, 111)] == \
+        ["1st", "2nd", "3rd", "4th", "11th", "12th", "13th", "21st", "22nd", "23rd", "111th"]
+    f = tmp_path / "h.srbf"
+    assert run_module("srbf", "encode", small_dataset, "-o", f, "--hold-out", "2", "--k", "4", "--raw").returncode == 0
+    r = run_module("srbf", "info", f)
+    assert "every 2nd of" in r.stdout and "-th" not in r.stdout, r.stdout
+    tiny = tmp_path / "tiny"
+    w = srbf.DatasetWriter(tiny, {"width": 8, "height": 8, "pole": [0, 0, 1], "sampling": "list",
+                                  "lights": [{"direction": [0, 0, 1]}, {"direction": [0.6, 0, 0.8]}]})
+    for i in range(2):
+        w.write_image(i, np.ones((8, 8, 3), np.float32))
+    r = run_module("srbf", "encode", tiny, "-o", tmp_path / "t.srbf", "--hold-out", "2", "--raw")
+    assert r.returncode == 2 and "--hold-out: a dataset of 2 light(s) has none to spare" in r.stderr, r.stderr
+    m = json.loads((tiny / "manifest.json").read_text())
+    m["lights"][0]["image"] = "images/\u0000.exr"
+    (tiny / "manifest.json").write_text(json.dumps(m))
+    r = run_module("srbf", "encode", tiny, "-o", tmp_path / "t.srbf", "--raw")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr

@@ -98,7 +98,7 @@ def test_hold_out_encode_and_eval(analytic_dataset, tmp_path):
     assert 0 < r["held_out"]["ssim"] <= 1
     # a file fitted on all lights scores no held-out block; a held-out file against another dataset is refused
     sub = ds.subset(kept[:50])
-    with pytest.raises(srbf.SrbfError, match="without every 8-th of"):
+    with pytest.raises(srbf.SrbfError, match="without every 8th of"):
         srbf.evaluate_file(out, sub)
     bad = run_module("srbf", "encode", analytic_dataset, "-o", tmp_path / "b.srbf", "--hold-out", "1")
     assert bad.returncode == 2 and "--hold-out" in bad.stderr

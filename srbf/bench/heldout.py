@@ -30,6 +30,7 @@ import tempfile
 import numpy as np
 
 from .. import registry
+from .._checks import ordinal
 from .._errors import SrbfError
 from ..bases import interpolate_directions
 from ..codec import decode, encode
@@ -276,7 +277,7 @@ def _plot(path, res, methods):
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2 if two else 1, figsize=(12 if two else 7, 4.5), squeeze=False)
-    for ax, key, lab in zip(axes[0], ("psnr_db", "gt_psnr_db"), (f"held-out lights (every {h['every']}-th, {h['n']})", "Mitsuba point/spot ground truth")):
+    for ax, key, lab in zip(axes[0], ("psnr_db", "gt_psnr_db"), (f"held-out lights (every {ordinal(h['every'])}, {h['n']})", "Mitsuba point/spot ground truth")):
         for m in methods:
             pts = sorted((p["bpp"], p[key]) for p in res["methods"][m] if key in p)
             base = m.split(":")[0]
@@ -334,7 +335,7 @@ def _picture(path, ds, res, pictures, ref):
 def print_heldout(res) -> None:
     h = res["held_out"]
     print(f"{res['dataset']} ({res['width']}x{res['height']}): files made from {h['kept']} of {res['n_lights']} lights, "
-          f"scored at the {h['n']} held out (every {h['every']}-th); PSNR dB (clamped) / SSIM at matched rates"
+          f"scored at the {h['n']} held out (every {ordinal(h['every'])}); PSNR dB (clamped) / SSIM at matched rates"
           + ("; gt: Mitsuba " + ", ".join(res["groundtruth"]) if res["groundtruth"] else ""))
     methods = list(res["methods"])
     rows = []

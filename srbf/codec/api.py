@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._checks import ordinal
 from .._errors import FormatError, SrbfError
 from ..bases import Basis
 from ..dataset import Dataset
@@ -258,7 +259,7 @@ def fit_representation(data, basis: str = "srbf", k: int | None = None, method: 
 def _check_fitted(fitted: FitResult, data, hold_out) -> None:
     """Refuse a fit that is not of ``data`` (the lights kept by ``hold_out``): its lights,
     size and dataset must be the ones coded."""
-    split = f" without every {hold_out}-th light" if hold_out is not None else ""
+    split = f" without every {ordinal(hold_out)} light" if hold_out is not None else ""
     if not isinstance(fitted, FitResult):
         raise SrbfError(f"fitted must be a FitResult (srbf.fit), not {type(fitted).__name__}")
     if fitted.maps.ndim != 4 or fitted.maps.shape[1:] != (data.height, data.width, 3):

@@ -8,7 +8,7 @@ import math
 import numpy as np
 
 from .. import registry
-from .._checks import get_int, get_irradiance, get_number, get_vec3, memory_budget
+from .._checks import get_int, get_irradiance, get_number, get_vec3, memory_budget, ordinal
 from .._errors import FormatError, SrbfError
 from .._version import GENERATOR
 from ..sphere import Frame, grid_directions, hammersley
@@ -193,7 +193,7 @@ def _check_lights(h: dict, where: str) -> int:
         g = _obj(L, "grid", w)
         nt, npf = get_int(g, "n_theta", 1, MAX_LIGHTS, w, FormatError), get_int(g, "n_phi", 1, MAX_LIGHTS, w, FormatError)
         if nt * npf > MAX_LIGHTS or kept(nt * npf) != n or g.get("hemisphere", "upper") not in ("upper", "full"):
-            raise FormatError(f"{w}: a {nt}x{npf} grid ({g.get('hemisphere')})" + (f" without every {every}-th" if every else "")
+            raise FormatError(f"{w}: a {nt}x{npf} grid ({g.get('hemisphere')})" + (f" without every {ordinal(every)}" if every else "")
                               + f" does not give its n = {n} lights")
     elif "hammersley" in L:
         g = _obj(L, "hammersley", w)
