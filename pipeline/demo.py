@@ -25,7 +25,7 @@ import srbf
 from srbf._cliutil import run_cli
 from srbf._errors import SrbfError
 from srbf.bench.rd import figure21
-from srbf.bench.report import progress, table
+from srbf.bench.report import progress, save_figure, table
 from srbf.bench.viewer import screenshot
 from srbf.colour import to_srgb8
 from srbf.exr import atomic_path, read_channels, read_rgb, write_rgb
@@ -70,7 +70,7 @@ def _save_row(path, images, labels):
         a.set_title(lab, fontsize=9)
         a.axis("off")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
 
 

@@ -14,6 +14,7 @@ import sys
 import numpy as np
 
 from srbf._errors import SrbfError
+from srbf._staging import check_replaceable, staged_dir
 from srbf.colour import srgb_to_linear
 from srbf.dataset import DatasetWriter
 from srbf.sphere import Frame, check_unit
@@ -92,29 +93,28 @@ def _write(out, images, dirs, intens, mask, source, gamma, progress, extra=None)
         "identity": {"source": os.path.abspath(source), "gamma": gamma},
         "provenance": {"tool": "pipeline import", "source": os.path.abspath(source), "gamma": gamma, **(extra or {})},
     }
-    w = DatasetWriter(out, man)
-    w.write_mask(mask.astype(np.float32))
+    out = os.path.abspath(os.fspath(out))
+    check_replaceable(out, lambda d: DatasetWriter.holds(d, man), "earlier import of this capture")
     from tqdm import tqdm
 
-    n_new = 0
     depth = None
-    for i in tqdm(range(len(images)), desc="import", unit="img", file=sys.stderr, disable=not progress or None):
-        if w.image_done(i):
-            continue
-        raw = _imread(images[i])
-        depth = depth or raw.dtype
-        if raw.dtype != depth:  # an 8-bit image among 16-bit ones would be taken with the wrong curve and scale
-            raise SrbfError(f"{images[i]}: {raw.dtype} pixels among {depth} images; a capture's images must share one bit depth")
-        a = _to_float(raw)
-        if a.shape[:2] != (H, W):
-            raise SrbfError(f"{images[i]}: size {a.shape[1]}x{a.shape[0]} differs from the mask's {W}x{H}")
-        if gamma == "srgb":
-            a = srgb_to_linear(a)
-        a = a / np.asarray(intens[i], np.float32).reshape(1, 1, 3)
-        a[~mask] = 0.0
-        w.write_image(i, a.astype(np.float32))
-        n_new += 1
-    return {"path": os.path.abspath(out), "n_lights": len(images), "imported": n_new}
+    with staged_dir(out) as tmp:  # all or nothing: a bad image half-way or Ctrl-C leaves -o as it was
+        w = DatasetWriter(tmp, man)
+        w.write_mask(mask.astype(np.float32))
+        for i in tqdm(range(len(images)), desc="import", unit="img", file=sys.stderr, disable=not progress or None):
+            raw = _imread(images[i])
+            depth = depth or raw.dtype
+            if raw.dtype != depth:  # an 8-bit image among 16-bit ones would be taken with the wrong curve and scale
+                raise SrbfError(f"{images[i]}: {raw.dtype} pixels among {depth} images; a capture's images must share one bit depth")
+            a = _to_float(raw)
+            if a.shape[:2] != (H, W):
+                raise SrbfError(f"{images[i]}: size {a.shape[1]}x{a.shape[0]} differs from the mask's {W}x{H}")
+            if gamma == "srgb":
+                a = srgb_to_linear(a)
+            a = a / np.asarray(intens[i], np.float32).reshape(1, 1, 3)
+            a[~mask] = 0.0
+            w.write_image(i, a.astype(np.float32))
+    return {"path": os.path.abspath(out), "n_lights": len(images), "imported": len(images)}
 
 
 def _read_matrix(path: str, cols: int = 3, skip_first: bool = False) -> np.ndarray:

@@ -116,6 +116,9 @@ def parse_wh(s, name: str = "--size", what: str = "WIDTHxHEIGHT", limit: int = 1
     return int(m.group(1)), int(m.group(2))
 
 
+MAX_STRENGTH = 1e30  # a light's intensity or radiance: beyond it a relit float32 image overflows
+
+
 def parse_intensity(s, name: str = "--intensity"):
     """``'I'`` or ``'R,G,B'`` → a float or a list of three floats."""
     try:
@@ -124,6 +127,8 @@ def parse_intensity(s, name: str = "--intensity"):
         v = []
     if len(v) not in (1, 3):
         raise SrbfError(f"{name} must be I or R,G,B, got {s!r}")
+    if not all(math.isfinite(x) and 0.0 <= x <= MAX_STRENGTH for x in v):
+        raise SrbfError(f"{name} must be finite and in 0..{MAX_STRENGTH:g}, got {s!r}")
     return v[0] if len(v) == 1 else v
 
 

@@ -12,6 +12,7 @@ import re
 import signal
 import sys
 import threading
+import warnings
 
 from ._errors import BackendError, SrbfError
 
@@ -79,8 +80,15 @@ def run_cli(parser, fn, argv=None) -> int:
     logging.getLogger("distributed").setLevel(logging.WARNING)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _terminate)  # like Ctrl-C: temporaries are removed on the way out
+    # warnings (numpy's RuntimeWarnings on the way to an error, above all) are held back:
+    # shown after a command that succeeds, dropped when it ends in its one-line error
+    caught = warnings.catch_warnings(record=True)
+    held = caught.__enter__()
+    ok = False
     try:
-        return int(fn(args) or 0)
+        rc = int(fn(args) or 0)
+        ok = True
+        return rc
     except BrokenPipeError:
         try:
             sys.stdout = open(os.devnull, "w")
@@ -101,6 +109,11 @@ def run_cli(parser, fn, argv=None) -> int:
         term = isinstance(e, Terminated)
         print(f"{prog}: {'terminated' if term else 'interrupted'}", file=sys.stderr)
         return 143 if term else 130
+    finally:
+        caught.__exit__(None, None, None)
+        if ok:
+            for w in held:
+                warnings.showwarning(w.message, w.category, w.filename, w.lineno)
 
 
 class Terminated(KeyboardInterrupt):

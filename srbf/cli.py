@@ -2,9 +2,7 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import shutil
 import signal
 import sys
 import time
@@ -17,12 +15,13 @@ from . import bench, registry
 from ._checks import check_output, ordinal, parse_area, parse_intensity, parse_spot, parse_vec3, unit_vector
 from ._cliutil import float_in, int_in, positive_float, print_json, progress_bar, run_cli
 from ._errors import SrbfError
+from ._staging import check_replaceable, staged_dir
 from ._version import __version__
 from .codec import decode, encode, read_header
 from .codec.container import CODEC_NAMES
 from .codec.header import check_header
 from .colour import write_png_srgb
-from .dataset import DatasetWriter, image_name, read_dataset
+from .dataset import DatasetWriter, read_dataset
 from .envmaps import load_envmap
 from .evaluation import evaluate_file, iter_reconstruct
 from .exr import write_rgb
@@ -176,63 +175,29 @@ def _cmd_decode(a):
         "provenance": {"tool": "srbf decode", "file": os.path.abspath(a.file)},
     }
     out = os.path.abspath(a.output)
-    _check_replaceable(out, man)
-    # all or nothing: the dataset is written into a hidden sibling and renamed into place
-    # when complete; a failure (disk full, Ctrl-C) removes it and leaves -o as it was
-    tmp = os.path.join(os.path.dirname(out), f".{os.path.basename(out)}.partial-{os.getpid()}")
+    check_replaceable(out, lambda d: DatasetWriter.holds(d, man), "decoded dataset of this file")
     bar = progress_bar(len(dirs), "decode")
     try:
-        w = DatasetWriter(tmp, man)
-        # EXR compression dominates (OpenEXR releases the GIL): write in threads, a bounded
-        # number of images in flight
-        nthreads = max(1, min(os.cpu_count() or 1, 8))
-        with ThreadPoolExecutor(nthreads) as ex:
-            pending = []
-            for b0, imgs in iter_reconstruct(dec, dirs):
-                for j in range(len(imgs)):
-                    pending.append(ex.submit(w.write_image, b0 + j, imgs[j]))
-                    while len(pending) > 2 * nthreads:
-                        pending.pop(0).result()
-                        bar.update(1)
-            for f in pending:
-                f.result()
-                bar.update(1)
-        if os.path.exists(out):  # a previous decode of this file (checked above): replaced whole
-            old = tmp + ".old"
-            os.rename(out, old)
-            os.rename(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.rename(tmp, out)
-    except BaseException as e:
-        shutil.rmtree(tmp, ignore_errors=True)
-        if isinstance(e, SrbfError):  # name the user's -o, not the hidden sibling
-            raise SrbfError(str(e).replace(tmp, out), param=e.param) from None
-        raise
+        with staged_dir(out) as tmp:  # all or nothing: a failure leaves -o as it was
+            w = DatasetWriter(tmp, man)
+            # EXR compression dominates (OpenEXR releases the GIL): write in threads, a
+            # bounded number of images in flight
+            nthreads = max(1, min(os.cpu_count() or 1, 8))
+            with ThreadPoolExecutor(nthreads) as ex:
+                pending = []
+                for b0, imgs in iter_reconstruct(dec, dirs):
+                    for j in range(len(imgs)):
+                        pending.append(ex.submit(w.write_image, b0 + j, imgs[j]))
+                        while len(pending) > 2 * nthreads:
+                            pending.pop(0).result()
+                            bar.update(1)
+                for f in pending:
+                    f.result()
+                    bar.update(1)
     finally:
         bar.close()
     print(f"{a.output}: {len(dirs)} reconstructed images", file=sys.stderr)
     return 0
-
-
-def _check_replaceable(out: str, manifest: dict) -> None:
-    """``-o`` of ``srbf decode`` may be new, an empty directory, or a previous decode of the
-    same file; anything else is refused (nothing there is touched)."""
-    if not os.path.lexists(out):
-        return
-    if not os.path.isdir(out) or os.path.islink(out):
-        raise SrbfError(f"{out}: exists and is not a directory; choose another -o")
-    if not os.listdir(out):
-        os.rmdir(out)
-        return
-    try:
-        with open(os.path.join(out, "manifest.json")) as f:
-            old = json.load(f)
-    except (OSError, ValueError):
-        raise SrbfError(f"{out}: directory is not empty and holds no decoded dataset; choose another -o") from None
-    want = {**manifest, "lights": [{"image": image_name(i), **l} for i, l in enumerate(manifest["lights"])]}  # as the writer stores it
-    if not DatasetWriter.same_dataset(old, want):
-        raise SrbfError(f"{out}: already holds a different dataset; choose another -o")
 
 
 def _cmd_eval(a):
@@ -353,13 +318,25 @@ def _cmd_relight(a):
     else:
         img = rl.area(ar["centre"], ar["edge_u"], ar["edge_v"], rad, a.samples)
     if not np.all(np.isfinite(img)):
-        raise SrbfError(f"{a.file}: the relit image is not finite (the file's maps, irradiance or --positions hold values out of range)")
+        raise SrbfError(_not_finite_cause(a, dec, pos))
     if ext == ".exr":
         write_rgb(out, img)
     else:
         write_png_srgb(out, img, exposure=a.exposure)
     print(f"{out}: {W}x{H} relit in {rl.last_seconds * 1000:.1f} ms ({rl.backend}){note}", file=sys.stderr)
     return 0
+
+
+def _not_finite_cause(a, dec, pos) -> str:
+    """Why a relit image is not finite, blaming what is actually out of range."""
+    if not np.all(np.isfinite(dec.maps)):
+        return f"{a.file}: the file's maps hold values out of range"
+    if pos is not None and not np.all(np.isfinite(pos)):
+        return f"--positions {a.positions}: positions hold values out of range"
+    flag = "--radiance" if a.area else "--scale" if a.envmap else "--intensity" if (a.point or a.spot) else None
+    if flag:
+        return f"{flag}: the relit image overflows float32 ({flag} {getattr(a, flag[2:])} is too strong for this file)"
+    return f"{a.file}: the relit image is not finite (the file's maps or irradiance hold values out of range)"
 
 
 def _cmd_info(a):

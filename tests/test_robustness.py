@@ -6,6 +6,7 @@ byte for byte as they were."""
 import copy
 import hashlib
 import json
+import math
 import os
 import resource
 import shutil
@@ -568,3 +569,104 @@ def test_small_messages_say_what_they_mean(small_dataset, tmp_path):
     (tiny / "manifest.json").write_text(json.dumps(m))
     r = run_module("srbf", "encode", tiny, "-o", tmp_path / "t.srbf", "--raw")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
+
+
+def _lp_capture(d, n=4, bad=None):
+    """An 8-bit ``.lp`` capture of ``n`` 40x48 PNGs of noise (a 23 kB EXR each); image ``bad`` holds bytes that are not
+    an image (found only when it is read, after the images before it were imported)."""
+    import imagecodecs
+
+    rng = np.random.default_rng(2)
+    d.mkdir(exist_ok=True)
+    lines = [str(n)]
+    for i in range(n):
+        data = imagecodecs.png_encode(rng.integers(0, 256, (40, 48, 3), dtype=np.uint8)) if i != bad else b"not an image at all"
+        (d / f"im{i}.png").write_bytes(data)
+        z = 0.6 + 0.1 * i
+        lines.append(f"im{i}.png {math.sqrt(1 - z * z):.6f} 0 {z:.6f}")
+    (d / "set.lp").write_text("\n".join(lines) + "\n")
+    return d / "set.lp"
+
+
+def test_import_is_all_or_nothing(tmp_path):
+    """``pipeline import -o DIR`` (#27 class 3): an image found bad half-way, or a write the
+    system refuses, leaves no DIR and no hidden sibling (a manifest with some of its images
+    was left); a foreign non-empty DIR is refused untouched; an earlier import of the same
+    capture is replaced whole."""
+    bad = _lp_capture(tmp_path / "bad", bad=2)
+    before = tree_digest(tmp_path / "bad")
+    work = tmp_path / "w"
+    work.mkdir()
+    r = run("pipeline", "import", "lp", bad, "-o", work / "ds")
+    assert_refused(r, "im2.png")
+    assert os.listdir(work) == [] and tree_digest(tmp_path / "bad") == before
+    good = _lp_capture(tmp_path / "good")
+    r = subprocess.run([sys.executable, "-m", "pipeline", "import", "lp", good, "-o", work / "ds"], capture_output=True, text=True,
+                       preexec_fn=_limited_file_size, timeout=300, cwd=ROOT)
+    assert_refused(r, str(work / "ds"))
+    assert ".partial" not in r.stderr and os.listdir(work) == []
+    mine = work / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("mine")
+    assert_refused(run("pipeline", "import", "lp", good, "-o", mine), "holds no earlier import of this capture")
+    assert _tree_bytes(mine) == {"notes.txt": b"mine"}
+    for _ in range(2):  # the second run replaces the first, whole
+        assert run("pipeline", "import", "lp", good, "-o", work / "ds").returncode == 0
+        assert srbf.read_dataset(work / "ds").load_images().shape == (4, 40, 48, 3)
+    assert sorted(os.listdir(work)) == ["ds", "mine"]
+    assert_refused(run("pipeline", "import", "lp", bad, "-o", work / "ds"), "holds no earlier import")  # another capture's
+    assert srbf.read_dataset(work / "ds").n_lights == 4
+
+
+def test_bench_figures_are_written_whole(small_dataset, tmp_path):
+    """``srbf bench … --plot`` writes its PNG atomically (#27 class 3): a write that fails
+    part-way (a file-size limit, as a full disk) is one line and leaves the old figure byte
+    for byte (an 8 kB piece of the new PNG used to replace it); a figure type matplotlib
+    would reject is refused before the benchmark runs."""
+    old = tmp_path / "fig.png"
+    cmd = ["srbf", "bench", "fit", small_dataset, "--figure18", "--k", "4", "--plot", old]
+    assert run(*cmd, timeout=600).returncode == 0 and old.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # (also fills numba's cache)
+    old.write_bytes(b"the previous figure")
+    r = subprocess.run([sys.executable, "-m", "srbf", "bench", "fit", small_dataset, "--figure18", "--k", "4", "--plot", old],
+                       capture_output=True, text=True, preexec_fn=_limited_file_size, timeout=600, cwd=ROOT)
+    assert_refused(r, str(old))
+    assert old.read_bytes() == b"the previous figure" and sorted(os.listdir(tmp_path)) == ["fig.png"]
+    assert_refused(run("srbf", "bench", "fit", small_dataset, "--figure18", "--plot", tmp_path / "fig.jpq"), "PNG, PDF or SVG")
+
+
+def test_bench_relit_that_measures_nothing_fails(small_dataset):
+    """#27 class 9: a held-out benchmark whose every file stops short of the rates asked
+    says so and exits 2 (it printed a table of dashes and exited 0)."""
+    r = run("srbf", "bench", "relit", small_dataset, "--methods", "srbf", "--ks", "4", "--spreads", "1", "--bpps", "1e-5", timeout=300)
+    assert_refused(r, "measured nothing at --bpps 1e-05")
+
+
+def test_light_strengths_are_checked_and_warnings_do_not_precede_errors(files, capsys):
+    """#27 class 9: ``--radiance 1e300`` is refused as the light's fault (it was reported
+    as the file's maps out of range, after numpy's overflow warnings); a RuntimeWarning
+    on the way to a one-line error is dropped, one from a command that succeeds is shown."""
+    import argparse
+    import warnings
+
+    from srbf._cliutil import run_cli
+
+    for flag, light in (("--radiance", ["--area", "0,0,2:1,0,0:0,1,0"]), ("--intensity", ["--point", "0,0,3"])):
+        r = run("srbf", "relight", files["raw"], *light, flag, "1e300", "--positions", files["ds"], "-o", "/tmp/never.png")
+        assert_refused(r, f"{flag} must be finite and in 0..1e+30")
+
+    def failing(a):
+        np.float32(3e38) * np.float32(10)  # an overflow: RuntimeWarning
+        raise srbf.SrbfError("the one line")
+
+    def fine(a):
+        warnings.warn("worth seeing", RuntimeWarning, stacklevel=2)
+        return 0
+
+    for fn, rc in ((failing, 2), (fine, 0)):
+        with warnings.catch_warnings(record=True) as shown, np.errstate(over="warn"):
+            warnings.simplefilter("always")
+            assert run_cli(argparse.ArgumentParser(prog="t"), fn, []) == rc
+        if fn is failing:
+            assert shown == [] and capsys.readouterr().err.strip().splitlines() == ["t: error: the one line"]
+        else:
+            assert [str(w.message) for w in shown] == ["worth seeing"]

@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 
 from .._checks import check_output
 from .._cliutil import int_in, positive_float, print_json
+from .._errors import SrbfError
 
 __all__ = ["add_parser", "main"]
 
@@ -124,11 +126,16 @@ def _run(a):
     return mod.bench_codec(a.file, a.bpp, a.sizes, a.repeats, k=a.k, hold_out=a.hold_out, others=not a.ours_only), mod.print_codec
 
 
+FIGURE_TYPES = ("", ".png", ".pdf", ".svg")
+
+
 def main(a) -> int:
-    if getattr(a, "plot", None):
-        check_output(a.plot, [getattr(a, "dataset", None)], "--plot")
-    if getattr(a, "picture", None):
-        check_output(a.picture, [getattr(a, "dataset", None)], "--picture")
+    for flag in ("plot", "picture"):  # checked before minutes of benchmarking, not after
+        path = getattr(a, flag, None)
+        if path:
+            check_output(path, [getattr(a, "dataset", None)], f"--{flag}")
+            if os.path.splitext(path)[1].lower() not in FIGURE_TYPES:
+                raise SrbfError(f"--{flag} {path}: a figure is written as PNG, PDF or SVG (by its extension)")
     res, printer = _run(a)
     if a.json:
         print_json(res)

@@ -8,6 +8,7 @@ import time
 import numpy as np
 
 from .._checks import parse_wh
+from .._errors import SrbfError
 from ..dataset import read_dataset
 from ..evaluation import reconstruct
 from ..fitting import fit
@@ -85,6 +86,9 @@ def bench_fit(dataset=None, size="512x512", grid="30x40", k: int = 25, with_figu
 
 def figure18(ds, ks=(9, 16, 25, 36, 49), plot=None) -> dict:
     """PSNR of the first level against k for SRBF (constrained/unconstrained), SH and PCA."""
+    ks = [k for k in ks if k <= ds.n_lights]  # more maps than lights: PCA has none, the fits are underdetermined
+    if not ks:
+        raise SrbfError(f"{ds.path}: Figure 18 needs at least 9 lights, the dataset has {ds.n_lights}")
     imgs = ds.load_images()
     weights = dataset_weights(ds)  # the same quadrature for every fit of the figure
     rows = []

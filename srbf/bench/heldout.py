@@ -42,7 +42,7 @@ from ..metrics import PSNRAccumulator, bits_per_pixel
 from ..relight import Relighter, control_image
 from .baselines import codec_for
 from .rd import interp_at
-from .report import progress, table
+from .report import progress, save_figure, table
 
 log = logging.getLogger("srbf")
 
@@ -250,6 +250,10 @@ def bench_heldout(dataset, every: int = 8, bpps=None, methods=None, ks=(25, 49, 
             if gts:
                 row[m + "_gt"] = interp_at([{"bpp": p["bpp"], "psnr_db": p["gt_psnr_db"]} for p in pts], b)
         res["matched"].append(row)
+    if not any(v is not None for row in res["matched"] for k, v in row.items() if k != "bpp"):
+        errs = [p["error"] for pts in res["configs"].values() for p in pts if "error" in p]
+        why = f": {errs[0]}" if errs else " (no method's files reach any of the rates asked)"
+        raise SrbfError(f"bench relit measured nothing at --bpps {','.join(f'{b:g}' for b in bpps)}{why}")
     if plot:
         _plot(plot, res, list(res["methods"]))
     if picture:
@@ -293,7 +297,7 @@ def _plot(path, res, methods):
         ax.set_title(f"{name}: {lab}", fontsize=9)
         ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
 
 
@@ -328,7 +332,7 @@ def _picture(path, ds, res, pictures, ref):
         for a in axes[:, j]:
             a.axis("off")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 

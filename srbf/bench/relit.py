@@ -15,7 +15,7 @@ from ..dataset import read_dataset
 from ..evaluation import control_groundtruth, eval_groundtruth, relight_groundtruth
 from ..relight import Relighter
 from .heldout import bench_heldout, print_heldout
-from .report import progress, table
+from .report import progress, save_figure, table
 
 __all__ = ["bench_relit", "print_relit", "run_cli"]
 
@@ -82,7 +82,7 @@ def _plot(path, ds, gts, sel, decs, imgs):
             ax.set_title(f"{lab}" + (f"  ({_describe(g)})" if lab == "Mitsuba" else ""), fontsize=8)
             ax.axis("off")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
 
 

@@ -10,7 +10,7 @@ import time
 import psutil
 from tqdm import tqdm
 
-__all__ = ["table", "PeakRSS", "progress", "figure"]
+__all__ = ["table", "PeakRSS", "progress", "figure", "save_figure"]
 
 
 def table(rows, cols, fmt=None) -> str:
@@ -22,6 +22,19 @@ def table(rows, cols, fmt=None) -> str:
     out = ["| " + " | ".join(c.ljust(w[i]) for i, c in enumerate(cols)) + " |", "|" + "|".join("-" * (x + 2) for x in w) + "|"]
     out += ["| " + " | ".join(x[i].ljust(w[i]) for i in range(len(cols))) + " |" for x in cells]
     return "\n".join(out)
+
+
+def save_figure(fig, path, dpi: int = 110) -> None:
+    """``fig.savefig(path)``, atomically: into a temporary beside ``path``, renamed onto it
+    when complete, so a full disk or Ctrl-C never leaves a piece of a PNG over the old one.
+    The format follows ``path``'s extension (PNG without one)."""
+    import os
+
+    from ..exr import atomic_path
+
+    ext = os.path.splitext(os.fspath(path))[1].lower()
+    with atomic_path(path, ext or ".png") as tmp:
+        fig.savefig(tmp, dpi=dpi, format=ext[1:] or "png")
 
 
 def progress(total, desc, enabled: bool = True, unit: str = "it"):
@@ -90,5 +103,5 @@ def figure(path, size=(6, 4), title=None, xlabel=None, ylabel=None, logx=False, 
     ax.grid(alpha=0.3, which="both" if logx else "major")
     ax.legend(**(legend or {}))
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)

@@ -18,7 +18,6 @@ import json
 import logging
 import os
 import selectors
-import shutil
 import socket
 import sys
 import threading
@@ -30,6 +29,7 @@ from importlib import resources
 import numpy as np
 
 from .._errors import SrbfError
+from .._staging import check_replaceable, staged_dir
 from ..codec import Decoded
 from ..colour import png_bytes
 from ..relight.poly import fit_lobe_polynomial
@@ -155,30 +155,12 @@ def export_web_files(files: dict, out_dir) -> dict:
     (replaced whole); a directory holding anything else is refused untouched, so a user's
     own ``index.html`` is never overwritten.  Returns ``{name: bytes}``."""
     out_dir = os.path.abspath(os.fspath(out_dir))
-    if os.path.lexists(out_dir):
-        if not os.path.isdir(out_dir) or os.path.islink(out_dir):
-            raise SrbfError(f"{out_dir}: exists and is not a directory")
-        if os.listdir(out_dir) and not _previous_bundle(out_dir):
-            raise SrbfError(f"{out_dir}: directory is not empty and holds no earlier viewer export; choose another -o")
-    tmp = os.path.join(os.path.dirname(out_dir), f".{os.path.basename(out_dir)}.partial-{os.getpid()}")
-    try:
+    check_replaceable(out_dir, _previous_bundle, "earlier viewer export")
+    with staged_dir(out_dir) as tmp:
         os.makedirs(tmp)
         for name, data in files.items():
             with open(os.path.join(tmp, name), "wb") as f:
                 f.write(data)
-        if os.path.exists(out_dir):
-            old = tmp + ".old"
-            os.rename(out_dir, old)
-            os.rename(tmp, out_dir)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.rename(tmp, out_dir)
-    except OSError as e:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise SrbfError(f"{out_dir}: cannot write the viewer ({e.strerror or e})") from None
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return {n: len(b) for n, b in files.items()}
 
 

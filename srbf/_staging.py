@@ -1,0 +1,102 @@
+"""All-or-nothing output directories (``srbf decode``, ``srbf export-web``, ``pipeline
+import``): the output is written into a hidden sibling ``.NAME.partial-<pid>`` and renamed
+into place when complete, so a failure (disk full, Ctrl-C, SIGTERM, a bad input found
+half-way) leaves ``-o`` exactly as it was and no partial directory behind.
+
+What may stand at ``-o`` already is decided by the caller before anything is written
+(:func:`check_replaceable`): nothing, an empty directory, or a previous output of the same
+command (replaced whole).  Anything else — a user's own files — is refused untouched.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+
+from ._errors import SrbfError
+from .exr import _alive
+
+__all__ = ["staged_dir", "check_replaceable"]
+
+
+def check_replaceable(out, is_previous, what: str) -> None:
+    """Refuse ``out`` unless it is absent, an empty directory (removed here, so the staged
+    directory can take its name), or a directory ``is_previous(out)`` accepts as an earlier
+    output of the same command.  ``what`` names that output in the message."""
+    out = os.fspath(out)
+    if not os.path.lexists(out):
+        return
+    if not os.path.isdir(out) or os.path.islink(out):
+        raise SrbfError(f"{out}: exists and is not a directory; choose another -o")
+    if not os.listdir(out):
+        os.rmdir(out)
+        return
+    if not is_previous(out):
+        raise SrbfError(f"{out}: directory is not empty and holds no {what}; choose another -o")
+
+
+def _remove_stale_partials(parent: str, base: str) -> None:
+    """Partial directories of ``base`` that a killed run (``kill -9``) left behind."""
+    prefix = f".{base}.partial-"
+    try:
+        names = os.listdir(parent)
+    except OSError:
+        return
+    for n in names:
+        head = n[len(prefix):].split(".", 1)[0] if n.startswith(prefix) else ""
+        if head.isdigit() and int(head) != os.getpid() and not _alive(int(head)):
+            shutil.rmtree(os.path.join(parent, n), ignore_errors=True)
+
+
+class staged_dir:
+    """Context manager yielding a hidden sibling of ``out`` to write into; on success it is
+    renamed onto ``out`` (an existing ``out``, already accepted by :func:`check_replaceable`,
+    is replaced whole), on any exception it is removed and ``out`` left as it was.
+
+    Errors that name the sibling are rewritten to name ``out``; an ``OSError`` becomes one
+    :class:`SrbfError` line naming ``out`` and the reason.
+    """
+
+    def __init__(self, out):
+        self.out = os.path.abspath(os.fspath(out))
+        parent, base = os.path.split(self.out)
+        self.tmp = os.path.join(parent, f".{base}.partial-{os.getpid()}")
+        self._parent, self._base = parent, base
+
+    def __enter__(self) -> str:
+        try:
+            os.makedirs(self._parent, exist_ok=True)
+        except OSError as e:
+            raise SrbfError(f"{self.out}: cannot write ({e.strerror or e})") from None
+        _remove_stale_partials(self._parent, self._base)
+        shutil.rmtree(self.tmp, ignore_errors=True)
+        return self.tmp
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            try:
+                self._commit()
+                return False
+            except OSError as e:
+                exc = e
+        shutil.rmtree(self.tmp, ignore_errors=True)
+        if isinstance(exc, SrbfError):
+            msg = str(exc)
+            if self.tmp in msg:
+                raise SrbfError(msg.replace(self.tmp, self.out), param=exc.param) from None
+            return False
+        if isinstance(exc, OSError):
+            raise SrbfError(f"{self.out}: cannot write ({exc.strerror or exc})") from None
+        return False
+
+    def _commit(self) -> None:
+        if os.path.lexists(self.out):
+            old = self.tmp + ".old"
+            os.rename(self.out, old)
+            try:
+                os.rename(self.tmp, self.out)
+            except OSError:
+                os.rename(old, self.out)  # put the previous output back
+                raise
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.rename(self.tmp, self.out)
