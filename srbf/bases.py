@@ -37,7 +37,7 @@ class Basis(Protocol):
     @property
     def k(self) -> int: ...
 
-    def evaluate(self, dirs) -> np.ndarray: ...
+    def evaluate(self, dirs, dtype=np.float32) -> np.ndarray: ...
 
     def to_dict(self) -> dict: ...
 
@@ -99,11 +99,12 @@ class SRBFBasis:
     def k(self) -> int:
         return len(self.centres)
 
-    def evaluate(self, dirs) -> np.ndarray:
-        """Basis values ``(M, k)`` float32 at unit directions ``(M, 3)``."""
+    def evaluate(self, dirs, dtype=np.float32) -> np.ndarray:
+        """Basis values ``(M, k)`` at unit directions ``(M, 3)``: computed in float64, returned
+        as ``dtype`` (float32 by default)."""
         d = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
         ang = np.arccos(np.clip(d @ self.centres.T, -1.0, 1.0))
-        return np.exp(-(ang * ang) / (2 * self.spread**2)).astype(np.float32)
+        return np.exp(-(ang * ang) / (2 * self.spread**2)).astype(dtype, copy=False)
 
     def to_dict(self) -> dict:
         return {"kind": "srbf", "k": self.k, "centres": self.centres.tolist(), "spread": self.spread, **_frame_dict(self.frame)}
@@ -194,10 +195,10 @@ class SHBasis(_Harmonics):
     kind: ClassVar[str] = "sh"
     _max_order: ClassVar[int] = 40
 
-    def evaluate(self, dirs) -> np.ndarray:
-        """Basis values ``(M, k)`` float32 at unit directions ``(M, 3)``."""
+    def evaluate(self, dirs, dtype=np.float32) -> np.ndarray:
+        """Basis values ``(M, k)`` at unit directions ``(M, 3)``, computed in float64 and returned as ``dtype``."""
         loc = self.frame.to_local(np.asarray(dirs, np.float64).reshape(-1, 3))
-        return _real_sh(loc[:, 0], loc[:, 1], np.clip(loc[:, 2], -1, 1), self.lmax, 4 * math.pi).astype(np.float32)
+        return _real_sh(loc[:, 0], loc[:, 1], np.clip(loc[:, 2], -1, 1), self.lmax, 4 * math.pi).astype(dtype, copy=False)
 
     def to_dict(self) -> dict:
         return {"kind": "sh", "k": self.k, "lmax": self.lmax, **_frame_dict(self.frame)}
@@ -221,11 +222,11 @@ class PTMBasis:
     def k(self) -> int:
         return 6
 
-    def evaluate(self, dirs) -> np.ndarray:
-        """Basis values ``(M, 6)`` float32 at unit directions ``(M, 3)``."""
+    def evaluate(self, dirs, dtype=np.float32) -> np.ndarray:
+        """Basis values ``(M, 6)`` at unit directions ``(M, 3)``, computed in float64 and returned as ``dtype``."""
         loc = self.frame.to_local(np.asarray(dirs, np.float64).reshape(-1, 3))
         u, v = loc[:, 0], loc[:, 1]
-        return np.stack([u * u, v * v, u * v, u, v, np.ones_like(u)], axis=1).astype(np.float32)
+        return np.stack([u * u, v * v, u * v, u, v, np.ones_like(u)], axis=1).astype(dtype, copy=False)
 
     def to_dict(self) -> dict:
         return {"kind": "ptm", "k": 6, **_frame_dict(self.frame)}
@@ -249,11 +250,11 @@ class HSHBasis(_Harmonics):
     kind: ClassVar[str] = "hsh"
     _max_order: ClassVar[int] = 12
 
-    def evaluate(self, dirs) -> np.ndarray:
-        """Basis values ``(M, k)`` float32 at unit directions ``(M, 3)``."""
+    def evaluate(self, dirs, dtype=np.float32) -> np.ndarray:
+        """Basis values ``(M, k)`` at unit directions ``(M, 3)``, computed in float64 and returned as ``dtype``."""
         loc = self.frame.to_local(np.asarray(dirs, np.float64).reshape(-1, 3))
         z = 2.0 * np.clip(loc[:, 2], 0.0, 1.0) - 1.0  # cos θ' (φ is unchanged)
-        return _real_sh(loc[:, 0], loc[:, 1], z, self.lmax, 2 * math.pi).astype(np.float32)
+        return _real_sh(loc[:, 0], loc[:, 1], z, self.lmax, 2 * math.pi).astype(dtype, copy=False)
 
     def to_dict(self) -> dict:
         return {"kind": "hsh", "k": self.k, "lmax": self.lmax, **_frame_dict(self.frame)}
@@ -310,9 +311,9 @@ class PCABasis:
     def k(self) -> int:
         return self.values.shape[1]
 
-    def evaluate(self, dirs) -> np.ndarray:
+    def evaluate(self, dirs, dtype=np.float32) -> np.ndarray:
         idx, w = interpolate_directions(self.sample_dirs, dirs)
-        return np.einsum("qn,qnk->qk", w, self.values[idx].astype(np.float64)).astype(np.float32)
+        return np.einsum("qn,qnk->qk", w, self.values[idx].astype(np.float64)).astype(dtype, copy=False)
 
     def to_dict(self) -> dict:
         return {"kind": "pca", "k": self.k, "sample_dirs": self.sample_dirs.tolist(), "values": self.values.tolist(), **_frame_dict(self.frame)}

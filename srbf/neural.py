@@ -91,7 +91,7 @@ class NeuralBasis:
     def shapes(self) -> list:
         return [list(W.shape) for W, _ in self.layers]
 
-    def evaluate(self, dirs):
+    def evaluate(self, dirs, dtype=None):
         raise SrbfError("a neural representation is not a linear basis: relight it with srbf.Relighter or NeuralBasis.render")
 
     # -- the decoder in numpy --------------------------------------------------------

@@ -76,7 +76,8 @@ def _spec_inverse(header, planes):
     basis = basis_from_header(header["basis"])
     k = basis.k
     dirs = header_directions(header)
-    G = (basis.values if basis.kind == "pca" else basis.evaluate(dirs)).astype(np.float32).astype(np.float64)
+    # the basis at the lights, each value in float64 rounded to the nearest multiple of 2^-20
+    G = basis.values.astype(np.float64) if basis.kind == "pca" else np.rint(basis.evaluate(dirs, dtype=np.float64) * 2.0**20) / 2.0**20
     M = len(G)
     order = codec["frame"].get("order", list(range(k)))
     A = np.zeros((k, k))
@@ -328,8 +329,38 @@ def test_basis_values_of_pca_are_its_stored_samples():
 
     b = PCABasis(dirs, vals)
     assert np.array_equal(basis_values(b, dirs[:3]), vals)
-    for bb in (SHBasis(2), PTMBasis(), HSHBasis(2)):
-        assert basis_values(bb, dirs).dtype == np.float32
+    for bb in (SHBasis(2), PTMBasis(), HSHBasis(2), SRBFBasis.hammersley(9)):
+        g = basis_values(bb, dirs)
+        assert g.dtype == np.float64 and np.array_equal(g * 2.0**20, np.rint(g * 2.0**20))
+        assert np.abs(g - bb.evaluate(dirs, dtype=np.float64)).max() <= 2.0**-21
+
+
+def test_the_frame_does_not_depend_on_the_last_bits_of_the_elementary_functions():
+    """Machines differ in the last bits of sin/cos/exp/arccos and of BLAS dot products
+    (numpy's AVX-512 paths against AVX2, libm, OpenBLAS kernels).  The frame must not: the
+    same header gives the same T bit for bit when every basis value is off by a few ulps.
+    (With values rounded to float32 a grid light at φ = π/2 has x ≈ 6e-17 instead of 0,
+    and its SH values round differently for every such perturbation.)"""
+    from srbf.codec.frame import inverse_upper
+
+    rng = np.random.default_rng(5)
+    dirs = grid_directions(30, 40)[0]
+    for basis in (SHBasis(2), SRBFBasis.hammersley(9), HSHBasis(2), PTMBasis()):
+        exact = basis.evaluate(dirs, dtype=np.float64)
+        T0 = inverse_upper(cholesky_upper(gram(basis_values(basis, dirs)), 1e-6))
+        for _ in range(3):
+            noisy = exact * (1 + rng.integers(-4, 5, exact.shape) * 2.0**-52) + rng.integers(-4, 5, exact.shape) * 2.0**-60
+
+            class Noisy:  # the same basis on a machine whose elementary functions differ in the last bits
+                kind, k = basis.kind, basis.k
+
+                def evaluate(self, d, dtype=np.float32):
+                    return noisy.astype(dtype)
+
+            T = inverse_upper(cholesky_upper(gram(basis_values(Noisy(), dirs)), 1e-6))
+            assert np.array_equal(T, T0), basis.kind
+            if basis.kind in ("sh", "hsh"):  # float32 rounding (an earlier draft) moves with the noise: its tiny values
+                assert not np.array_equal(gram(noisy.astype(np.float32)), gram(exact.astype(np.float32)))
 
 
 def test_crc_is_of_the_inverse(v2_file):

@@ -36,7 +36,7 @@ from numba import njit
 from .._errors import FormatError, SrbfError
 from .._threads import map_threads
 
-__all__ = ["FRAME_RIDGE", "OPPONENT", "basis_values", "gram", "cholesky_upper", "inverse_upper", "frame_order", "frame_matrices", "energy_order", "klt_colour",
+__all__ = ["FRAME_RIDGE", "FRAME_GRID", "OPPONENT", "basis_values", "gram", "cholesky_upper", "inverse_upper", "frame_order", "frame_matrices", "energy_order", "klt_colour",
            "check_orthonormal", "forward_planes", "inverse_maps", "n_planes", "plane_ids"]
 
 #: λ of the frame, relative to the Gram matrix's mean eigenvalue: a floor that keeps a
@@ -45,12 +45,22 @@ __all__ = ["FRAME_RIDGE", "OPPONENT", "basis_values", "gram", "cholesky_upper", 
 FRAME_RIDGE = 1e-6
 
 
+#: the grid the frame's basis values are rounded to (docs/bitstream.md §4a)
+FRAME_GRID = 2.0**-20
+
+
 def basis_values(basis, directions) -> np.ndarray:
-    """``G (M, k)`` float32: the basis at the reference lights, as the frame uses it (PCA:
-    its stored eigen-function values at its own samples)."""
+    """``G (M, k)`` float64: the basis at the reference lights as the frame uses it — each
+    value computed in float64 and rounded to the nearest multiple of 2⁻²⁰ (ties to even).
+    Machines differ in the last bits of ``sin``, ``exp``, ``arccos`` and of BLAS's dot
+    products; a value rounded to float32 would inherit that (a value of ~1e-17 that should
+    be 0 rounds differently everywhere), one rounded to a fixed absolute grid changes only
+    within ~1e-16 of a grid point's midpoint: about once in 10¹⁰ values.  PCA: its stored
+    float32 eigen-function values at its own samples, as they are."""
     if basis.kind == "pca":
-        return np.ascontiguousarray(basis.values, np.float32)
-    return np.ascontiguousarray(basis.evaluate(directions), np.float32)
+        return np.ascontiguousarray(basis.values, np.float64)
+    g = np.asarray(basis.evaluate(directions, dtype=np.float64), np.float64)
+    return np.ascontiguousarray(np.rint(g * (1.0 / FRAME_GRID)) * FRAME_GRID)
 
 
 @njit(cache=True)
@@ -70,9 +80,10 @@ def _gram(Gt):
 
 
 def gram(G) -> np.ndarray:
-    """``A[i][j] = (Σ_m G[m][i]·G[m][j]) / M`` in float64, m ascending (float32 products are
-    exact in float64, so only the fixed order of the sums matters)."""
-    G = np.asarray(G, np.float32)
+    """``A[i][j] = (Σ_m G[m][i]·G[m][j]) / M`` in float64, m ascending (the products of
+    values on :data:`FRAME_GRID` below 64, or of float32 values, are exact, so only the
+    fixed order of the sums matters)."""
+    G = np.asarray(G, np.float64)
     if G.ndim != 2 or G.shape[0] < 1:
         raise SrbfError("the frame needs the basis at one or more lights")
     return _gram(np.ascontiguousarray(G.T))

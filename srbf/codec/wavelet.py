@@ -283,9 +283,9 @@ def _decode_v2(data, idx, header, path, L, matrix, workers, basis, directions):
     R, T, order, crc = frame_matrices(codec, basis, directions)
     want = (codec.get("frame") or {}).get("crc32")
     if crc is not None and want is not None and want != crc:
-        log.warning("%s: the frame computed here differs from the encoder's (CRC %08x, the header says %08x): the basis "
-                    "functions' float32 values differ in the last place on this machine, so the decoded maps may differ "
-                    "from the encoder's by rounding", path, crc, want)
+        log.warning("%s: the frame computed here differs from the encoder's (CRC %08x, the header says %08x): a basis "
+                    "function's value fell on the other side of a 2^-20 grid midpoint on this machine, so the decoded maps "
+                    "may differ from the encoder's by rounding", path, crc, want)
     ids = plane_ids(k, predict)
     N = len(ids)
     t = plane_threads(N, N * H * W) if workers is None else workers
