@@ -14,7 +14,7 @@ import sys
 import numpy as np
 
 from srbf._errors import SrbfError
-from srbf._staging import check_replaceable, staged_dir
+from srbf._staging import check_replaceable, holds_dataset, staged_dir
 from srbf.colour import srgb_to_linear
 from srbf.dataset import DatasetWriter
 from srbf.sphere import Frame, check_unit
@@ -94,7 +94,7 @@ def _write(out, images, dirs, intens, mask, source, gamma, progress, extra=None)
         "provenance": {"tool": "pipeline import", "source": os.path.abspath(source), "gamma": gamma, **(extra or {})},
     }
     out = os.path.abspath(os.fspath(out))
-    check_replaceable(out, lambda d: DatasetWriter.holds(d, man), "earlier import of this capture")
+    check_replaceable(out, lambda d: holds_dataset(d, man), "earlier import of this capture")
     from tqdm import tqdm
 
     depth = None

@@ -9,13 +9,29 @@ command (replaced whole).  Anything else — a user's own files — is refused u
 """
 from __future__ import annotations
 
+import json
 import os
 import shutil
 
 from ._errors import SrbfError
 from .exr import _alive
 
-__all__ = ["staged_dir", "check_replaceable"]
+__all__ = ["staged_dir", "check_replaceable", "holds_dataset"]
+
+
+def holds_dataset(path, manifest: dict) -> bool:
+    """True when ``path`` holds a manifest of the dataset ``manifest`` describes (the same
+    identity, image names as :class:`~srbf.dataset.DatasetWriter` gives them): an earlier
+    output of the same import or decode, which a rerun may replace."""
+    from .dataset import DatasetWriter, image_name
+
+    lights = [{"image": image_name(i), **l} if isinstance(l, dict) else l for i, l in enumerate(manifest.get("lights", []))]
+    try:
+        with open(os.path.join(os.fspath(path), "manifest.json")) as f:
+            old = json.load(f)
+    except (OSError, ValueError):
+        return False
+    return isinstance(old, dict) and DatasetWriter.same_dataset(old, {**manifest, "lights": lights})
 
 
 def check_replaceable(out, is_previous, what: str) -> None:

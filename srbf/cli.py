@@ -15,7 +15,7 @@ from . import bench, registry
 from ._checks import check_output, ordinal, parse_area, parse_intensity, parse_spot, parse_vec3, unit_vector
 from ._cliutil import float_in, int_in, positive_float, print_json, progress_bar, run_cli
 from ._errors import SrbfError
-from ._staging import check_replaceable, staged_dir
+from ._staging import check_replaceable, holds_dataset, staged_dir
 from ._version import __version__
 from .codec import decode, encode, read_header
 from .codec.container import CODEC_NAMES
@@ -175,7 +175,7 @@ def _cmd_decode(a):
         "provenance": {"tool": "srbf decode", "file": os.path.abspath(a.file)},
     }
     out = os.path.abspath(a.output)
-    check_replaceable(out, lambda d: DatasetWriter.holds(d, man), "decoded dataset of this file")
+    check_replaceable(out, lambda d: holds_dataset(d, man), "decoded dataset of this file")
     bar = progress_bar(len(dirs), "decode")
     try:
         with staged_dir(out) as tmp:  # all or nothing: a failure leaves -o as it was

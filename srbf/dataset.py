@@ -457,19 +457,6 @@ class DatasetWriter:
 
         return all(norm(a.get(k)) == norm(b.get(k)) for k in cls.IDENTITY_KEYS)
 
-    @classmethod
-    def holds(cls, path, manifest: dict) -> bool:
-        """True when ``path`` holds a manifest of the dataset ``manifest`` describes (the
-        same identity, image names as this writer gives them): an earlier output of the
-        same import or decode, which a rerun may replace."""
-        lights = [{"image": image_name(i), **l} if isinstance(l, dict) else l for i, l in enumerate(manifest.get("lights", []))]
-        try:
-            with open(os.path.join(os.fspath(path), "manifest.json")) as f:
-                old = json.load(f)
-        except (OSError, ValueError):
-            return False
-        return isinstance(old, dict) and cls.same_dataset(old, {**manifest, "lights": lights})
-
     def image_path(self, i: int) -> str:
         return os.path.join(self.path, self.manifest["lights"][i]["image"])
 

@@ -354,8 +354,8 @@ def test_the_frame_does_not_depend_on_the_last_bits_of_the_elementary_functions(
             class Noisy:  # the same basis on a machine whose elementary functions differ in the last bits
                 kind, k = basis.kind, basis.k
 
-                def evaluate(self, d, dtype=np.float32):
-                    return noisy.astype(dtype)
+                def evaluate(self, d, dtype=np.float32, values=noisy):
+                    return values.astype(dtype)
 
             T = inverse_upper(cholesky_upper(gram(basis_values(Noisy(), dirs)), 1e-6))
             assert np.array_equal(T, T0), basis.kind
