@@ -22,13 +22,13 @@ import time
 import numpy as np
 
 import srbf
-from srbf._cliutil import run_cli
 from srbf._errors import SrbfError
 from srbf.bench.rd import figure21
 from srbf.bench.report import progress, save_figure, table
 from srbf.bench.viewer import screenshot
-from srbf.colour import to_srgb8
-from srbf.exr import atomic_path, read_channels, read_rgb, write_rgb
+from srbf.cli.util import run_cli
+from srbf.io.colour import to_srgb8
+from srbf.io.exr import atomic_path, read_channels, read_rgb, write_rgb
 from srbf.relight import Relighter, control_image
 from srbf.web import build_bundle, export_web_files, serve, u8_round_trip
 
@@ -174,7 +174,7 @@ def _main(args):
     web = build_bundle(dec, ds.positions(), ds.coverage(), title="ding.srbf")
     sizes = {"f16": sum(export_web_files(web, viewer).values()),
              "u8": sum(len(b) for b in build_bundle(dec, ds.positions(), ds.coverage(), maps="u8").values())}
-    u8_psnr = srbf.psnr(srbf.reconstruct(u8_round_trip(dec.maps), ds.directions, dec.basis), imgs)
+    u8_psnr = srbf.psnr(imgs, srbf.reconstruct(u8_round_trip(dec.maps), ds.directions, dec.basis))
     g0 = next(g for g in gts if g["type"] == "point")
     view_hash = f"#light=point:{','.join(f'{x:.4f}' for x in g0['position'])}&intensity={I:.4f}"
     srv, url = serve(web)

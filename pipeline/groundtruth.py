@@ -22,10 +22,10 @@ import numpy as np
 from tqdm import tqdm
 
 from srbf._errors import SrbfError
-from srbf.dataset import read_dataset, write_json_atomic
-from srbf.envmaps import energy_outside, load_envmap, mask_to_cone, to_world_matrix
-from srbf.exr import write_rgb
+from srbf.io.dataset import read_dataset, write_json_atomic
+from srbf.io.exr import write_rgb
 from srbf.relight import dataset_cone
+from srbf.relight.envmaps import energy_outside, load_envmap, mask_to_cone, to_world_matrix
 
 from .scene import LoadedScene, SceneSpec
 

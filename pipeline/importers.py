@@ -15,9 +15,9 @@ import numpy as np
 
 from srbf._errors import SrbfError
 from srbf._staging import check_replaceable, holds_dataset, staged_dir
-from srbf.colour import srgb_to_linear
-from srbf.dataset import DatasetWriter
-from srbf.sphere import Frame, check_unit
+from srbf.io.colour import srgb_to_linear
+from srbf.io.dataset import DatasetWriter
+from srbf.model.sphere import Frame, check_unit
 
 __all__ = ["import_diligent", "import_uwpsm", "import_lp"]
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from srbf._checks import check_unit, parse_vec3, parse_wh
 from srbf._errors import SrbfError
-from srbf.sphere import Frame, grid_directions, hammersley
+from srbf.model.sphere import Frame, grid_directions, hammersley
 
 __all__ = ["parse_grid", "parse_size", "parse_vec3", "light_set", "read_light_file"]
 

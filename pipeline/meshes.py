@@ -10,7 +10,7 @@ import sys
 
 import numpy as np
 
-from srbf.exr import atomic_path
+from srbf.io.exr import atomic_path
 
 __all__ = ["write_ply", "lathe", "tube", "hip_roof", "build_all"]
 

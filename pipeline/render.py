@@ -18,8 +18,8 @@ import time
 import numpy as np
 
 from srbf._errors import SrbfError
-from srbf.dataset import DatasetWriter
-from srbf.sphere import Frame
+from srbf.io.dataset import DatasetWriter
+from srbf.model.sphere import Frame
 
 from .lights import light_set
 from .scene import LoadedScene, SceneSpec, scene_defaults

@@ -180,7 +180,7 @@ class LoadedScene:
                 f'<float name="cutoff_angle" value="{float(light_kw["cutoff_angle"])!r}"/>'
                 f'<float name="beam_width" value="{float(light_kw["beam_width"])!r}"/></emitter>'
             )
-        elif light == "envmap":  # a lat-long map, its Y axis on the pole (srbf.envmaps.to_world_matrix)
+        elif light == "envmap":  # a lat-long map, its Y axis on the pole (srbf.relight.envmaps.to_world_matrix)
             M = np.eye(4)
             M[:3, :3] = np.asarray(light_kw["to_world"], np.float64)
             em = (

@@ -13,22 +13,24 @@ Typical use (numpy in, numpy out; ``ds`` a rendered dataset directory)::
     img = srbf.relight_point(dec, positions=ds.positions(), position=[0, -1, 2], intensity=10)
     quality = srbf.evaluate_file("ding.srbf", ds)          # PSNR and bit rate
 
-Layout: :mod:`srbf.fitting` (first level), :mod:`srbf.codec` (second level and the
-file), :mod:`srbf.relight` (kernels), :mod:`srbf.evaluation` (reconstruction and
-scores), :mod:`srbf.bench` (the benchmarks; the ``srbf[bench]`` extra).
+Layout, in the order data flows: :mod:`srbf.model` (the first level: light sets,
+bases, the fits), :mod:`srbf.io` (datasets, EXR, PNG), :mod:`srbf.codec` (the second
+level and the file), :mod:`srbf.relight` (kernels, environment maps), :mod:`srbf.web`
+(the viewer), :mod:`srbf.evaluation` (reconstruction and scores), :mod:`srbf.bench`
+(the benchmarks; the ``srbf[bench]`` extra), :mod:`srbf.cli`.
 """
 from . import _env  # noqa: F401  (must run before drjit/mitsuba are imported anywhere)
 from ._errors import BackendError, DatasetError, FormatError, SrbfError
 from ._version import __version__
-from .bases import Basis, PCABasis, SHBasis, SRBFBasis
 from .codec import Decoded, EncodeResult, decode, encode, encode_maps
-from .dataset import Dataset, DatasetWriter, read_dataset
 from .evaluation import evaluate_file, leave_one_out, reconstruct
-from .exr import read_rgb, write_rgb
-from .fitting import FitResult, fit
+from .io.dataset import Dataset, DatasetWriter, read_dataset
+from .io.exr import read_rgb, write_rgb
 from .metrics import bits_per_pixel, psnr, psnr_hdr
+from .model.bases import Basis, PCABasis, SHBasis, SRBFBasis
+from .model.fitting import FitResult, fit
+from .model.sphere import Frame, geodesic, grid_directions, hammersley, mean_nearest_spread
 from .relight import Relighter, relight_directional, relight_point, relight_reference, relight_spot
-from .sphere import Frame, geodesic, grid_directions, hammersley, mean_nearest_spread
 
 __all__ = [
     "__version__",

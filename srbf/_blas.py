@@ -4,7 +4,7 @@ table (the BLAS SciPy links against) as a ctypes function, called from compiled 
 numpy's ``z[:, a:b] += A.T @ X[:, a:b]`` writes a temporary product and adds it in a
 second pass over ``z``; ``scipy.linalg.blas.sgemm(beta=1)`` accumulates in place but only
 into Fortran-contiguous arrays, one Python call at a time.  The fit accumulates ``k × 3W``
-projections per scanline and batch (:mod:`srbf.projection`): one compiled call per batch,
+projections per scanline and batch (:mod:`srbf.model.projection`): one compiled call per batch,
 one sgemm per line.
 """
 from __future__ import annotations

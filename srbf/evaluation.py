@@ -11,11 +11,11 @@ import numpy as np
 from ._checks import check_unit, ordinal
 from ._errors import SrbfError
 from .codec import Decoded, decode
-from .dataset import Dataset, read_dataset
-from .exr import read_rgb
-from .fitting import FitResult, fit
+from .io.dataset import Dataset, read_dataset
+from .io.exr import read_rgb
 from .metrics import PSNRAccumulator, bits_per_pixel, psnr, psnr_hdr
-from .quadrature import voronoi_weights
+from .model.fitting import FitResult, fit
+from .model.quadrature import voronoi_weights
 from .relight import Relighter, control_environment, control_image
 
 __all__ = ["held_out_of", "reconstruct", "iter_reconstruct", "score_file", "evaluate_file", "eval_groundtruth", "relight_groundtruth", "control_groundtruth",
@@ -83,7 +83,7 @@ def score_file(path, dataset: Dataset, images=None, progress=None) -> tuple[Deco
     refs = dataset.iter_images() if images is None else enumerate(images)
     for _, rec in iter_reconstruct(dec, dataset.directions):
         for j in range(len(rec)):
-            acc.add(rec[j], next(refs)[1])
+            acc.add(next(refs)[1], rec[j])
             if progress:
                 progress(1)
     return dec, acc
@@ -133,7 +133,7 @@ def evaluate_file(path, dataset, progress=None, groundtruth: bool = True) -> dic
         refs = ds.iter_images(held[1])
         for _, rec in iter_reconstruct(dec, ds.directions[held[1]]):
             for img in rec:
-                acc.add(img, next(refs)[1])
+                acc.add(next(refs)[1], img)
         out["held_out"] = {"every": held[0], "n": len(held[1]), "psnr_db": acc.psnr(), "psnr_hdr_db": acc.psnr_hdr(), "ssim": acc.ssim()}
     if groundtruth and ds.groundtruth():
         out["groundtruth"] = eval_groundtruth(dec, ds)
@@ -195,13 +195,13 @@ def eval_groundtruth(dec, ds, with_control: bool = True) -> list:
                         "skipped": f"{dec.basis.kind} files cannot be relit under {g['type']} lights"})
             continue
         img = relight_groundtruth(rl, ds, g)
-        row = {"light": i, "type": g["type"], "image": g["image"], "psnr_db": psnr(img, ref), "psnr_hdr_db": psnr_hdr(img, ref),
+        row = {"light": i, "type": g["type"], "image": g["image"], "psnr_db": psnr(ref, img), "psnr_hdr_db": psnr_hdr(ref, img),
                "mean_ratio": float(img.mean() / max(ref.mean(), 1e-30))}
         if g["type"] == "envmap":
             row["energy_dropped"] = g.get("energy_dropped")
         if with_control:
             ctl = control_groundtruth(ds, g, imgs)
-            row["control_psnr_db"] = psnr(ctl, ref)
+            row["control_psnr_db"] = psnr(ref, ctl)
             row["control_mean_ratio"] = float(ctl.mean() / max(ref.mean(), 1e-30))
         out.append(row)
     return out
@@ -232,7 +232,7 @@ def leave_one_out(ds, basis: str = "srbf", k: int = 25, stride: int = 1, method:
         w = voronoi_weights(ds.directions[keep], ds.frame.pole)
         kk = min(k, len(keep)) if basis == "pca" else k
         r = fit(imgs[keep], ds.directions[keep], basis=basis, k=kk, method=method, weights=w, frame=ds.frame)
-        acc.add(reconstruct(r, ds.directions[i : i + 1])[0], imgs[i])
+        acc.add(imgs[i], reconstruct(r, ds.directions[i : i + 1])[0])
         if progress:
             progress(1)
     return {"basis": basis, "k": k, "method": "pca" if basis == "pca" else method, "psnr_db": acc.psnr(), "psnr_hdr_db": acc.psnr_hdr(), "n_held_out": len(held)}

@@ -13,9 +13,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from . import bases
 from ._errors import SrbfError
-from .neural import NeuralBasis
+from .model import bases
+from .model.neural import NeuralBasis
 
 __all__ = ["BasisSpec", "BASES", "LIGHTS", "spec", "names", "linear_names", "default_k", "default_method", "check_k", "basis_from_dict"]
 

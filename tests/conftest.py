@@ -71,7 +71,7 @@ def sphere_on_plane(W=64, H=64, n_theta=30, n_phi=40):
 
     Returns ``images (M, H, W, 3) float32, directions (M, 3), positions, normals (H, W, 3)``.
     """
-    from srbf.sphere import grid_directions
+    from srbf.model.sphere import grid_directions
 
     d, _, _ = grid_directions(n_theta, n_phi)
     ys, xs = np.mgrid[0:H, 0:W]

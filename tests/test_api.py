@@ -64,7 +64,7 @@ def test_no_import_cycles_and_no_function_level_project_imports():
                 parts = t.split(".")
                 graph[m].update(x for x in (".".join(parts[:i]) for i in range(1, len(parts) + 1)) if x in mods and x != m and x not in own)
     assert not late, f"function-level imports of project modules: {late}"
-    assert "srbf.codec" in graph["srbf.relight.kernels"] and "srbf.codec.api" in graph["srbf.codec"] and "srbf.fitting" in graph["srbf.codec.api"]  # the graph is real
+    assert "srbf.codec" in graph["srbf.relight.kernels"] and "srbf.codec.api" in graph["srbf.codec"] and "srbf.model.fitting" in graph["srbf.codec.api"]  # the graph is real
     state, stack = {}, []
 
     def visit(u):
@@ -152,7 +152,7 @@ def test_documented_examples_run_as_written(where, analytic_dataset, tmp_path, m
 def test_names_and_types_the_docs_promise():
     for name in srbf.__all__:
         assert hasattr(srbf, name), name
-    assert callable(srbf.fit) and callable(srbf.relight_point)  # srbf.fit is the function; the module is srbf.fitting
+    assert callable(srbf.fit) and callable(srbf.relight_point)  # srbf.fit is the function; the module is srbf.model.fitting
     b = SRBFBasis.hammersley(9)
     assert isinstance(b, Basis) and isinstance(SHBasis(2), Basis)
     assert SRBFBasis.kind == "srbf" and SHBasis.kind == "sh"

@@ -9,7 +9,7 @@ import pytest
 import srbf
 from srbf.bench.baselines import METHODS, paper_order
 from srbf.bench.rd import figure21, interp_at, run_method
-from srbf.colour import srgb8_to_linear, to_srgb8
+from srbf.io.colour import srgb8_to_linear, to_srgb8
 from srbf.metrics import bits_per_pixel
 
 from .conftest import run_module

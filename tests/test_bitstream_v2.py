@@ -12,14 +12,14 @@ import pytest
 import srbf
 from srbf import FormatError
 from srbf import _threads as parallel
-from srbf.bases import HSHBasis, PTMBasis, SHBasis, SRBFBasis
 from srbf.codec import decode, encode
 from srbf.codec.coder import decode_planes
 from srbf.codec.container import read_chunks, read_header, write_file
 from srbf.codec.frame import basis_values, cholesky_upper, energy_order, forward_planes, frame_matrices, gram, inverse_maps, inverse_upper, plane_ids
 from srbf.codec.header import basis_from_header, header_directions
 from srbf.codec.transform import inv97
-from srbf.sphere import grid_directions, hammersley
+from srbf.model.bases import HSHBasis, PTMBasis, SHBasis, SRBFBasis
+from srbf.model.sphere import grid_directions, hammersley
 
 from .conftest import run_module
 
@@ -325,7 +325,7 @@ def test_frame_cost_of_a_hostile_header_is_refused(tmp_path):
 def test_basis_values_of_pca_are_its_stored_samples():
     dirs = hammersley(40, "upper")[0]
     vals = np.random.default_rng(0).normal(size=(40, 5)).astype(np.float32)
-    from srbf.bases import PCABasis
+    from srbf.model.bases import PCABasis
 
     b = PCABasis(dirs, vals)
     assert np.array_equal(basis_values(b, dirs[:3]), vals)

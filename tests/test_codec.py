@@ -273,7 +273,7 @@ def test_cli_encode_info_eval_decode(coded, tmp_path):
     rec = dd.load_images()
     from srbf.metrics import psnr
 
-    assert psnr(rec, ds.load_images()) == pytest.approx(e["psnr_db"], abs=1e-3)
+    assert psnr(ds.load_images(), rec) == pytest.approx(e["psnr_db"], abs=1e-3)
 
 
 def _mutations(data: bytes, kind: str, pos: int, val: int) -> bytes:

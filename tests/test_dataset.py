@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from srbf import DatasetError, DatasetWriter, read_dataset
-from srbf.exr import atomic_path, read_rgb, write_rgb
+from srbf.io.exr import atomic_path, read_rgb, write_rgb
 
 
 def _manifest(n=3, w=8, h=4):
@@ -92,7 +92,7 @@ def test_shared_light_dicts_get_their_own_images(tmp_path):
 def test_geometry_is_read_once_and_handed_out_as_copies(tmp_path, monkeypatch):
     """positions(), normals() and coverage() read aov.exr once per Dataset, and what they
     return is the caller's to change."""
-    import srbf.dataset as dsmod
+    import srbf.io.dataset as dsmod
 
     w = DatasetWriter(tmp_path / "d", {"width": 5, "height": 4, "pole": [0, 0, 1], "sampling": "list",
                                        "lights": [{"direction": [0, 0, 1]}, {"direction": [0.6, 0, 0.8]}]})
@@ -112,3 +112,43 @@ def test_geometry_is_read_once_and_handed_out_as_copies(tmp_path, monkeypatch):
     cov[:] = -1
     np.testing.assert_array_equal(ds.coverage(), A.astype(np.float32))
     assert len(reads) == 1
+
+
+def test_the_manifest_is_read_only(tmp_path):
+    """A Dataset's manifest cannot change under the directions, frame and geometry derived
+    from it; it still serializes, compares and copies like the dict it was."""
+    import copy
+    import pickle
+
+    w = DatasetWriter(tmp_path / "d", _manifest())
+    for i in range(3):
+        w.write_image(i, np.zeros((4, 8, 3), np.float32))
+    ds = read_dataset(tmp_path / "d")
+    for change in (lambda m: m.__setitem__("width", 7), lambda m: m["lights"].append({}), lambda m: m["lights"][0].update(direction=[1, 0, 0]),
+                   lambda m: m["pole"].__setitem__(0, 1.0), lambda m: m.pop("lights"), lambda m: m["lights"].sort()):
+        with pytest.raises(TypeError, match="read-only"):
+            change(ds.manifest)
+    assert ds.width == 8 and ds.manifest["pole"] == [0, 0, 1] and json.loads(json.dumps(ds.manifest)) == json.load(open(tmp_path / "d" / "manifest.json"))
+    mine = copy.deepcopy(ds.manifest)
+    mine["lights"][0]["direction"] = [1.0, 0.0, 0.0]  # a copy is the caller's own
+    assert ds.manifest["lights"][0]["direction"] != [1.0, 0.0, 0.0]
+    again = pickle.loads(pickle.dumps(ds))
+    assert again.manifest == ds.manifest and np.array_equal(again.directions, ds.directions)
+    sub = ds.subset([2, 0])
+    assert sub.n_lights == 2 and ds.n_lights == 3
+
+
+def test_metrics_take_the_reference_first():
+    """scikit-image's order, ``(image_true, image_test)``: the HDR PSNR's peak is the
+    reference's; the accumulator agrees with the one-shot metrics."""
+    from srbf.metrics import PSNRAccumulator, psnr, psnr_hdr, ssim
+
+    rng = np.random.default_rng(0)
+    ref = rng.uniform(0, 4, (16, 16, 3))
+    test = ref * 0.5
+    assert psnr_hdr(ref, test) == pytest.approx(10 * np.log10(ref.max() ** 2 / np.mean((ref - test) ** 2)))
+    assert psnr_hdr(ref, test) != pytest.approx(psnr_hdr(test, ref))
+    acc = PSNRAccumulator(with_ssim=True)
+    acc.add(ref, test)
+    assert acc.psnr_hdr() == pytest.approx(psnr_hdr(ref, test)) and acc.psnr() == pytest.approx(psnr(ref, test))
+    assert acc.ssim() == pytest.approx(ssim(ref, test))

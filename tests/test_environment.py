@@ -7,9 +7,9 @@ import pytest
 
 import srbf
 from srbf._env import load_mitsuba
-from srbf.envmaps import builtin, energy_outside, local_directions, mask_to_cone, to_world_matrix, world_lookup
+from srbf.model.sphere import Frame
 from srbf.relight import EnvironmentIntegrals, area_samples
-from srbf.sphere import Frame
+from srbf.relight.envmaps import builtin, energy_outside, local_directions, mask_to_cone, to_world_matrix, world_lookup
 
 from .conftest import run_module
 
@@ -49,7 +49,7 @@ def test_integrals_converge_and_the_fourier_rotation_is_exact(basis):
     R, N = 2 * (H - 1), 2 * W
     v = (np.arange(R) + 0.5) / R
     u = (np.arange(N) + 0.5) / N
-    from srbf.envmaps import lookup
+    from srbf.relight.envmaps import lookup
 
     Lm = lookup(mask_to_cone(sky, np.pi / 2), u[None, :], v[:, None]).astype(np.float64)
     dw = 2 * np.pi**2 * np.sin(np.pi * v) / (R * N)

@@ -1,4 +1,4 @@
-"""The fast EXR reader (srbf._exrzip: libdeflate + compiled ZIP filter) against OpenEXR.
+"""The fast EXR reader (srbf.io._exrzip: libdeflate + compiled ZIP filter) against OpenEXR.
 
 Every file the fast path decodes must give OpenEXR's values bit for bit; every file it
 does not handle (other compressions, half or UINT channels, odd channel sets, corrupt
@@ -12,8 +12,8 @@ import pytest
 
 from srbf import DatasetWriter, SrbfError, _exrzip, read_dataset
 from srbf._blas import SGEMM, project_lines
-from srbf.exr import planar_to_rgb, read_channels, read_planar_into, read_rgb, read_rgb_into, write_channels, write_rgb
-from srbf.projection import _swap_blocks
+from srbf.io.exr import planar_to_rgb, read_channels, read_planar_into, read_rgb, read_rgb_into, write_channels, write_rgb
+from srbf.model.projection import _swap_blocks
 
 
 def _openexr_rgb(path):

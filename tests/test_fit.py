@@ -3,10 +3,10 @@ import numpy as np
 import pytest
 
 from srbf import SrbfError, reconstruct
-from srbf.bases import SHBasis, SRBFBasis, interpolate_directions
-from srbf.fitting import fit, solve_constrained
-from srbf.quadrature import grid_weights, voronoi_weights
-from srbf.sphere import Frame, grid_directions, hammersley
+from srbf.model.bases import SHBasis, SRBFBasis, interpolate_directions
+from srbf.model.fitting import fit, solve_constrained
+from srbf.model.quadrature import grid_weights, voronoi_weights
+from srbf.model.sphere import Frame, grid_directions, hammersley
 
 
 def test_srbf_basis_is_the_papers_gaussian():
@@ -89,7 +89,7 @@ def test_constrained_bound_and_minimal_lambda(solver):
     con = r.lam > 0
     assert con.mean() > 0.3  # the bound matters on this data
     # a lambda 2% smaller breaks the bound, wherever lambda > 0
-    from srbf.fitting import _Problem
+    from srbf.model.fitting import _Problem
 
     prob = _Problem(r.basis, d, wq)
     X = imgs.reshape(len(d), -1).astype(np.float64)
@@ -199,7 +199,7 @@ def test_srbf_comparable_to_sh_on_unseen_rendered_scene(small_dataset):
     imgs = ds.load_images()
     s = fit(ds, basis="srbf", k=25, method="constrained")
     h = fit(ds, basis="sh", k=25, method="unconstrained")
-    ps, ph = psnr(reconstruct(s, ds.directions, None), imgs), psnr(reconstruct(h, ds.directions, None), imgs)
+    ps, ph = psnr(imgs, reconstruct(s, ds.directions, None)), psnr(imgs, reconstruct(h, ds.directions, None))
     assert ps > ph - 1.0, (ps, ph)
 
 
@@ -207,7 +207,7 @@ def test_srbf_comparable_to_sh_on_unseen_rendered_scene(small_dataset):
 def test_auto_spread_finds_the_spread_of_the_data(true_scale):
     """Images made from SRBFs of a known spread: the hold-out search picks that spread,
     the paper's default does worse, and the choice travels with the basis."""
-    from srbf.fitting import SPREAD_SCALES, make_basis
+    from srbf.model.fitting import SPREAD_SCALES, make_basis
 
     dirs, _, _ = grid_directions(12, 16)
     base = make_basis("srbf", 16, dirs, Frame())

@@ -25,14 +25,14 @@ import numpy as np
 import pytest
 
 import srbf
-from srbf.bases import SHBasis, SRBFBasis
 from srbf.codec.coder import encode_planes
 from srbf.codec.container import read_chunks, read_header
 from srbf.codec.frame import forward_planes, frame_matrices, plane_ids
 from srbf.codec.header import basis_from_header, header_directions
 from srbf.codec.transform import fwd97
 from srbf.codec.wavelet import YUV_MATRIX, to_yuv
-from srbf.sphere import grid_directions
+from srbf.model.bases import SHBasis, SRBFBasis
+from srbf.model.sphere import grid_directions
 
 HERE = os.path.join(os.path.dirname(__file__), "fixtures", "golden")
 REGEN = os.environ.get("SRBF_REGENERATE_FIXTURES") == "1"

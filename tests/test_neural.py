@@ -36,7 +36,7 @@ def test_neural_trains_codes_and_decodes(analytic_dataset, neural_file):
     imgs = ds.load_images()
     rec = srbf.reconstruct(dec, ds.directions)
     mean = np.broadcast_to(imgs.mean(0), imgs.shape)
-    assert srbf.psnr(rec, imgs) > srbf.psnr(mean, imgs) + 6
+    assert srbf.psnr(imgs, rec) > srbf.psnr(imgs, mean) + 6
     one = dec.basis.render(dec.maps, ds.directions[7])
     np.testing.assert_allclose(one, rec[7], rtol=1e-5, atol=1e-6)
 

@@ -7,9 +7,9 @@ import pytest
 
 import srbf
 from srbf import registry
-from srbf.bases import HSHBasis, PTMBasis
 from srbf.cli import build_parser
 from srbf.codec import decode, encode, read_header
+from srbf.model.bases import HSHBasis, PTMBasis
 from srbf.registry import basis_from_dict
 
 from .conftest import run_module
@@ -107,7 +107,7 @@ def test_a_fit_must_match_the_dataset_and_the_split(small_dataset, analytic_data
     with pytest.raises(srbf.SrbfError, match="fitted to the dataset"):
         encode(ds, tmp_path / "d.srbf", fitted=srbf.fit(copy, k=9), bpp=1.0)
     # an image-array fit has no dataset path: its lights and size decide
-    encode(ds, tmp_path / "e.srbf", fitted=srbf.fit(imgs, ds.directions, k=9, frame=ds.frame, weights=srbf.fitting.dataset_weights(ds)), bpp=1.0)
+    encode(ds, tmp_path / "e.srbf", fitted=srbf.fit(imgs, ds.directions, k=9, frame=ds.frame, weights=srbf.model.fitting.dataset_weights(ds)), bpp=1.0)
     encode(ds, tmp_path / "ok.srbf", fitted=f_kept, hold_out=every, bpp=1.0)
     encode(ds, tmp_path / "own.srbf", k=9, hold_out=every, bpp=1.0)
     assert (tmp_path / "ok.srbf").read_bytes() == (tmp_path / "own.srbf").read_bytes()

@@ -167,7 +167,7 @@ def test_point_light_matches_mitsuba_direct(tmp_path, test_scene):
     g = eval_groundtruth(dec, ds)[0]
     assert abs(g["mean_ratio"] - 1) < 0.02, g
     rec = srbf.reconstruct(dec, offds.directions)
-    p_dir = srbf.psnr(rec, offds.load_images())
+    p_dir = srbf.psnr(offds.load_images(), rec)
     assert g["psnr_db"] > p_dir - 1.0, (g, p_dir)
     assert g["control_psnr_db"] > 20
 

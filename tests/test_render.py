@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from srbf import read_dataset
-from srbf.exr import read_rgb
+from srbf.io.exr import read_rgb
 
 from .conftest import ROOT, run_module
 

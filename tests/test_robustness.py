@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 
 import srbf
 from srbf.codec.container import MAGIC, read_chunks, read_header, write_file
-from srbf.exr import remove_stale_temporaries
+from srbf.io.exr import remove_stale_temporaries
 
 from .conftest import ROOT, run_module, shared_path
 
@@ -262,7 +262,7 @@ def test_eval_json_is_strict(files):
         raise AssertionError(f"non-standard JSON constant {c}")
 
     json.loads(p.stdout, parse_constant=bad)
-    from srbf._cliutil import strict_json
+    from srbf.cli.util import strict_json
 
     assert json.dumps(strict_json({"a": float("nan"), "b": [float("-inf"), np.float32(2.5)], "c": np.inf}), allow_nan=False) == \
         '{"a": null, "b": [null, 2.5], "c": null}'
@@ -411,7 +411,7 @@ def test_special_files_are_refused_not_read(small_dataset, tmp_path, kind):
     with pytest.raises(srbf.SrbfError, match="not a regular file"):
         srbf.read_rgb(img)
     if kind != "directory":
-        from srbf.envmaps import load_envmap
+        from srbf.relight.envmaps import load_envmap
 
         with pytest.raises(srbf.SrbfError, match="not a regular file"):
             load_envmap(str(img))
@@ -648,7 +648,7 @@ def test_light_strengths_are_checked_and_warnings_do_not_precede_errors(files, c
     import argparse
     import warnings
 
-    from srbf._cliutil import run_cli
+    from srbf.cli.util import run_cli
 
     for flag, light in (("--radiance", ["--area", "0,0,2:1,0,0:0,1,0"]), ("--intensity", ["--point", "0,0,3"])):
         r = run("srbf", "relight", files["raw"], *light, flag, "1e300", "--positions", files["ds"], "-o", "/tmp/never.png")

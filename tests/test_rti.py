@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import srbf
-from srbf.bases import HSHBasis, PTMBasis, SHBasis
 from srbf.codec.header import basis_from_header, basis_header
+from srbf.model.bases import HSHBasis, PTMBasis, SHBasis
+from srbf.model.sphere import Frame, hammersley
 from srbf.relight import Relighter, relight_reference
-from srbf.sphere import Frame, hammersley
 
 from .conftest import run_module
 
@@ -94,7 +94,7 @@ def test_hold_out_encode_and_eval(analytic_dataset, tmp_path):
     assert r["held_out"]["every"] == 8 and r["held_out"]["n"] == len(held)
     assert abs(r["bpp"] - r["file_bytes"] * 8 / (len(kept) * 64 * 64)) < 1e-9
     rec = srbf.reconstruct(dec, ds.directions[held])
-    assert abs(r["held_out"]["psnr_db"] - srbf.psnr(rec, ds.load_images(held))) < 1e-6
+    assert abs(r["held_out"]["psnr_db"] - srbf.psnr(ds.load_images(held), rec)) < 1e-6
     assert 0 < r["held_out"]["ssim"] <= 1
     # a file fitted on all lights scores no held-out block; a held-out file against another dataset is refused
     sub = ds.subset(kept[:50])

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from srbf import SrbfError
-from srbf.sphere import Frame, geodesic, grid_directions, hammersley, mean_nearest_spread, radical_inverse
+from srbf.model.sphere import Frame, geodesic, grid_directions, hammersley, mean_nearest_spread, radical_inverse
 
 
 def test_radical_inverse_base2():

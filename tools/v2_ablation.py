@@ -52,7 +52,7 @@ def _score(ds, held, imgs, maps, basis):
     acc = PSNRAccumulator(with_ssim=True)
     for b0 in range(0, len(held), 32):
         for j, im in enumerate(srbf.reconstruct(maps, ds.directions[held[b0 : b0 + 32]], basis)):
-            acc.add(im, imgs[b0 + j])
+            acc.add(imgs[b0 + j], im)
     return acc.psnr(), acc.ssim()
 
 

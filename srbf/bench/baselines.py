@@ -32,8 +32,8 @@ from PIL import Image
 
 from .._errors import SrbfError
 from ..codec import encode
-from ..colour import srgb8_to_linear, to_srgb8
 from ..evaluation import score_file
+from ..io.colour import srgb8_to_linear, to_srgb8
 from ..metrics import PSNRAccumulator
 
 __all__ = ["Codec", "JPEG", "JPEG2000", "Video", "Ours", "codec_for", "METHODS", "OURS", "paper_order"]
@@ -87,7 +87,7 @@ class _PerImage(Codec):
             self.save(to_srgb8(imgs[i]), p, param)
             total += os.path.getsize(p)
             dec = srgb8_to_linear(np.asarray(Image.open(p).convert("RGB")))
-            acc.add(dec, imgs[i])
+            acc.add(imgs[i], dec)
             if keep is not None:
                 keep[i] = dec
         return total, acc
@@ -166,7 +166,7 @@ class Video(Codec):
         with av.open(p) as inp:
             for j, fr in enumerate(inp.decode(video=0)):
                 dec = srgb8_to_linear(fr.to_ndarray(format="rgb24")[:H, :W])
-                acc.add(dec, imgs[order[j]])
+                acc.add(imgs[order[j]], dec)
                 if keep is not None:
                     keep[order[j]] = dec
                 n += 1

@@ -37,13 +37,13 @@ import numpy as np
 import scipy.ndimage as ndi
 
 from .._threads import plane_threads
-from ..bases import SRBFBasis
 from ..codec import decode, encode_maps, read_header
-from ..dataset import read_dataset
 from ..evaluation import reconstruct
-from ..fitting import fit
+from ..io.dataset import read_dataset
 from ..metrics import PSNRAccumulator
-from ..sphere import grid_directions, hammersley
+from ..model.bases import SRBFBasis
+from ..model.fitting import fit
+from ..model.sphere import grid_directions, hammersley
 from .report import table
 
 __all__ = ["synthetic_maps", "openjpeg_same_size", "jpegxl_same_size", "dwab_same_size", "compare", "scaling", "bench_codec",
@@ -210,7 +210,7 @@ def _relit_scores(maps, dec_maps, basis, novel, held):
         dirs, imgs = held
         for b0 in range(0, len(dirs), 32):
             for j, im in enumerate(reconstruct(dec_maps, dirs[b0 : b0 + 32], basis)):
-                acc.add(im, imgs[b0 + j])
+                acc.add(imgs[b0 + j], im)
         out.update(held_out_psnr_db=acc.psnr(), held_out_ssim=acc.ssim())
     return out
 

@@ -9,12 +9,12 @@ import numpy as np
 
 from .._checks import parse_wh
 from .._errors import SrbfError
-from ..dataset import read_dataset
 from ..evaluation import reconstruct
-from ..fitting import fit
+from ..io.dataset import read_dataset
 from ..metrics import PSNRAccumulator
-from ..quadrature import dataset_weights, grid_weights
-from ..sphere import grid_directions
+from ..model.fitting import fit
+from ..model.quadrature import dataset_weights, grid_weights
+from ..model.sphere import grid_directions
 from .report import PeakRSS, figure, progress, table
 
 __all__ = ["synthetic_stack", "bench_fit", "figure18", "print_fit"]
@@ -101,7 +101,7 @@ def figure18(ds, ks=(9, 16, 25, 36, 49), plot=None) -> dict:
                     frame=ds.frame, weights=weights)
             acc = PSNRAccumulator()
             for b0 in range(0, ds.n_lights, 64):
-                acc.add(reconstruct(r, ds.directions[b0 : b0 + 64]), imgs[b0 : b0 + 64])
+                acc.add(imgs[b0 : b0 + 64], reconstruct(r, ds.directions[b0 : b0 + 64]))
             key = basis if method == "pca" else f"{basis}_{method}"
             row[key] = acc.psnr()
             row[key + "_hdr"] = acc.psnr_hdr()

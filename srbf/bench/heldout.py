@@ -32,13 +32,13 @@ import numpy as np
 from .. import registry
 from .._checks import ordinal
 from .._errors import SrbfError
-from ..bases import interpolate_directions
 from ..codec import decode, encode
 from ..codec.api import fit_representation
-from ..colour import to_srgb8
-from ..dataset import read_dataset
 from ..evaluation import reconstruct, relight_groundtruth
+from ..io.colour import to_srgb8
+from ..io.dataset import read_dataset
 from ..metrics import PSNRAccumulator, bits_per_pixel
+from ..model.bases import interpolate_directions
 from ..relight import Relighter, control_image
 from .baselines import codec_for
 from .rd import interp_at
@@ -83,14 +83,14 @@ class _Scorer:
         for b0 in range(0, len(self.held), 32):
             pred = predict(self.ds.directions[self.held[b0 : b0 + 32]])
             for j, img in enumerate(pred):
-                acc.add(img, self.imgs_held[b0 + j])
+                acc.add(self.imgs_held[b0 + j], img)
                 if b0 + j == self.pic:
                     pic = img
         row = {"psnr_db": acc.psnr(), "psnr_hdr_db": acc.psnr_hdr(), "ssim": acc.ssim()}
         if self.gts:
             gacc = PSNRAccumulator(with_ssim=True)
             for g, ref in zip(self.gts, self.gt_imgs):
-                gacc.add(relight(g), ref)
+                gacc.add(ref, relight(g))
             row.update(gt_psnr_db=gacc.psnr(), gt_ssim=gacc.ssim())
         return row, pic
 

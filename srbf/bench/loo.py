@@ -1,8 +1,8 @@
 """``srbf bench loo``: leave-one-out prediction PSNR per basis (for captured data)."""
 from __future__ import annotations
 
-from ..dataset import read_dataset
 from ..evaluation import leave_one_out
+from ..io.dataset import read_dataset
 from .report import progress, table
 
 __all__ = ["bench_loo", "print_loo"]

@@ -11,10 +11,10 @@ import numpy as np
 
 from .._errors import SrbfError
 from ..codec import encode
-from ..dataset import read_dataset
 from ..evaluation import score_file
-from ..fitting import fit
+from ..io.dataset import read_dataset
 from ..metrics import bits_per_pixel
+from ..model.fitting import fit
 from .baselines import METHODS, OURS, codec_for
 from .report import figure, progress, table
 

@@ -27,9 +27,9 @@ import numpy as np
 
 from .._checks import parse_wh
 from .._env import load_drjit
-from ..bases import SHBasis, SRBFBasis
-from ..envmaps import builtin
+from ..model.bases import SHBasis, SRBFBasis
 from ..relight import Relighter
+from ..relight.envmaps import builtin
 from .report import progress, table
 
 __all__ = ["run_cli", "measure_bandwidth", "bench_relight", "bench_steps", "probe_loads", "STEPS"]

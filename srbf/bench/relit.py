@@ -10,9 +10,9 @@ import tempfile
 import numpy as np
 
 from ..codec import decode, encode
-from ..colour import to_srgb8
-from ..dataset import read_dataset
 from ..evaluation import control_groundtruth, eval_groundtruth, relight_groundtruth
+from ..io.colour import to_srgb8
+from ..io.dataset import read_dataset
 from ..relight import Relighter
 from .heldout import bench_heldout, print_heldout
 from .report import progress, save_figure, table

@@ -30,7 +30,7 @@ def save_figure(fig, path, dpi: int = 110) -> None:
     The format follows ``path``'s extension (PNG without one)."""
     import os
 
-    from ..exr import atomic_path
+    from ..io.exr import atomic_path
 
     ext = os.path.splitext(os.fspath(path))[1].lower()
     with atomic_path(path, ext or ".png") as tmp:

@@ -14,9 +14,9 @@ from playwright.sync_api import sync_playwright
 
 from .._checks import parse_wh
 from .._errors import BackendError
-from ..bases import SHBasis, SRBFBasis
 from ..codec import decode, encode_maps
-from ..sphere import grid_directions
+from ..model.bases import SHBasis, SRBFBasis
+from ..model.sphere import grid_directions
 from ..web import build_bundle, serve
 from .relight import _scene
 from .report import progress, table

@@ -18,13 +18,13 @@ import numpy as np
 
 from .._checks import ordinal
 from .._errors import FormatError, SrbfError
-from ..bases import Basis
-from ..dataset import Dataset
-from ..fitting import FitResult, fit
+from ..io.dataset import Dataset
 from ..metrics import bits_per_pixel
-from ..neural import train_neural
+from ..model.bases import Basis
+from ..model.fitting import FitResult, fit
+from ..model.neural import train_neural
+from ..model.sphere import Frame
 from ..registry import spec as basis_spec
-from ..sphere import Frame
 from . import wavelet
 from .container import file_size, read_chunks, read_header, write_file
 from .frame import OPPONENT, basis_values, energy_order, frame_matrices, gram, klt_colour, n_planes, plane_ids
@@ -240,7 +240,7 @@ def _renamed(new, old, new_name: str, old_name: str, where: str):
 def fit_representation(data, basis: str = "srbf", k: int | None = None, method: str | None = None, *, spread_scale=1.0,
                        epochs: int | None = None, progress=None) -> FitResult:
     """The first level :func:`encode` codes: :func:`srbf.fit` or, for ``basis='neural'``,
-    :func:`srbf.neural.train_neural` with a code of ``3·k`` values.  ``k`` (maps) and
+    :func:`srbf.model.neural.train_neural` with a code of ``3·k`` values.  ``k`` (maps) and
     ``method`` default to the registry's (:mod:`srbf.registry`).  Returns a FitResult."""
     sp = basis_spec(basis)
     if basis == "neural":
@@ -309,7 +309,7 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
         Fit and code the dataset without every ``hold_out``-th light
         (:meth:`Dataset.held_out_split`); the bit rate counts the lights kept.
     epochs : int, optional
-        ``basis='neural'``: training epochs (default: about 61,000 steps' worth) (:func:`srbf.neural.train_neural`;
+        ``basis='neural'``: training epochs (default: about 61,000 steps' worth) (:func:`srbf.model.neural.train_neural`;
         ``progress`` is called once per epoch).
 
     Returns

@@ -28,7 +28,7 @@ import zlib
 from dataclasses import dataclass
 
 from .._errors import FormatError
-from ..exr import atomic_path
+from ..io.exr import atomic_path
 
 __all__ = ["MAGIC", "MAJOR", "MINOR", "Chunk", "SrbfFile", "write_file", "file_size", "read_header", "read_chunks", "CODEC_NAMES"]
 

@@ -11,7 +11,7 @@ from .. import registry
 from .._checks import get_int, get_irradiance, get_number, get_vec3, memory_budget, ordinal
 from .._errors import FormatError, SrbfError
 from .._version import GENERATOR
-from ..sphere import Frame, grid_directions, hammersley
+from ..model.sphere import Frame, grid_directions, hammersley
 
 __all__ = ["lights_header", "header_directions", "basis_header", "basis_from_header", "build_header", "check_header"]
 

@@ -24,9 +24,9 @@ import numpy as np
 
 from .._checks import vec3
 from .._errors import SrbfError
-from ..envmaps import energy_outside, local_directions, lookup, mask_to_cone, to_world_matrix, world_lookup
-from ..quadrature import dataset_weights
-from ..sphere import Frame
+from ..model.quadrature import dataset_weights
+from ..model.sphere import Frame
+from .envmaps import energy_outside, local_directions, lookup, mask_to_cone, to_world_matrix, world_lookup
 
 __all__ = ["EnvironmentIntegrals", "sampled_cone", "dataset_cone", "area_samples", "control_environment"]
 
@@ -47,7 +47,7 @@ class EnvironmentIntegrals:
     Parameters
     ----------
     envmap : ndarray (H, W, 3) float32
-        Lat-long radiance (Mitsuba's convention, :mod:`srbf.envmaps`).
+        Lat-long radiance (Mitsuba's convention, :mod:`srbf.relight.envmaps`).
     basis, frame
         The maps' basis and lighting frame (the map's Y axis goes on the pole).
     irradiance : (3,)

@@ -1,4 +1,4 @@
-"""Relighting a neural representation (:class:`srbf.neural.NeuralBasis`): the decoder MLP
+"""Relighting a neural representation (:class:`srbf.model.neural.NeuralBasis`): the decoder MLP
 in numpy, per pixel, at each pixel's own light vector for point and spot lights.
 
 The same interface as :class:`~srbf.relight.Relighter` for the lights a non-linear

@@ -18,7 +18,7 @@ import numpy as np
 
 from .._checks import unit_vector, vec3
 from .._errors import SrbfError
-from ..bases import interpolate_directions
+from ..model.bases import interpolate_directions
 from .environment import area_samples
 
 __all__ = ["FALLOFFS", "check_intensity", "check_falloff", "spot_profile", "spot_axis", "light_vectors", "attenuation",

@@ -9,7 +9,7 @@ exactly as float16, k × H × W × 3, image rows top first) or, with ``maps='u8'
 work.  With positions, ``geometry.f32`` holds per-pixel world position and coverage
 (H × W × 4 float32) for point and spot lights.  The page evaluates the model of
 :mod:`srbf.relight` in a WebGL2 fragment shader and tone-maps exactly as
-``srbf relight -o OUT.png`` does (:func:`srbf.colour.to_srgb8`).
+``srbf relight -o OUT.png`` does (:func:`srbf.io.colour.to_srgb8`).
 """
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ import numpy as np
 from .._errors import SrbfError
 from .._staging import check_replaceable, staged_dir
 from ..codec import Decoded
-from ..colour import png_bytes
+from ..io.colour import png_bytes
 from ..relight.poly import fit_lobe_polynomial
 
 __all__ = ["build_bundle", "export_web", "export_web_files", "serve", "u8_round_trip", "BUNDLE_VERSION", "MAPS"]

@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._errors import SrbfError
+from .._errors import SrbfError
 
 __all__ = ["grid_weights", "voronoi_weights", "dataset_weights"]
 
 
 def grid_weights(n_theta: int, n_phi: int, hemisphere: str = "upper") -> np.ndarray:
-    """Cell solid angles ``(n_theta*n_phi,)`` of :func:`srbf.sphere.grid_directions`, θ-major."""
+    """Cell solid angles ``(n_theta*n_phi,)`` of :func:`srbf.model.sphere.grid_directions`, θ-major."""
     tmax = np.pi / 2 if hemisphere == "upper" else np.pi
     edges = np.arange(n_theta + 1) * tmax / n_theta
     band = (np.cos(edges[:-1]) - np.cos(edges[1:])) * 2 * np.pi / n_phi

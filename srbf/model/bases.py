@@ -21,7 +21,7 @@ from typing import ClassVar, Protocol, runtime_checkable
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ._errors import SrbfError
+from .._errors import SrbfError
 from .sphere import Frame, check_unit, hammersley, mean_nearest_spread
 
 __all__ = ["Basis", "SRBFBasis", "SHBasis", "PCABasis", "PTMBasis", "HSHBasis", "sh_index", "interpolate_directions"]

@@ -12,7 +12,7 @@ reduces to the projections ``z = Uᵀ Gᵀ β`` (k per pixel-channel) and
   meets the bound keep it (λ = 0).
 
 ``Energy = ∫ P(L)² dL`` and ``ρ = ∫ G_i² dL`` use the same quadrature over the
-sampled directions (:mod:`srbf.quadrature`: exact cell solid angles for a θ×φ grid,
+sampled directions (:mod:`srbf.model.quadrature`: exact cell solid angles for a θ×φ grid,
 spherical-Voronoi areas otherwise); ρ is the mean over the centres (they differ only
 where a centre's lobe leaves the sampled region).
 
@@ -41,16 +41,16 @@ import numpy as np
 from numba import njit
 from threadpoolctl import threadpool_limits
 
-from ._checks import check_unit
-from ._errors import SrbfError
-from ._exrzip import max_abs
-from ._threads import map_threads, plane_threads
+from .._checks import check_unit
+from .._errors import SrbfError
+from .._threads import map_threads, plane_threads
+from ..io._exrzip import max_abs
+from ..registry import linear_names
+from ..registry import spec as basis_spec
 from .bases import HSHBasis, PCABasis, PTMBasis, SHBasis, SRBFBasis
 from .constraint import solve_constrained
 from .projection import MAX_VALUE, batch_size, project_array, project_stream
 from .quadrature import dataset_weights, voronoi_weights
-from .registry import linear_names
-from .registry import spec as basis_spec
 from .sphere import Frame
 
 log = logging.getLogger("srbf")
@@ -218,7 +218,7 @@ def fit(
         Unit light directions (taken from the dataset when ``data`` is one).
     basis : {'srbf', 'sh', 'pca', 'ptm', 'hsh'} or a basis object
         The linear bases of :mod:`srbf.registry` (``neural`` is trained:
-        :func:`srbf.neural.train_neural`).
+        :func:`srbf.model.neural.train_neural`).
     k : int, optional
         Number of maps (SH, HSH: a square; PTM: 6).  Default: the registry's (25; PTM 6;
         HSH 9); a basis object has its own.
@@ -308,7 +308,7 @@ def _defaults(data, basis, k, method):
     if isinstance(basis, str):
         if basis not in BASES:
             raise SrbfError(f"basis must be one of {', '.join(BASES)}, not {basis!r}" + (" (a neural representation is trained: "
-                            "srbf.encode(..., basis='neural') or srbf.neural.train_neural)" if basis == "neural" else ""))
+                            "srbf.encode(..., basis='neural') or srbf.model.neural.train_neural)" if basis == "neural" else ""))
         if k is None:
             k = basis_spec(basis).default_k
             if basis == "pca":

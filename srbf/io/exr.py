@@ -10,9 +10,9 @@ import tempfile
 
 import numpy as np
 
+from .._checks import regular_file
+from .._errors import SrbfError
 from . import _exrzip
-from ._checks import regular_file
-from ._errors import SrbfError
 
 __all__ = ["read_rgb", "read_rgb_into", "read_planar_into", "planar_to_rgb", "write_rgb", "read_channels", "write_channels", "atomic_path", "remove_stale_temporaries"]
 

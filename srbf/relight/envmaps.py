@@ -16,9 +16,9 @@ import math
 
 import numpy as np
 
-from ._errors import SrbfError
-from .exr import read_rgb
-from .sphere import Frame
+from .._errors import SrbfError
+from ..io.exr import read_rgb
+from ..model.sphere import Frame
 
 __all__ = ["BUILTIN", "builtin", "load_envmap", "to_world_matrix", "local_directions", "lookup", "world_lookup", "mask_to_cone", "energy_outside"]
 

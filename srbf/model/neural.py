@@ -24,7 +24,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from ._errors import SrbfError
+from .._errors import SrbfError
 from .sphere import Frame
 
 log = logging.getLogger("srbf")

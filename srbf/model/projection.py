@@ -12,10 +12,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ._blas import SGEMM, project_lines
-from ._errors import SrbfError
-from ._threads import map_threads, plane_threads
-from .exr import planar_to_rgb
+from .._blas import SGEMM, project_lines
+from .._errors import SrbfError
+from .._threads import map_threads, plane_threads
+from ..io.exr import planar_to_rgb
 
 __all__ = ["MAX_VALUE", "STREAM_BATCH_BYTES", "batch_size", "project_array", "project_stream"]
 

@@ -19,11 +19,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._checks import get_int, get_irradiance, get_number, get_vec3, memory_budget
-from ._errors import DatasetError, SrbfError
-from ._threads import read_ahead as _read_ahead
+from .._checks import get_int, get_irradiance, get_number, get_vec3, memory_budget
+from .._errors import DatasetError, SrbfError
+from .._frozen import freeze
+from .._threads import read_ahead as _read_ahead
+from ..model.sphere import Frame, check_unit, grid_directions, hammersley
 from .exr import atomic_path, read_channels, read_planar_into, read_rgb, read_rgb_into, remove_stale_temporaries, write_channels, write_rgb
-from .sphere import Frame, check_unit, grid_directions, hammersley
 
 __all__ = ["FORMAT", "VERSION", "Dataset", "read_dataset", "DatasetWriter", "write_json_atomic", "image_name"]
 
@@ -88,6 +89,7 @@ class Dataset:
     ----------
     path : str
     manifest : dict
+        The parsed ``manifest.json``, read-only (``dict(ds.manifest)`` or a deep copy to change it).
     width, height : int
     directions : ndarray, shape (M, 3), float64
         Unit light directions (towards the light), world space.
@@ -110,7 +112,7 @@ class Dataset:
     _geometry: dict | None = field(init=False, default=None, repr=False, compare=False)
 
     def __post_init__(self):
-        m = self.manifest
+        m = self.manifest = freeze(self.manifest)  # read-only: the values below are derived from it
         where = os.path.join(self.path, "manifest.json")
         self.width = get_int(m, "width", 1, MAX_SIDE, where, DatasetError)
         self.height = get_int(m, "height", 1, MAX_SIDE, where, DatasetError)
@@ -180,7 +182,7 @@ class Dataset:
 
     def read_image_into(self, i: int, out: np.ndarray, planar: bool = False) -> float:
         """Decode reference image ``i`` into ``out`` (``(H, W, 3)`` float32, C-contiguous; with
-        ``planar``, ``(H, 3, W)`` in the files' scanline layout, :func:`~srbf.exr.read_planar_into`),
+        ``planar``, ``(H, 3, W)`` in the files' scanline layout, :func:`~srbf.io.exr.read_planar_into`),
         validated like :meth:`load_image`; returns its largest |value| (the check's by-product)."""
         path = self.image_path(i)
         amax = (read_planar_into if planar else read_rgb_into)(path, out, "the manifest's")
@@ -212,7 +214,7 @@ class Dataset:
         """Yield ``(start, images, max |value|)`` for consecutive batches of ``batch`` images,
         in order, validated like :meth:`load_image`: ``images`` is ``(nb, H, W, 3)`` float32,
         or with ``lines`` ``(H, nb, 3, W)``: line-major, each image's lines in the files' own
-        scanline layout (B, G, R; :func:`~srbf.exr.read_planar_into`), so that one line of
+        scanline layout (B, G, R; :func:`~srbf.io.exr.read_planar_into`), so that one line of
         all the batch's images is one contiguous block and nothing is reordered (the fit's
         projections work line by line).
 

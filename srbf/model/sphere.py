@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._checks import check_unit
-from ._errors import SrbfError
+from .._checks import check_unit
+from .._errors import SrbfError
 
 __all__ = [
     "Frame",
