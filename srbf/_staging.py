@@ -14,6 +14,7 @@ import os
 import shutil
 
 from ._errors import SrbfError
+from .dataset import DatasetWriter, image_name
 from .exr import _alive
 
 __all__ = ["staged_dir", "check_replaceable", "holds_dataset"]
@@ -23,8 +24,6 @@ def holds_dataset(path, manifest: dict) -> bool:
     """True when ``path`` holds a manifest of the dataset ``manifest`` describes (the same
     identity, image names as :class:`~srbf.dataset.DatasetWriter` gives them): an earlier
     output of the same import or decode, which a rerun may replace."""
-    from .dataset import DatasetWriter, image_name
-
     lights = [{"image": image_name(i), **l} if isinstance(l, dict) else l for i, l in enumerate(manifest.get("lights", []))]
     try:
         with open(os.path.join(os.fspath(path), "manifest.json")) as f:

@@ -3,12 +3,15 @@ and matplotlib figures."""
 from __future__ import annotations
 
 import contextlib
+import os
 import sys
 import threading
 import time
 
 import psutil
 from tqdm import tqdm
+
+from ..exr import atomic_path
 
 __all__ = ["table", "PeakRSS", "progress", "figure", "save_figure"]
 
@@ -28,10 +31,6 @@ def save_figure(fig, path, dpi: int = 110) -> None:
     """``fig.savefig(path)``, atomically: into a temporary beside ``path``, renamed onto it
     when complete, so a full disk or Ctrl-C never leaves a piece of a PNG over the old one.
     The format follows ``path``'s extension (PNG without one)."""
-    import os
-
-    from ..exr import atomic_path
-
     ext = os.path.splitext(os.fspath(path))[1].lower()
     with atomic_path(path, ext or ".png") as tmp:
         fig.savefig(tmp, dpi=dpi, format=ext[1:] or "png")
