@@ -106,14 +106,34 @@ def run_cli(parser, fn, argv=None) -> int:
         print(f"{prog}: error: {msg}", file=sys.stderr)
         return 3 if isinstance(e, BackendError) else 2
     except KeyboardInterrupt as e:
-        term = isinstance(e, Terminated)
-        print(f"{prog}: {'terminated' if term else 'interrupted'}", file=sys.stderr)
-        return 143 if term else 130
+        return _interrupted(prog, e)
+    except Exception as e:  # drjit re-raises a Ctrl-C/SIGTERM inside a kernel as a RuntimeError caused by it
+        cause = _interrupt_in(e)
+        if cause is None:
+            raise
+        return _interrupted(prog, cause)
     finally:
         caught.__exit__(None, None, None)
         if ok:
             for w in held:
                 warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+
+
+def _interrupt_in(e: BaseException):
+    """The KeyboardInterrupt (Ctrl-C or :class:`Terminated`) an exception was raised from, if any."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return e
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return None
+
+
+def _interrupted(prog: str, e: KeyboardInterrupt) -> int:
+    term = isinstance(e, Terminated)
+    print(f"{prog}: {'terminated' if term else 'interrupted'}", file=sys.stderr)
+    return 143 if term else 130
 
 
 class Terminated(KeyboardInterrupt):

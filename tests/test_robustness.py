@@ -670,3 +670,31 @@ def test_light_strengths_are_checked_and_warnings_do_not_precede_errors(files, c
             assert shown == [] and capsys.readouterr().err.strip().splitlines() == ["t: error: the one line"]
         else:
             assert [str(w.message) for w in shown] == ["worth seeing"]
+
+
+def test_an_interrupt_wrapped_by_a_kernel_is_still_an_interrupt(capsys):
+    """drjit re-raises a Ctrl-C or SIGTERM that lands inside a Mitsuba render as a
+    RuntimeError caused by it (seen as a 30-line traceback and exit 1 from a SIGTERM'd
+    ``pipeline render``): the CLI follows the cause and exits 143 / 130 with one line."""
+    import argparse
+
+    from srbf._cliutil import Terminated, run_cli
+
+    def kernel(interrupt):
+        def fn(a):
+            try:
+                raise interrupt
+            except KeyboardInterrupt as e:
+                raise RuntimeError("drjit.custom(<_RenderOp>): error while performing a custom differentiable operation") from e
+        return fn
+
+    assert run_cli(argparse.ArgumentParser(prog="t"), kernel(Terminated()), []) == 143
+    assert capsys.readouterr().err.strip().splitlines() == ["t: terminated"]
+    assert run_cli(argparse.ArgumentParser(prog="t"), kernel(KeyboardInterrupt()), []) == 130
+    assert capsys.readouterr().err.strip().splitlines() == ["t: interrupted"]
+
+    def bug(a):
+        raise RuntimeError("a real bug")
+
+    with pytest.raises(RuntimeError, match="a real bug"):  # anything else still surfaces
+        run_cli(argparse.ArgumentParser(prog="t"), bug, [])
