@@ -678,7 +678,7 @@ def test_an_interrupt_wrapped_by_a_kernel_is_still_an_interrupt(capsys):
     ``pipeline render``): the CLI follows the cause and exits 143 / 130 with one line."""
     import argparse
 
-    from srbf._cliutil import Terminated, run_cli
+    from srbf.cli.util import Terminated, run_cli
 
     def kernel(interrupt):
         def fn(a):
