@@ -5,8 +5,8 @@ import argparse
 import sys
 
 from srbf._checks import check_output, parse_area, parse_envmap, parse_intensity, parse_spot, parse_vec3
+from srbf._cliutil import int_in, print_json, run_cli
 from srbf._errors import SrbfError
-from srbf.cli.util import int_in, print_json, run_cli
 
 from . import importers
 from .groundtruth import render_groundtruth

@@ -22,11 +22,11 @@ import time
 import numpy as np
 
 import srbf
+from srbf._cliutil import run_cli
 from srbf._errors import SrbfError
 from srbf.bench.rd import figure21
 from srbf.bench.report import progress, save_figure, table
 from srbf.bench.viewer import screenshot
-from srbf.cli.util import run_cli
 from srbf.io.colour import to_srgb8
 from srbf.io.exr import atomic_path, read_channels, read_rgb, write_rgb
 from srbf.relight import Relighter, control_image

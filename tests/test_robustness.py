@@ -262,7 +262,7 @@ def test_eval_json_is_strict(files):
         raise AssertionError(f"non-standard JSON constant {c}")
 
     json.loads(p.stdout, parse_constant=bad)
-    from srbf.cli.util import strict_json
+    from srbf._cliutil import strict_json
 
     assert json.dumps(strict_json({"a": float("nan"), "b": [float("-inf"), np.float32(2.5)], "c": np.inf}), allow_nan=False) == \
         '{"a": null, "b": [null, 2.5], "c": null}'
@@ -648,7 +648,7 @@ def test_light_strengths_are_checked_and_warnings_do_not_precede_errors(files, c
     import argparse
     import warnings
 
-    from srbf.cli.util import run_cli
+    from srbf._cliutil import run_cli
 
     for flag, light in (("--radiance", ["--area", "0,0,2:1,0,0:0,1,0"]), ("--intensity", ["--point", "0,0,3"])):
         r = run("srbf", "relight", files["raw"], *light, flag, "1e300", "--positions", files["ds"], "-o", "/tmp/never.png")
@@ -678,7 +678,7 @@ def test_an_interrupt_wrapped_by_a_kernel_is_still_an_interrupt(capsys):
     ``pipeline render``): the CLI follows the cause and exits 143 / 130 with one line."""
     import argparse
 
-    from srbf.cli.util import Terminated, run_cli
+    from srbf._cliutil import Terminated, run_cli
 
     def kernel(interrupt):
         def fn(a):

@@ -15,8 +15,8 @@ import importlib
 import os
 
 from .._checks import check_output
+from .._cliutil import int_in, positive_float, print_json
 from .._errors import SrbfError
-from ..cli.util import int_in, positive_float, print_json
 
 __all__ = ["add_parser", "main"]
 

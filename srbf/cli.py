@@ -11,22 +11,22 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from .. import bench, registry
-from .._checks import check_output, ordinal, parse_area, parse_intensity, parse_spot, parse_vec3, unit_vector
-from .._errors import SrbfError
-from .._staging import check_replaceable, holds_dataset, staged_dir
-from .._version import __version__
-from ..codec import decode, encode, read_header
-from ..codec.container import CODEC_NAMES
-from ..codec.header import check_header
-from ..evaluation import evaluate_file, iter_reconstruct
-from ..io.colour import write_png_srgb
-from ..io.dataset import DatasetWriter, read_dataset
-from ..io.exr import write_rgb
-from ..relight import FALLOFFS, Relighter
-from ..relight.envmaps import load_envmap
-from ..web import MAPS, build_bundle, export_web_files, serve
-from .util import float_in, int_in, positive_float, print_json, progress_bar, run_cli
+from . import bench, registry
+from ._checks import check_output, ordinal, parse_area, parse_intensity, parse_spot, parse_vec3, unit_vector
+from ._cliutil import float_in, int_in, positive_float, print_json, progress_bar, run_cli
+from ._errors import SrbfError
+from ._staging import check_replaceable, holds_dataset, staged_dir
+from ._version import __version__
+from .codec import decode, encode, read_header
+from .codec.container import CODEC_NAMES
+from .codec.header import check_header
+from .evaluation import evaluate_file, iter_reconstruct
+from .io.colour import write_png_srgb
+from .io.dataset import DatasetWriter, read_dataset
+from .io.exr import write_rgb
+from .relight import FALLOFFS, Relighter
+from .relight.envmaps import load_envmap
+from .web import MAPS, build_bundle, export_web_files, serve
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -14,7 +14,7 @@ import sys
 import threading
 import warnings
 
-from .._errors import BackendError, SrbfError
+from ._errors import BackendError, SrbfError
 
 __all__ = ["run_cli", "int_in", "float_in", "positive_float", "progress_bar", "join_negative_values", "strict_json", "print_json"]
 
