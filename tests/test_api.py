@@ -316,3 +316,14 @@ def test_library_errors_name_parameters_and_the_cli_names_flags(small_dataset, t
     r = run_module("srbf", "encode", small_dataset, "-o", tmp_path / "x.srbf", "--hold-out", "100000")
     assert r.returncode == 2 and "error: --hold-out must be" in r.stderr, r.stderr
     assert not (tmp_path / "x.srbf").exists()
+
+
+def test_the_tests_the_readme_names_exist():
+    """The README's bad-input table names the test holding each class: each must exist."""
+    readme = open(os.path.join(ROOT, "README.md")).read()
+    named = set(re.findall(r"`(test_\w+)`", readme))
+    assert len(named) >= 10
+    sources = "".join(open(os.path.join(ROOT, "tests", f)).read()
+                      for f in os.listdir(os.path.join(ROOT, "tests")) if f.endswith(".py"))
+    defined = set(re.findall(r"^def (test_\w+)", sources, re.M))
+    assert named <= defined, sorted(named - defined)

@@ -10,8 +10,9 @@ import numpy as np
 import OpenEXR
 import pytest
 
-from srbf import DatasetWriter, SrbfError, _exrzip, read_dataset
+from srbf import DatasetWriter, SrbfError, read_dataset
 from srbf._blas import SGEMM, project_lines
+from srbf.io import _exrzip
 from srbf.io.exr import planar_to_rgb, read_channels, read_planar_into, read_rgb, read_rgb_into, write_channels, write_rgb
 from srbf.model.projection import _swap_blocks
 
