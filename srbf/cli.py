@@ -21,9 +21,10 @@ from .codec import decode, encode, read_header
 from .codec.container import CODEC_NAMES
 from .codec.header import check_header
 from .evaluation import evaluate_file, iter_reconstruct
-from .io.colour import write_png_srgb
+from .io.colour import srgb_to_linear, write_png_srgb
 from .io.dataset import DatasetWriter, read_dataset
 from .io.exr import write_rgb
+from .io.openlime import export_relight, import_relight
 from .relight import FALLOFFS, Relighter
 from .relight.envmaps import load_envmap
 from .web import MAPS, build_bundle, export_web_files, serve
@@ -110,6 +111,17 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--maps", default="f16", choices=list(MAPS))
     w.add_argument("--port", type=int_in("--port", 0, 65535), default=0, help="port on 127.0.0.1 (default: a free one)")
     w.add_argument("--no-browser", action="store_true", help="print the URL only")
+
+    ir = sub.add_parser("import-relight", help="read a relight/OpenLIME folder (info.json + planes: ptm, hsh) into a .srbf file")
+    ir.add_argument("folder")
+    ir.add_argument("-o", "--output", required=True, help="FILE.srbf")
+    ir.add_argument("--bpp", type=positive_float, default=None, help="code the maps (bitstream v2) at this rate; default: float16 maps")
+    ir.add_argument("--float32", action="store_true", help="without --bpp: float32 maps")
+    er = sub.add_parser("export-relight", help="write a PTM or HSH .srbf file as a relight/OpenLIME folder")
+    er.add_argument("file")
+    er.add_argument("-o", "--output", required=True, help="the folder to write (info.json + plane_N.jpg)")
+    er.add_argument("--tiles", choices=["deepzoom"], default=None, help="Deep Zoom pyramids (OpenLIME's layout 'deepzoom')")
+    er.add_argument("--quality", type=int_in("--quality", 1, 100), default=95, help="JPEG quality of the planes (4:4:4)")
 
     i = sub.add_parser("info", help="print the header and chunk table")
     i.add_argument("file")
@@ -320,9 +332,9 @@ def _cmd_relight(a):
     if not np.all(np.isfinite(img)):
         raise SrbfError(_not_finite_cause(a, dec, pos))
     if ext == ".exr":
-        write_rgb(out, img)
+        write_rgb(out, srgb_to_linear(img) if dec.values == "display" else img)
     else:
-        write_png_srgb(out, img, exposure=a.exposure)
+        write_png_srgb(out, img, exposure=a.exposure, values=dec.values)
     print(f"{out}: {W}x{H} relit in {rl.last_seconds * 1000:.1f} ms ({rl.backend}){note}", file=sys.stderr)
     return 0
 
@@ -355,10 +367,12 @@ def _cmd_info(a):
         layers = "-".join(str(x[0]) for x in b.get("shapes", [])) + "-3"
         what = f"code={b.get('code')} ({h.get('k')} RGB maps), decoder MLP {layers}"
     elif b.get("kind") in ("sh", "hsh"):
-        what = f"k={h.get('k')} order {b.get('lmax')}"
+        what = f"k={h.get('k')} order {b.get('lmax')}" + (f" min_cos {b['min_cos']:.6g}" if b.get("min_cos") else "")
     else:
         what = f"k={h.get('k')} spread={b.get('spread', '-')}" if b.get("kind") == "srbf" else f"k={h.get('k')}"
     print(f"  basis {b.get('kind')} {what}  size {h.get('width')}x{h.get('height')}")
+    if h.get("values") == "display":
+        print("  values: display (sRGB-encoded, as relight/OpenLIME fits): PNG and viewer show them as they are")
     src = h.get("source", {})
     if src.get("held_out"):
         print(f"  fitted without every {ordinal(src['held_out'].get('every'))} of {src['held_out'].get('of')} lights (srbf eval scores those)")
@@ -381,13 +395,36 @@ def _cmd_info(a):
     return 0
 
 
+def _cmd_import_relight(a):
+    check_output(a.output, [a.folder])
+    if a.float32 and a.bpp is not None:
+        raise SrbfError("--float32 applies without --bpp only")
+    r = import_relight(a.folder, a.output, bpp=a.bpp, raw_dtype="float32" if a.float32 else "float16")
+    print(f"{a.output}: {r.k} {r.basis} maps, {r.file_bytes:,} bytes ({r.bpp:.3f} bpp)", file=sys.stderr)
+    return 0
+
+
+def _cmd_export_relight(a):
+    check_output(a.output, [a.file])
+    dec = decode(a.file)
+    info = export_relight(dec.basis, dec.maps, dec.directions, a.output, tiles=a.tiles, quality=a.quality,
+                          generator=f"srbf {__version__}", values=dec.values)
+    note = ("; note: the maps are linear radiance and OpenLIME shows them as display values (darker mid-tones)"
+            if dec.values == "linear" else "")
+    if "srbf_min_cos" in info:
+        note += "; OpenLIME evaluates HSH lights below 8.6 degrees of elevation as at 8.6, this file goes to the horizon"
+    print(f"{a.output}: {info['type']} {info['nplanes'] // 3} planes of {info['width']}x{info['height']}{note}", file=sys.stderr)
+    return 0
+
+
 def _cmd_bench(a):
     return bench.main(a)
 
 
 def _main(a) -> int:
     return {"encode": _cmd_encode, "decode": _cmd_decode, "eval": _cmd_eval, "info": _cmd_info, "bench": _cmd_bench,
-            "relight": _cmd_relight, "export-web": _cmd_export_web, "view": _cmd_view}[a.cmd](a)
+            "relight": _cmd_relight, "export-web": _cmd_export_web, "view": _cmd_view,
+            "import-relight": _cmd_import_relight, "export-relight": _cmd_export_relight}[a.cmd](a)
 
 
 def main(argv=None) -> int:

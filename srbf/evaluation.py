@@ -11,6 +11,7 @@ import numpy as np
 from ._checks import check_unit, ordinal
 from ._errors import SrbfError
 from .codec import Decoded, decode
+from .io.colour import srgb_to_linear
 from .io.dataset import Dataset, read_dataset
 from .io.exr import read_rgb
 from .metrics import PSNRAccumulator, bits_per_pixel, psnr, psnr_hdr
@@ -42,8 +43,12 @@ def reconstruct(source, directions, basis=None, tile: int = 1 << 16) -> np.ndarr
 
     ``source`` is maps ``(k, H, W, 3)`` with their ``basis``, a :class:`~srbf.FitResult`
     or a :class:`~srbf.Decoded` (all maps); ``tile``: pixels per batch (the result does not
-    depend on it)."""
+    depend on it).  The images are linear: a file whose maps reconstruct display values
+    (``values: "display"``, imported from relight/OpenLIME) is passed through the sRGB
+    decoding curve."""
     maps, basis = _maps_and_basis(source, basis)
+    if getattr(source, "values", "linear") == "display":
+        return srgb_to_linear(reconstruct(maps, directions, basis, tile))
     if not getattr(basis, "linear", True):  # a neural decoder
         return basis.render(maps, check_unit(directions, "light direction").reshape(-1, 3))
     B = basis.evaluate(check_unit(directions, "light direction"))  # (M, k)
@@ -64,9 +69,11 @@ def iter_reconstruct(source, directions, basis=None, batch: int = 32):
     at most ``batch`` directions and :data:`RECONSTRUCT_BATCH_BYTES`, so memory stays at
     one batch."""
     maps, basis = _maps_and_basis(source, basis)
+    display = getattr(source, "values", "linear") == "display"
     batch = max(1, min(int(batch), RECONSTRUCT_BATCH_BYTES // max(1, maps[0].nbytes)))
     for b0 in range(0, len(directions), batch):
-        yield b0, reconstruct(maps, directions[b0 : b0 + batch], basis)
+        imgs = reconstruct(maps, directions[b0 : b0 + batch], basis)
+        yield b0, srgb_to_linear(imgs) if display else imgs
 
 
 def score_file(path, dataset: Dataset, images=None, progress=None) -> tuple[Decoded, PSNRAccumulator]:

@@ -36,7 +36,8 @@ def test_ptm_terms_are_the_biquadratic_of_the_projected_light():
     np.testing.assert_allclose(PTMBasis(frame).evaluate(d), np.stack([u * u, v * v, u * v, u, v, np.ones_like(u)], 1), atol=1e-6)
 
 
-@pytest.mark.parametrize("basis", [PTMBasis(Frame([0.1, 0, 1])), HSHBasis(2, Frame([0, 0.1, 1])), HSHBasis(3)])
+@pytest.mark.parametrize("basis", [PTMBasis(Frame([0.1, 0, 1])), HSHBasis(2, Frame([0, 0.1, 1])), HSHBasis(3),
+                                   HSHBasis(2, Frame(), 0.95)])  # min_cos: every light here is below it
 def test_kernels_relight_rti_bases_like_numpy(basis):
     """The drjit kernels (point, spot, directional) give the numpy reference's image for PTM and HSH."""
     rng = np.random.default_rng(1)

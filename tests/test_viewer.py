@@ -20,7 +20,7 @@ from playwright.sync_api import sync_playwright
 import srbf
 from srbf.web import build_bundle, serve
 
-from .conftest import run_module
+from .conftest import run_module, shared_path
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox", "--disable-background-networking",
@@ -298,3 +298,25 @@ def test_view_server_holds_under_load_and_refuses_a_foreign_host(coded, capfd):
         srv.shutdown()
         srv.server_close()
     assert "Traceback" not in capfd.readouterr().err
+
+
+def test_a_display_valued_file_is_shown_as_openlime_shows_it(browser, tmp_path):
+    """A file imported from relight (display values, OpenLIME's HSH clamp): the page shows
+    the values without a second sRGB curve, at a light below the clamp too."""
+    from .test_openlime import COIN, lights_of, openlime_image, u8
+
+    src = shared_path(*COIN, "hsh")
+    f = tmp_path / "coin.srbf"
+    assert run_module("srbf", "import-relight", src, "-o", f).returncode == 0
+    dec = srbf.decode(f)
+    W, H = dec.maps.shape[2], dec.maps.shape[1]
+    L = lights_of(src)
+    low = L[np.argmin(L[:, 2])]  # 2.5° of elevation
+    srv, url = serve(build_bundle(dec))
+    try:
+        page = open_view(browser, url + "#light=directional:" + ",".join(f"{x:.6f}" for x in low) + "&ui=0", W, H)
+        shot = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB"))
+        page.close()
+    finally:
+        srv.shutdown()
+    assert psnr_8bit(shot, u8(openlime_image(src, low))) >= 40

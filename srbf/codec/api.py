@@ -92,7 +92,8 @@ def encode_maps(maps, basis: Basis, directions=None, path=None, *, bpp: float | 
                 sampling: dict | None = None, frame: Frame | None = None, irradiance=math.pi, fit_info: dict | None = None,
                 source: str | None = None, allocation: str = "rd", split=(2, 1, 1), levels: int | None = None,
                 chroma_floor: bool = True, workers: int | None = None,
-                held_out: dict | None = None, chroma: str = "luma-direction", options=None, lights=None) -> EncodeResult:
+                held_out: dict | None = None, chroma: str = "luma-direction", options=None, lights=None,
+                values: str = "linear") -> EncodeResult:
     """Write relighting maps as a ``.srbf`` file (atomically).
 
     Parameters
@@ -143,6 +144,10 @@ def encode_maps(maps, basis: Basis, directions=None, path=None, *, bpp: float | 
     held_out : dict, optional
         ``{"every": n, "of": M}``: the lights are the source dataset's without every n-th
         (recorded in the header; ``srbf eval`` then scores the held-out lights).
+    values : {'linear', 'display'}
+        What the maps reconstruct: linear radiance (default) or display (sRGB-encoded)
+        values, as relight/OpenLIME fits do (``srbf import-relight``); outputs then skip
+        the sRGB curve (PNG, viewer) or undo it (EXR, ``decode``, ``eval``).
 
     Returns
     -------
@@ -166,7 +171,7 @@ def encode_maps(maps, basis: Basis, directions=None, path=None, *, bpp: float | 
     M = len(dirs)
     frame = frame or basis.frame
     header = build_header(k, H, W, basis, lights_header(dirs, frame, sampling, (held_out or {}).get("every")), frame, irradiance, fit_info=fit_info,
-                          source=source, n_lights=M, held_out=held_out)
+                          source=source, n_lights=M, held_out=held_out, values=values)
     if raw:
         name, code, dt = _RAW[raw_dtype]
         if raw_dtype == "float16" and np.abs(maps).max() > np.finfo(np.float16).max:
@@ -370,6 +375,11 @@ class Decoded:
     @property
     def k(self) -> int:
         return self.basis.k
+
+    @property
+    def values(self) -> str:
+        """"linear" (radiance) or "display" (sRGB-encoded values: files from relight/OpenLIME)."""
+        return self.header.get("values", "linear")
 
     @property
     def complete(self) -> bool:

@@ -106,10 +106,14 @@ def basis_from_header(d: dict):
 
 
 def build_header(k: int, height: int, width: int, basis, lights: dict, frame: Frame, irradiance, *, fit_info: dict | None = None,
-                 source: str | None = None, n_lights: int, held_out: dict | None = None) -> dict:
+                 source: str | None = None, n_lights: int, held_out: dict | None = None, values: str = "linear") -> dict:
     """Every header field but ``colour`` and ``codec`` (the map codec adds those).
     ``held_out``: ``{"every": n, "of": M}`` when the file was fitted without every n-th
-    of the source dataset's M lights (``srbf encode --hold-out``)."""
+    of the source dataset's M lights (``srbf encode --hold-out``).  ``values``: "linear"
+    (radiance, the default; not written) or "display" (the maps reconstruct sRGB-encoded
+    values, as files imported from relight/OpenLIME do)."""
+    if values not in VALUES:
+        raise SrbfError(f"values must be one of {', '.join(VALUES)}, not {values!r}")
     fit_info = fit_info or {}
     src = {"n_lights": int(n_lights)} if source is None else {"dataset": source, "n_lights": int(n_lights)}
     if held_out:
@@ -126,13 +130,15 @@ def build_header(k: int, height: int, width: int, basis, lights: dict, frame: Fr
         "irradiance": np.broadcast_to(np.asarray(irradiance, np.float64), (3,)).tolist(),
         "fit": {"method": fit_info.get("method"), "tol": fit_info.get("tol"), "rho": fit_info.get("rho")},
         "source": src,
-    }
+    } | ({"values": values} if values != "linear" else {})
 
 
 _RAW_ITEM = {"raw-f32": (0, 4), "raw-f16": (1, 2)}
 _CODEC_IDS = {"raw-f32": 0, "raw-f16": 1, "wavelet-v1": 2}
 #: the versions of the wavelet bitstream this reader decodes (docs/bitstream.md)
 WAVELET_VERSIONS = (1, 2)
+#: what the maps reconstruct: linear radiance, or display (sRGB-encoded) values
+VALUES = ("linear", "display")
 MAX_K = 4096
 MAX_SIDE = 65536
 MAX_LIGHTS = 1 << 20
@@ -293,6 +299,8 @@ def check_header(info) -> tuple:
         raise FormatError(f"{path}: {n} reference lights x {k} maps exceed the memory budget")
     if "irradiance" in h:
         get_irradiance(h, where, FormatError)
+    if h.get("values", "linear") not in VALUES:
+        raise FormatError(f"{where}: 'values' must be one of {', '.join(map(repr, VALUES))}, not {h.get('values')!r}")
     _check_basis(h, k, where)
     try:
         basis = basis_from_header(h["basis"])

@@ -25,13 +25,22 @@ def linear_to_srgb(x) -> np.ndarray:
 
 
 def srgb_to_linear(s) -> np.ndarray:
-    """sRGB-encoded values in [0, 1] → linear float32."""
+    """sRGB-encoded values → linear float32 (the curve's power segment continues above 1,
+    its linear segment below 0)."""
     s = np.asarray(s, np.float64)
-    return np.where(s <= 0.04045, s / 12.92, ((s + 0.055) / 1.055) ** 2.4).astype(np.float32)
+    return np.where(s <= 0.04045, s / 12.92, ((np.maximum(s, 0.04045) + 0.055) / 1.055) ** 2.4).astype(np.float32)
 
 
-def to_srgb8(img, exposure: float = 0.0) -> np.ndarray:
-    """Linear ``(H, W, 3)`` → uint8 sRGB: scale by 2^exposure, clamp to [0, 1], sRGB curve, round."""
+def to_srgb8(img, exposure: float = 0.0, values: str = "linear") -> np.ndarray:
+    """Linear ``(H, W, 3)`` → uint8 sRGB: scale by 2^exposure, clamp to [0, 1], sRGB curve, round.
+
+    ``values="display"``: ``img`` is sRGB-encoded already (a file imported from relight/
+    OpenLIME): at exposure 0 it is clamped and rounded as it is, otherwise linearized,
+    scaled and encoded again."""
+    if values == "display":
+        if exposure == 0:
+            return np.round(np.clip(np.asarray(img, np.float64), 0.0, 1.0) * 255).astype(np.uint8)
+        img = srgb_to_linear(img)
     return np.round(linear_to_srgb(np.asarray(img, np.float64) * 2.0**exposure) * 255).astype(np.uint8)
 
 
@@ -67,6 +76,6 @@ def write_png(path, rgb8) -> None:
             f.write(data)
 
 
-def write_png_srgb(path, img, exposure: float = 0.0) -> None:
-    """Tone-map a linear image (:func:`to_srgb8`) and write it as PNG."""
-    write_png(path, to_srgb8(img, exposure))
+def write_png_srgb(path, img, exposure: float = 0.0, values: str = "linear") -> None:
+    """Tone-map a linear (or display-valued, see :func:`to_srgb8`) image and write it as PNG."""
+    write_png(path, to_srgb8(img, exposure, values))

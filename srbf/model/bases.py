@@ -247,17 +247,32 @@ class HSHBasis(_Harmonics):
 
     lmax: int
     frame: Frame = field(default_factory=Frame)
+    #: lights lower than this cos θ are evaluated at it (same φ): 0, the horizon, by default;
+    #: files imported from OpenLIME take its cos(3.1415/2 − 0.15) (srbf.io.openlime)
+    min_cos: float = 0.0
     kind: ClassVar[str] = "hsh"
     _max_order: ClassVar[int] = 12
+
+    def __post_init__(self):
+        super().__post_init__()
+        c = self.min_cos
+        if isinstance(c, bool) or not isinstance(c, (int, float)) or not 0.0 <= c < 1.0:
+            raise SrbfError(f"HSH min_cos must be a number in [0, 1), got {c!r}")
+        self.min_cos = float(c)
 
     def evaluate(self, dirs, dtype=np.float32) -> np.ndarray:
         """Basis values ``(M, k)`` at unit directions ``(M, 3)``, computed in float64 and returned as ``dtype``."""
         loc = self.frame.to_local(np.asarray(dirs, np.float64).reshape(-1, 3))
-        z = 2.0 * np.clip(loc[:, 2], 0.0, 1.0) - 1.0  # cos θ' (φ is unchanged)
+        z = 2.0 * np.clip(loc[:, 2], self.min_cos, 1.0) - 1.0  # cos θ' (φ is unchanged)
         return _real_sh(loc[:, 0], loc[:, 1], z, self.lmax, 2 * math.pi).astype(dtype, copy=False)
 
     def to_dict(self) -> dict:
-        return {"kind": "hsh", "k": self.k, "lmax": self.lmax, **_frame_dict(self.frame)}
+        return {"kind": "hsh", "k": self.k, "lmax": self.lmax, **_frame_dict(self.frame)} | (
+            {"min_cos": self.min_cos} if self.min_cos else {})
+
+    @classmethod
+    def from_dict(cls, d: dict):
+        return cls(int(d["lmax"]), _frame_of(d), d.get("min_cos", 0.0))
 
 
 # -- PCA ------------------------------------------------------------------------------

@@ -140,6 +140,7 @@ class Relighter:
                 self._poff = self.poly.offset
         elif self.kind in ("sh", "hsh", "ptm"):
             self._lmax = int(getattr(basis, "lmax", 0))
+            self._min_cos = float(getattr(basis, "min_cos", 0.0))
             fr = basis.frame
             self._frame = np.stack([fr.azimuth_axis, fr.b, fr.pole])  # rows: local x, y, z in world coordinates
         dr.eval(self._state)
@@ -226,7 +227,7 @@ class Relighter:
         scale = 1.0
         if self.kind == "hsh":
             # H_l^m(θ, φ) = √2 Y_l^m(θ', φ), cos θ' = 2 cos θ − 1: the same azimuth, a new polar angle
-            zc = dr.clip(z, 0.0, 1.0)
+            zc = dr.clip(z, self._min_cos, 1.0)  # lights below min_cos (0: the horizon) taken at it
             z2 = dr.fma(zc, 2.0, -1.0)
             s_old = dr.sqrt(dr.maximum(dr.fma(x, x, y * y), 1e-30))
             f = dr.sqrt(dr.maximum(1.0 - z2 * z2, 0.0)) / s_old

@@ -102,10 +102,12 @@ def build_bundle(dec: Decoded, positions=None, coverage=None, maps: str = "f16",
                      poly={"coef": p.coef.tolist(), "power": p.power, "c_min": p.c_min, "scale": p.scale})
     elif kind in ("sh", "hsh"):
         basis["lmax"] = dec.basis.lmax
+        if getattr(dec.basis, "min_cos", 0.0):
+            basis["min_cos"] = dec.basis.min_cos
     files = {name: _static(name) for name in _STATIC}
     meta = {"format": "srbf-web", "version": BUNDLE_VERSION, "title": title, "width": W, "height": H, "basis": basis,
             "irradiance": [float(x) for x in dec.irradiance], "lights": np.round(dec.directions, 5).tolist(),
-            "frame": dec.header.get("frame", basis["frame"])}
+            "frame": dec.header.get("frame", basis["frame"]), "values": dec.values}
     if maps == "f16":
         files["maps.f16"] = np.ascontiguousarray(dec.maps, "<f2").tobytes()
         meta["maps"] = {"encoding": "f16", "file": "maps.f16"}

@@ -19,7 +19,7 @@ uniform sampler2D geom;        // xyz world position, a coverage
 uniform sampler2D params;      // row 0: SRBF centres; 1: u8 offsets; 2: u8 scales; 3: SH K factors; 4: this frame's basis values (directional)
 uniform int K, kind, lightType, falloff, hasGeom, u8, lmax, pdeg, ppow;
 uniform vec3 Ldir, S, I, spotAxis, frameA, frameB, frameP;
-uniform float cutoff, beam, invWidth, pscale, poff;
+uniform float cutoff, beam, invWidth, pscale, poff, minCos;
 uniform float pcoef[24];
 out vec4 outColor;
 
@@ -45,7 +45,7 @@ vec3 ptmSum(vec3 L, ivec2 p) {  // PTM: lu², lv², lu·lv, lu, lv, 1 of the lig
 
 vec3 shSum(vec3 L, ivec2 p) {  // real SH without the Condon-Shortley phase, as srbf.SHBasis; HSH (kind 2): cos θ' = 2 cos θ − 1
   float x = dot(L, frameA), y = dot(L, frameB), z = clamp(dot(L, frameP), -1.0, 1.0);
-  if (kind == 2) z = 2.0 * max(z, 0.0) - 1.0;
+  if (kind == 2) z = 2.0 * max(z, minCos) - 1.0;
   float phi = atan(y, x), s = sqrt(max(0.0, 1.0 - z * z));
   vec3 acc = vec3(0.0);
   float pmm = 1.0;
@@ -93,6 +93,7 @@ const DISPLAY = `#version 300 es
 precision highp float; precision highp int; precision highp sampler2D;
 uniform sampler2D img;
 uniform float gain, zoom, canvasH;
+uniform int display;  // 1: the maps reconstruct sRGB-encoded values (a file from relight/OpenLIME)
 uniform vec2 offset;
 uniform ivec2 imgSize;
 out vec4 outColor;
@@ -100,7 +101,12 @@ void main() {
   vec2 ip = (vec2(gl_FragCoord.x, canvasH - gl_FragCoord.y) - offset) / zoom;  // image pixel, y down
   ivec2 q = ivec2(floor(ip));
   if (ip.x < 0.0 || ip.y < 0.0 || q.x >= imgSize.x || q.y >= imgSize.y) { outColor = vec4(0.106, 0.110, 0.122, 1.0); return; }
-  vec3 x = clamp(texelFetch(img, q, 0).rgb * gain, 0.0, 1.0);
+  vec3 t = texelFetch(img, q, 0).rgb;
+  if (display == 1) {
+    if (gain == 1.0) { outColor = vec4(clamp(t, 0.0, 1.0), 1.0); return; }
+    t = mix(t / 12.92, pow((max(t, 0.0) + 0.055) / 1.055, vec3(2.4)), step(vec3(0.04045), t));  // to linear, then exposure
+  }
+  vec3 x = clamp(t * gain, 0.0, 1.0);
   vec3 s = mix(12.92 * x, 1.055 * pow(x, vec3(1.0 / 2.4)) - 0.055, step(vec3(0.0031308), x));
   outColor = vec4(s, 1.0);
 }`;
@@ -290,8 +296,9 @@ function staticUniforms() {
     gl.uniform1i(p.u("ppow"), b.poly.power);
     gl.uniform1f(p.u("pscale"), b.poly.scale);
     gl.uniform1f(p.u("poff"), -1.0 - b.poly.c_min * b.poly.scale);
-  } else gl.uniform1i(p.u("lmax"), b.lmax || 0);
+  } else { gl.uniform1i(p.u("lmax"), b.lmax || 0); gl.uniform1f(p.u("minCos"), b.min_cos || 0); }
   gl.useProgram(progDisplay);
+  gl.uniform1i(progDisplay.u("display"), meta.values === "display" ? 1 : 0);
   gl.uniform1i(progDisplay.u("img"), 3);
   gl.uniform2i(progDisplay.u("imgSize"), W, H);
 }
@@ -346,7 +353,7 @@ function basisValues(L) {  // G_i(L): SRBF exp(-acos(L·C_i)²/2Δ²), or real S
   }
   const l0 = toLocal(L);
   if (b.kind === "ptm") return [l0[0] * l0[0], l0[1] * l0[1], l0[0] * l0[1], l0[0], l0[1], 1];
-  const zc = Math.min(1, Math.max(-1, l0[2])), z = b.kind === "hsh" ? 2 * Math.max(zc, 0) - 1 : zc;  // HSH: cos θ' = 2 cos θ − 1
+  const zc = Math.min(1, Math.max(-1, l0[2])), z = b.kind === "hsh" ? 2 * Math.max(zc, b.min_cos || 0) - 1 : zc;  // HSH: cos θ' = 2 cos θ − 1
   const phi = Math.atan2(l0[1], l0[0]), s = Math.sqrt(Math.max(0, 1 - z * z));
   const out = new Array(b.k).fill(0);
   let pmm = 1;
