@@ -94,7 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--samples", type=int_in("--samples", 1, 4096), default=64, help="area: stratified points on the rectangle (a square)")
     r.add_argument("--intensity", default="1", help="radiant intensity I (W/sr), or R,G,B (point and spot)")
     r.add_argument("--falloff", default="inverse_square", choices=list(FALLOFFS))
-    r.add_argument("--positions", help="dataset whose aov.exr gives per-pixel positions and coverage")
+    r.add_argument("--positions", help="dataset whose aov.exr gives per-pixel positions and coverage, or 'plane' (a flat "
+                                       "object in z = 0, one unit wide: captures without geometry)")
     r.add_argument("--backend", default="auto", choices=["auto", "llvm", "cuda"])
     r.add_argument("--exposure", type=float_in("--exposure", -64, 64), default=0.0, help="PNG only: exposure in stops before the sRGB curve")
     r.add_argument("-o", "--output", required=True, help="OUT.exr (linear float) or OUT.png (tone-mapped sRGB)")
@@ -102,12 +103,12 @@ def build_parser() -> argparse.ArgumentParser:
     x = sub.add_parser("export-web", help="write the browser viewer for a .srbf file: a static folder (index.html + data)")
     x.add_argument("file")
     x.add_argument("-o", "--output", required=True, help="the folder to write (any static file server can serve it)")
-    x.add_argument("--positions", help="dataset whose aov.exr gives per-pixel positions and coverage (point and spot lights)")
+    x.add_argument("--positions", help="dataset whose aov.exr gives per-pixel positions and coverage (point and spot lights), or plane")
     x.add_argument("--maps", default="f16", choices=list(MAPS), help="f16: the decoded maps exactly as float16 (default); u8: 8-bit PNG planes")
 
     w = sub.add_parser("view", help="serve the browser viewer on 127.0.0.1 and open it")
     w.add_argument("file")
-    w.add_argument("--positions", help="dataset whose aov.exr gives per-pixel positions and coverage (point and spot lights)")
+    w.add_argument("--positions", help="dataset whose aov.exr gives per-pixel positions and coverage (point and spot lights), or plane")
     w.add_argument("--maps", default="f16", choices=list(MAPS))
     w.add_argument("--port", type=int_in("--port", 0, 65535), default=0, help="port on 127.0.0.1 (default: a free one)")
     w.add_argument("--no-browser", action="store_true", help="print the URL only")
@@ -236,9 +237,17 @@ def _cmd_eval(a):
 
 
 def _positions(dataset, W, H):
-    """``(positions or None, coverage or None)`` of ``--positions DATASET`` for maps of W×H."""
+    """``(positions or None, coverage or None)`` of ``--positions DATASET`` for maps of W×H;
+    ``plane`` (unless a dataset of that name exists): a flat object in z = 0, one unit
+    across its longer side, centred at the origin, x to the right and y up the image —
+    the frame of ``.lp`` and relight lights, for captures without geometry."""
     if not dataset:
         return None, None
+    if dataset == "plane" and not os.path.exists(dataset):
+        s = 1.0 / max(W, H)
+        ys, xs = np.mgrid[0:H, 0:W].astype(np.float32)
+        P = np.stack([(xs + 0.5 - W / 2) * s, (H / 2 - ys - 0.5) * s, np.zeros_like(xs)], axis=-1)
+        return P.astype(np.float32), None
     ds = read_dataset(dataset)
     if (ds.width, ds.height) != (W, H):
         raise SrbfError(f"--positions {dataset} is {ds.width}x{ds.height}, the file is {W}x{H}")

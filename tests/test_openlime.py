@@ -213,3 +213,22 @@ def test_header_values_and_min_cos_are_checked(tmp_path):
     assert dec.values == "display" and dec.basis.min_cos == 0.25
     low = np.array([[0.99, 0, np.sqrt(1 - 0.99**2)]])
     np.testing.assert_allclose(dec.basis.evaluate(low), b.evaluate([[np.sqrt(1 - 0.25**2), 0, 0.25]]), atol=1e-7)
+
+
+def test_point_lights_on_a_capture_without_geometry_use_a_plane(tmp_path):
+    """``--positions plane``: the object flat in z = 0, one unit across, x right, y up."""
+    from srbf.relight import relight_reference
+
+    src = shared_path(*COIN, "ptm")
+    f = tmp_path / "coin.srbf"
+    assert main(["import-relight", src, "-o", str(f)]) == 0
+    assert main(["relight", str(f), "--point", "0.3,0.4,1", "--intensity", "2", "--positions", "plane", "-o", str(tmp_path / "p.exr")]) == 0
+    dec = srbf.decode(f)
+    H, W = dec.maps.shape[1:3]
+    ys, xs = np.mgrid[0:H, 0:W]
+    P = np.stack([(xs + 0.5 - W / 2) / max(W, H), (H / 2 - ys - 0.5) / max(W, H), np.zeros((H, W))], -1).astype(np.float32)
+    want = srgb_to_linear(relight_reference(dec.maps, dec.basis, P, position=[0.3, 0.4, 1.0], intensity=2.0))
+    got = read_rgb(str(tmp_path / "p.exr"))
+    np.testing.assert_allclose(got, want, rtol=1e-3, atol=1e-4)
+    # the top-right corner is nearer the light than the bottom-left: brighter
+    assert got[: H // 4, -W // 4 :].mean() > got[-H // 4 :, : W // 4].mean()
