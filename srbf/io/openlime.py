@@ -326,6 +326,9 @@ def export_relight(basis, maps, directions, out_dir, tiles: str | None = None, q
     ``min_cos`` as ``srbf_min_cos``; OpenLIME shows the values as display values and
     clamps HSH lights at 8.6° either way.  Returns the ``info.json`` written."""
     kind = getattr(basis, "kind", None)
+    if kind == "neural":  # OpenLIME's ShaderNeural: inputs code + (lx, ly), three layers
+        raise SrbfError("a neural file does not fit NeuralRTI's layout: OpenLIME's neural shader feeds its network the 2-D "
+                        "light (lx, ly), srbf's decoder takes the 3-D light; export a ptm or hsh file")
     if kind not in TYPES or (kind == "hsh" and basis.lmax != 2):
         raise SrbfError(f"relight/OpenLIME folders hold ptm or order-2 hsh maps, not {kind}"
                         + (f" of order {basis.lmax}" if kind == "hsh" else ""))
