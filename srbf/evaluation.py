@@ -197,7 +197,7 @@ def eval_groundtruth(dec, ds, with_control: bool = True) -> list:
     for i, g in enumerate(gts):
         ref = ds.load_groundtruth(g)
         if g["type"] in ("envmap", "area") and not _takes_integrated_lights(dec.basis, g["type"]):
-            # a neural decoder (and PCA, for area lights) has no closed form to integrate
+            # PCA's interpolated eigen-functions have no closed form for area lights
             out.append({"light": i, "type": g["type"], "image": g["image"], "psnr_db": None, "psnr_hdr_db": None,
                         "skipped": f"{dec.basis.kind} files cannot be relit under {g['type']} lights"})
             continue
@@ -215,8 +215,6 @@ def eval_groundtruth(dec, ds, with_control: bool = True) -> list:
 
 
 def _takes_integrated_lights(basis, kind: str) -> bool:
-    if basis.kind == "neural":
-        return False
     return not (basis.kind == "pca" and kind == "area")
 
 

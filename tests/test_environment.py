@@ -130,3 +130,18 @@ def test_area_light_samples_converge(direct):
     err = {n: float(np.abs(rl.area(*args, samples=n) - ref).max() / ref.max()) for n in (4, 16, 64, 256)}
     assert err[4] > err[16] > err[64] > err[256] and err[64] < 2e-3, err
     assert math.isfinite(sum(err.values()))
+
+
+def test_neural_files_under_environment_and_area_lights_against_mitsuba(direct, tmp_path):
+    """The decoder integrated over the map's cells and the area light's samples: the mean
+    within 3 % of Mitsuba's on the unseen scene (the issue's bar), PSNR recorded."""
+    pytest.importorskip("jax", reason="the [neural] extra (JAX, optax) is not installed")
+    ds, _, _ = direct
+    f = tmp_path / "n.srbf"
+    srbf.encode(ds, f, basis="neural", raw=True, epochs=40)
+    rows = {g["type"]: g for g in srbf.evaluate_file(f, ds)["groundtruth"]}
+    for kind in ("envmap", "area"):
+        g = rows[kind]
+        print(kind, {k: g[k] for k in ("mean_ratio", "psnr_db", "control_psnr_db")})
+        assert "skipped" not in g and abs(g["mean_ratio"] - 1) < 0.03, g
+

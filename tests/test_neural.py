@@ -63,8 +63,19 @@ def test_neural_relights_point_lights_per_pixel(analytic_dataset, neural_file, t
     p = run_module("srbf", "relight", out, "--point", "0.5,-0.4,2", "--positions", analytic_dataset, "-o", tmp_path / "n.exr")
     assert p.returncode == 0, p.stderr
     np.testing.assert_allclose(srbf.read_rgb(tmp_path / "n.exr"), rl.point(S, 1.0), rtol=1e-4, atol=1e-6)
-    e = run_module("srbf", "relight", out, "--envmap", "sky", "-o", tmp_path / "e.exr")
-    assert e.returncode == 2 and "linear basis" in e.stderr
+    e = run_module("srbf", "relight", out, "--envmap", "sky", "--rotate", "30", "-o", tmp_path / "e.exr")
+    assert e.returncode == 0, e.stderr
+    # the environment is the sum of the decoder at the cells' directions (numpy decoder here)
+    from srbf.relight.envmaps import builtin
+    from srbf.relight.neural import NeuralRelighter
+
+    rl0 = Relighter.from_decoded(dec)
+    integ = rl0.environment_integrals(builtin("sky"))
+    dirs, wts = integ.lights(30.0)
+    assert integ.cells >= 32 and np.all(wts >= 0)
+    ref = NeuralRelighter(dec.maps, dec.basis)
+    want = sum(ref.directional(d) * w for d, w in zip(dirs, wts))
+    np.testing.assert_allclose(srbf.read_rgb(tmp_path / "e.exr"), want, rtol=2e-4, atol=1e-5)
 
 
 
@@ -98,9 +109,52 @@ def test_bench_relit_every_method_on_an_unseen_scene_with_groundtruth(small_data
         assert pts, m
         for q in pts:
             assert q["file_bytes"] > 0 and 0 < q["ssim"] <= 1 and np.isfinite(q["psnr_db"]) and np.isfinite(q["gt_psnr_db"]), (m, q)
-    # srbf eval of a neural file: the area light it cannot integrate is skipped, with the reason
+    # srbf eval of a neural file scores the area light too (the decoder summed over its samples)
     n = tmp_path / "n.srbf"
     assert run_module("srbf", "encode", ds_dir, "-o", n, "--basis", "neural", "--epochs", "1", "--bpp", "4").returncode == 0
     rows = json.loads(run_module("srbf", "eval", n, ds_dir, "--json").stdout)["groundtruth"]
     assert [g["type"] for g in rows] == ["point", "spot", "area"]
-    assert rows[2]["psnr_db"] is None and "area" in rows[2]["skipped"] and all(np.isfinite(g["psnr_db"]) for g in rows[:2])
+    assert all("skipped" not in g for g in rows) and all(np.isfinite(g["psnr_db"]) for g in rows[:2]), rows
+    assert rows[2]["psnr_db"] is None  # this area light faces away: Mitsuba's image and ours are black (PSNR inf, JSON null)
+
+
+def test_the_drjit_kernel_runs_the_numpy_decoder_and_never_recompiles(analytic_dataset, neural_file):
+    """Relighter's neural kernel (LLVM) against NeuralRelighter (numpy) for every light it
+    takes; a second light position replays the same compiled kernel."""
+    import drjit as dr
+
+    from srbf.relight.environment import area_samples
+    from srbf.relight.neural import NeuralRelighter
+
+    out, _ = neural_file
+    ds = srbf.read_dataset(analytic_dataset)
+    dec = srbf.decode(out)
+    P, cov = ds.positions(), ds.coverage()
+    rl = Relighter.from_decoded(dec, positions=P, coverage=cov, backend="llvm")
+    assert rl.backend == "llvm" and rl.kind == "neural"
+    ref = NeuralRelighter(dec.maps, dec.basis, positions=P, coverage=cov, irradiance=dec.irradiance)
+    L = np.array([0.3, -0.2, 0.93]) / np.linalg.norm([0.3, -0.2, 0.93])
+    np.testing.assert_allclose(rl.directional(L), ref.directional(L), rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(rl.spot([0.2, -0.3, 2.5], [0, 0, 0.2], 30, 20, 5.0), ref.spot([0.2, -0.3, 2.5], [0, 0, 0.2], 30, 20, 5.0),
+                               rtol=1e-4, atol=1e-6)
+    # an area light: the decoder at each sample point's per-pixel vector, cosine at the emitter, 1/d²
+    centre, eu, ev = [0.3, -0.4, 2.0], [0.4, 0, 0], [0, -0.4, 0]
+    pts, n, dA = area_samples(centre, eu, ev, 16)
+    want = np.zeros_like(P)
+    for p in pts:
+        v = p - P
+        d2 = np.sum(v * v, -1, keepdims=True)
+        Lp = v / np.sqrt(d2)
+        want += dec.basis.render(dec.maps, Lp) * (2.0 * dA / np.pi) * np.maximum(-(Lp @ n), 0)[..., None] / d2
+    want[cov <= 0] = 0
+    np.testing.assert_allclose(rl.area(centre, eu, ev, 2.0, samples=16), want, rtol=1e-3, atol=1e-5)
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()
+        rl.point([1, -1, 2], 3.0)
+        first = [h["hash"] for h in dr.kernel_history() if h["type"] == dr.KernelType.JIT]
+        rl.point([1.5, -0.5, 2.2], 2.0)
+        second = [h for h in dr.kernel_history() if h["type"] == dr.KernelType.JIT]
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert first and [h["hash"] for h in second] == first and all(h["cache_hit"] for h in second)

@@ -184,8 +184,11 @@ def test_bench_relight_json_and_steps():
     p = run_module("srbf", "bench", "relight", "--size", "64x32", "--ks", "9", "--frames", "2", "--repeats", "1", "--json")
     assert p.returncode == 0, p.stderr
     res = json.loads(p.stdout)
-    assert {(r["basis"], r["dtype"]) for r in res["results"]} == {(b, d) for b in ("srbf", "sh") for d in ("float32", "float16")}
-    for r in res["results"]:
+    assert {(r["basis"], r["dtype"]) for r in res["results"]} == {(b, d) for b in ("srbf", "sh") for d in ("float32", "float16")} | {
+        ("neural", "float32")}
+    neural = [r for r in res["results"] if r["basis"] == "neural"]
+    assert {r["backend"] for r in neural} >= {"llvm", "numpy"} and all(r["fps"] > 0 for r in neural)
+    for r in (r for r in res["results"] if r["basis"] != "neural"):
         assert {"basis", "k", "dtype", "backend", "light", "width", "height", "fps"} <= set(r)
         assert (r["width"], r["height"], r["k"], r["light"]) == (64, 32, 9, "point") and r["fps"] > 0
         nbytes = 9 * 3 * 64 * 32 * (2 if r["dtype"] == "float16" else 4) + 64 * 32 * 25

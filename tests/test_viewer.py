@@ -45,9 +45,12 @@ def coded(small_dataset, tmp_path_factory):
     d = tmp_path_factory.mktemp("viewer")
     ds = srbf.read_dataset(small_dataset)
     out = {}
-    for basis in ("srbf", "sh", "hsh", "ptm"):
+    for basis in ("srbf", "sh", "hsh", "ptm", "neural"):
         f = d / f"{basis}.srbf"
-        srbf.encode(ds, f, basis=basis, k=6 if basis == "ptm" else 16, bpp=1.0)
+        if basis == "neural":  # a short training: the page must run the decoder the file holds, good or not
+            srbf.encode(ds, f, basis="neural", k=3, bpp=1.0, epochs=6)
+        else:
+            srbf.encode(ds, f, basis=basis, k=6 if basis == "ptm" else 16, bpp=1.0)
         out[basis] = str(f)
     return ds, out
 
@@ -73,7 +76,7 @@ def psnr_8bit(a, b):
     return 10 * np.log10(255.0**2 / np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
 
 
-@pytest.mark.parametrize("basis", ["srbf", "sh", "hsh", "ptm"])
+@pytest.mark.parametrize("basis", ["srbf", "sh", "hsh", "ptm", "neural"])
 def test_page_pixels_match_the_relighter_and_the_cli_png(browser, coded, basis, tmp_path):
     ds, files = coded
     dec = srbf.decode(files[basis])
@@ -241,7 +244,7 @@ def test_pca_and_outputs_inside_inputs_are_refused(coded, tmp_path):
     f = tmp_path / "p.srbf"
     srbf.encode(ds, f, basis="pca", k=4, raw=True)
     r = run_module("srbf", "export-web", f, "-o", tmp_path / "w")
-    assert r.returncode == 2 and "SRBF, SH, HSH and PTM" in r.stderr
+    assert r.returncode == 2 and "SRBF, SH, HSH, PTM and neural" in r.stderr
     copy = shutil.copytree(ds.path, tmp_path / "ds")
     r = run_module("srbf", "export-web", files["sh"], "-o", copy / "w", "--positions", copy)
     assert r.returncode == 2 and "input" in r.stderr and not (copy / "w").exists()

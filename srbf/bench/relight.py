@@ -28,8 +28,11 @@ import numpy as np
 from .._checks import parse_wh
 from .._env import load_drjit
 from ..model.bases import SHBasis, SRBFBasis
+from ..model.neural import DECODER_HIDDEN, NeuralBasis
+from ..model.sphere import Frame
 from ..relight import Relighter
 from ..relight.envmaps import builtin
+from ..relight.neural import NeuralRelighter
 from .report import progress, table
 
 __all__ = ["run_cli", "measure_bandwidth", "bench_relight", "bench_steps", "probe_loads", "STEPS"]
@@ -105,6 +108,15 @@ def _fps(rl, light, frames, repeats):
     return best
 
 
+def _neural_basis(seed=0) -> NeuralBasis:
+    """The NeuralRTI-style decoder at its default shape (a 9-value code, three ELU layers of
+    32), random weights: what a frame costs does not depend on their values."""
+    rng = np.random.default_rng(seed)
+    dims = [9 + 3, *DECODER_HIDDEN, 3]
+    return NeuralBasis(9, [(rng.normal(0, 1 / math.sqrt(a), (a, b)), rng.normal(0, 0.1, b)) for a, b in zip(dims, dims[1:])],
+                       1.0, Frame())
+
+
 def _maps(k, W, H, seed=0):
     return np.random.default_rng(seed).normal(size=(k, H, W, 3)).astype(np.float32) * 0.1
 
@@ -134,6 +146,19 @@ def bench_relight(width=1024, height=256, ks=(9, 16, 25, 36, 49), frames=30, bac
                         "bandwidth_gb_s": bw_ws[ws], "dram_bound_fps": bw[b] * 1e9 / nbytes})
         del rl
         bar.update(1)
+    nb = _neural_basis()  # the neural decoder at its default shape (environment maps: one decoder pass per cell)
+    for b in (*backends, *(("numpy",) if light != "env" else ())):
+        maps = _maps(nb.k, width, height)
+        rl = (NeuralRelighter(maps, nb, positions=P, coverage=cov) if b == "numpy"
+              else Relighter(maps, nb, positions=P, coverage=cov, backend=b))
+        slow = b == "numpy" or light == "env"
+        fps = _fps(rl, light, max(3, frames // 10) if slow else frames, 1 if slow else repeats)
+        n1 = nb.layers[0][0].shape[1]
+        nbytes = (n1 * 4 + 12) * width * height + width * height * (12 + 1 + 12)  # resident first-layer sums + RGB out
+        results.append({"basis": "neural", "k": nb.k, "dtype": "float32", "backend": b, "light": light, "width": width,
+                        "height": height, "fps": fps, "mode": "mlp", "bound_fps": None, "fraction_of_bound": None,
+                        "bandwidth_gb_s": None, "dram_bound_fps": bw[b] * 1e9 / nbytes if b in bw else None})
+        del rl
     bar.close()
     first = backends[0] if backends else None
     return {"results": results, "bandwidth_gb_s": bw.get(first), "bandwidth_gb_s_by_backend": bw, "bound_fps": bound}

@@ -1,6 +1,6 @@
 """``srbf bench viewer``: frames per second of the browser viewer's shader in headless
-Chromium (Debian's, through Playwright), at a size and k, for SRBF and SH under a point
-and a directional light.  On a machine without a GPU Chromium renders WebGL with
+Chromium (Debian's, through Playwright), at a size and k, for SRBF and SH (and the
+neural decoder at its default shape) under a point and a directional light.  On a machine without a GPU Chromium renders WebGL with
 SwiftShader on the CPU: those figures are not GPU figures, and the table says which
 renderer ran."""
 from __future__ import annotations
@@ -18,7 +18,7 @@ from ..codec import decode, encode_maps
 from ..model.bases import SHBasis, SRBFBasis
 from ..model.sphere import grid_directions
 from ..web import build_bundle, serve
-from .relight import _scene
+from .relight import _neural_basis, _scene
 from .report import progress, table
 
 __all__ = ["bench_viewer", "print_viewer", "run_cli", "screenshot", "CHROMIUM_ARGS"]
@@ -57,34 +57,35 @@ def bench_viewer(width=1024, height=256, ks=(25,), frames=30, gpu: bool = False)
     rows = []
     lights = {"point": "#light=point:0.8,-0.6,1.2&intensity=2", "directional": "#light=directional:0.3,-0.2,0.93"}
     args = [] if gpu else CHROMIUM_ARGS
-    bar = progress(len(ks) * 2 * len(lights), "viewer bench")
+    configs = [SRBFBasis.hammersley(k) if kind == "srbf" else SHBasis.with_k(k) for k in ks for kind in ("srbf", "sh")]
+    configs.append(_neural_basis())  # the NeuralRTI-style decoder at its default shape
+    bar = progress(len(configs) * len(lights), "viewer bench")
     with tempfile.TemporaryDirectory() as td, sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=chromium_path(), args=args)
         try:
-            for k in ks:
-                for kind in ("srbf", "sh"):
-                    basis = SRBFBasis.hammersley(k) if kind == "srbf" else SHBasis.with_k(k)
-                    maps = np.random.default_rng(0).normal(size=(basis.k, height, width, 3)).astype(np.float32) * 0.1
-                    f = os.path.join(td, f"{kind}{k}.srbf")
-                    encode_maps(maps, basis, grid_directions(6, 8)[0], f, raw=True)
-                    srv, url = serve(build_bundle(decode(f), P, cov))
-                    try:
-                        for light, frag in lights.items():
-                            page = browser.new_page(viewport={"width": width, "height": height})
-                            page.goto(url + frag + "&ui=0")
-                            page.wait_for_function("document.title === 'ready' || document.title.startsWith('error')", timeout=120000)
-                            if page.title() != "ready":
-                                raise BackendError(f"the viewer did not start in chromium: {page.title()}")
-                            renderer = page.evaluate("(() => { const gl = document.getElementById('canvas').getContext('webgl2');"
-                                                     " const e = gl.getExtension('WEBGL_debug_renderer_info');"
-                                                     " return e ? gl.getParameter(e.UNMASKED_RENDERER_WEBGL) : gl.getParameter(gl.RENDERER); })()")
-                            fps = max(page.evaluate(f"srbfViewer.benchmark({frames})") for _ in range(2))
-                            rows.append({"basis": kind, "k": basis.k, "light": light, "width": width, "height": height, "fps": fps,
-                                         "ms_per_frame": 1000.0 / fps, "renderer": renderer})
-                            page.close()
-                            bar.update(1)
-                    finally:
-                        srv.shutdown()
+            for basis in configs:
+                kind = basis.kind
+                maps = np.random.default_rng(0).normal(size=(basis.k, height, width, 3)).astype(np.float32) * 0.1
+                f = os.path.join(td, f"{kind}{basis.k}.srbf")
+                encode_maps(maps, basis, grid_directions(6, 8)[0], f, raw=True)
+                srv, url = serve(build_bundle(decode(f), P, cov))
+                try:
+                    for light, frag in lights.items():
+                        page = browser.new_page(viewport={"width": width, "height": height})
+                        page.goto(url + frag + "&ui=0")
+                        page.wait_for_function("document.title === 'ready' || document.title.startsWith('error')", timeout=120000)
+                        if page.title() != "ready":
+                            raise BackendError(f"the viewer did not start in chromium: {page.title()}")
+                        renderer = page.evaluate("(() => { const gl = document.getElementById('canvas').getContext('webgl2');"
+                                                 " const e = gl.getExtension('WEBGL_debug_renderer_info');"
+                                                 " return e ? gl.getParameter(e.UNMASKED_RENDERER_WEBGL) : gl.getParameter(gl.RENDERER); })()")
+                        fps = max(page.evaluate(f"srbfViewer.benchmark({frames})") for _ in range(2))
+                        rows.append({"basis": kind, "k": basis.k, "light": light, "width": width, "height": height, "fps": fps,
+                                     "ms_per_frame": 1000.0 / fps, "renderer": renderer})
+                        page.close()
+                        bar.update(1)
+                finally:
+                    srv.shutdown()
         finally:
             browser.close()
     bar.close()

@@ -28,7 +28,7 @@ from ..model.quadrature import dataset_weights
 from ..model.sphere import Frame
 from .envmaps import energy_outside, local_directions, lookup, mask_to_cone, to_world_matrix, world_lookup
 
-__all__ = ["EnvironmentIntegrals", "sampled_cone", "dataset_cone", "area_samples", "control_environment"]
+__all__ = ["EnvironmentIntegrals", "NeuralEnvironment", "sampled_cone", "dataset_cone", "area_samples", "control_environment"]
 
 
 def sampled_cone(lights_header: dict, directions, frame: Frame) -> float:
@@ -131,3 +131,52 @@ def control_environment(ds, envmap, rotation: float = 0.0, scale: float = 1.0, i
     w = dataset_weights(ds)[:, None] * Lj / np.asarray(ds.irradiance, np.float64)[None, :]  # (M, 3)
     out = np.einsum("mc,mhwc->hwc", w, imgs.astype(np.float64))
     return np.where(ds.coverage()[..., None] > 0, out, 0.0).astype(np.float32)
+
+
+class NeuralEnvironment:
+    """A lat-long map for a representation that is not a weighted sum (the neural decoder):
+    the map's quadrature points (as :class:`EnvironmentIntegrals`) binned into ``cells``
+    cells of equal extent in θ (over the sampled cone) and φ in the map's own frame, each
+    cell one directional light at its radiance-weighted mean direction carrying the cell's
+    ``∫ L_env dω / E``.  The image is the sum of the decoder at those ≤ ``cells``
+    directions (a frame costs that many decoder passes); turning the map turns the
+    directions (:meth:`lights`), at no cost.  The error of this quadrature is measured in
+    ``tests/test_neural.py`` and docs/results.md."""
+
+    def __init__(self, envmap, frame: Frame, irradiance, cone: float = math.pi / 2, cells: int = 128, oversample: int = 2):
+        m = np.asarray(envmap, np.float32)
+        if m.ndim != 3 or m.shape[2] != 3 or min(m.shape[:2]) < 2:
+            raise SrbfError(f"an environment map must have shape (H, W, 3), got {m.shape}")
+        if not np.all(np.isfinite(m)) or np.any(m < 0):
+            raise SrbfError("an environment map's radiance must be finite and >= 0")
+        if not 4 <= int(cells) <= 65536:
+            raise SrbfError(f"cells must be in 4..65536, got {cells}")
+        H, W, _ = m.shape
+        self.E = np.broadcast_to(np.asarray(irradiance, np.float64), (3,))
+        self.frame, self.cone = frame, float(cone)
+        s = int(oversample)
+        R, N = s * (H - 1), s * W
+        theta = np.pi * (np.arange(R) + 0.5) / R
+        phi = 2 * np.pi * (np.arange(N) + 0.5) / N
+        dw = 2 * np.pi**2 * np.sin(theta) / (R * N)
+        Lm = lookup(mask_to_cone(m, cone), (phi / (2 * np.pi))[None, :], (theta / np.pi)[:, None]).astype(np.float64)  # (R, N, 3)
+        self.dropped = energy_outside(m, cone)
+        nt = max(1, int(round(math.sqrt(int(cells) / 2))))
+        nphi = max(2, int(cells) // nt)
+        ti = np.minimum((theta / min(self.cone, math.pi) * nt).astype(int), nt - 1)  # rings beyond the cone carry no radiance
+        pj = np.minimum((phi / (2 * np.pi) * nphi).astype(int), nphi - 1)
+        cell = (ti[:, None] * nphi + pj[None, :]).reshape(-1)
+        w = (Lm * dw[:, None, None]).reshape(-1, 3)  # radiance × solid angle of each point
+        loc = local_directions(theta[:, None], phi[None, :]).reshape(-1, 3)
+        n = nt * nphi
+        r = np.stack([np.bincount(cell, w[:, c], minlength=n) for c in range(3)], 1)
+        lum = w.sum(1)
+        cen = np.stack([np.bincount(cell, lum * loc[:, c], minlength=n) for c in range(3)], 1)
+        keep = (r.sum(1) > 0) & (np.linalg.norm(cen, axis=1) > 0)
+        self._local = cen[keep] / np.linalg.norm(cen[keep], axis=1, keepdims=True)
+        self._radiance = r[keep] / self.E[None, :]  # (n, 3): each cell's ∫ L dω / E
+        self.cells = int(keep.sum())
+
+    def lights(self, rotation: float = 0.0, scale: float = 1.0):
+        """``(directions (n, 3) world, weights (n, 3))`` for the map turned by ``rotation`` degrees."""
+        return self._local @ to_world_matrix(self.frame, rotation).T, self._radiance * float(scale)

@@ -23,8 +23,8 @@ from .._checks import unit_vector, vec3
 from .._env import load_drjit
 from .._errors import SrbfError
 from ..codec import Decoded
-from .environment import EnvironmentIntegrals, area_samples, sampled_cone
-from .neural import NeuralRelighter
+from .environment import EnvironmentIntegrals, NeuralEnvironment, area_samples, sampled_cone
+from .neural import decoder_kernel, first_layer_codes
 from .poly import fit_lobe_polynomial
 from .reference import check_falloff, check_intensity, relight_reference, spot_axis
 
@@ -73,8 +73,6 @@ class Relighter:
             raise SrbfError(f"maps must have shape (k, H, W, 3), got {maps.shape}")
         if basis is None or basis.k != maps.shape[0]:
             raise SrbfError("a basis with k matching the maps is required")
-        if not getattr(basis, "linear", True):
-            raise SrbfError("a neural representation is relit by srbf.relight.NeuralRelighter (Relighter.from_decoded picks it)")
         if dtype not in ("float32", "float16"):
             raise SrbfError(f"dtype must be float32 or float16, not {dtype!r}")
         if mode not in MODES:
@@ -98,8 +96,9 @@ class Relighter:
         # maps: one device array per (map, channel), so kernels read them with contiguous loads
         T = mod.Float16 if dtype == "float16" else mod.Float
         planes = maps.transpose(0, 3, 1, 2).reshape(self.k, 3, -1)
-        self._maps = [[T(np.ascontiguousarray(planes[i, c], dtype=np.float16 if dtype == "float16" else np.float32)) for c in range(3)]
-                      for i in range(self.k)]
+        neural = self.kind == "neural"  # not a weighted sum: its kernel keeps the first layer's code sums resident instead
+        self._maps = [] if neural else [[T(np.ascontiguousarray(planes[i, c], dtype=np.float16 if dtype == "float16" else np.float32))
+                                         for c in range(3)] for i in range(self.k)]
         cov = np.ones((self.H, self.W), np.float32) if coverage is None else np.asarray(coverage, np.float32)
         if cov.shape != (self.H, self.W):
             raise SrbfError(f"coverage must have shape {(self.H, self.W)}, got {cov.shape}")
@@ -138,6 +137,11 @@ class Relighter:
                 # t = L · (scale C) + offset: the change of variable folded into the dot product
                 self._cs = self._centres * self.poly.scale
                 self._poff = self.poly.offset
+        elif neural:
+            hc = first_layer_codes(maps, basis)
+            self._state["hc"] = [mod.Float(np.ascontiguousarray(hc[:, j])) for j in range(hc.shape[1])]
+            fr = basis.frame
+            self._frame = np.stack([fr.azimuth_axis, fr.b, fr.pole])
         elif self.kind in ("sh", "hsh", "ptm"):
             self._lmax = int(getattr(basis, "lmax", 0))
             self._min_cos = float(getattr(basis, "min_cos", 0.0))
@@ -148,6 +152,8 @@ class Relighter:
         wrap = dr.freeze if self.frozen else (lambda f: f)
         # one recording per light type (and falloff); replays skip Python tracing altogether
         self._k_dir = wrap(lambda st, g: self._masked(st, self._accumulate_const(st, g)))
+        self._k_dir_neural = wrap(lambda st, L: self._masked(st, self._accumulate(st, L)))  # the light per frame, opaque
+        self._k_env_neural = wrap(lambda st, L, w: self._masked(st, self._accumulate(st, L), w))
         self._k_point = wrap(lambda st, S, I, falloff: self._point_body(st, S, I, falloff, None))
         self._k_spot = wrap(lambda st, S, I, falloff, spot: self._point_body(st, S, I, falloff, spot))
         self._k_env = wrap(lambda st, g: self._masked(st, self._accumulate_rgb(st, g)))
@@ -166,8 +172,6 @@ class Relighter:
         if not dec.complete:
             raise SrbfError("relighting needs all k maps: decode the file without indices")
         options.setdefault("irradiance", dec.irradiance)
-        if dec.basis.kind == "neural":  # not a weighted sum: the decoder MLP (numpy)
-            return NeuralRelighter(dec.maps, dec.basis, positions=positions, coverage=coverage, **options)
         rl = cls(dec.maps, dec.basis, positions=positions, coverage=coverage, **options)
         rl.cone = sampled_cone(dec.header["lights"], dec.directions, dec.basis.frame)
         return rl
@@ -256,6 +260,10 @@ class Relighter:
                 for i, g, act in vals:
                     for c in range(3):
                         acc[c] = dr.fma(g, self._load(st, i, c, act), acc[c])
+        elif self.kind == "neural":
+            F = self._frame
+            local = [dr.fma(Lw.x, float(F[r, 0]), dr.fma(Lw.y, float(F[r, 1]), Lw.z * float(F[r, 2]))) for r in range(3)]
+            return decoder_kernel(dr, st["hc"], local, self.basis.layers, self.basis.scale)
         elif self.kind in ("sh", "hsh", "ptm"):
             for i, y in enumerate(self._frame_values(Lw)):
                 for c in range(3):
@@ -334,6 +342,8 @@ class Relighter:
         """Relit image ``(H, W, 3)`` float32 under a directional light of irradiance E from ``direction``."""
         dr, m = self.dr, self.m
         L = unit_vector(direction, "direction")
+        if self.kind == "neural":
+            return self._run(self._k_dir_neural, self._opaque3(L), to_numpy=to_numpy)
         B = self.basis.evaluate(L[None])[0]
         return self._run(self._k_dir, [dr.opaque(m.Float, float(b)) for b in B], to_numpy=to_numpy)
 
@@ -378,6 +388,8 @@ class Relighter:
     def environment_integrals(self, envmap, oversample: int = 2) -> EnvironmentIntegrals:
         """The k integrals of a lat-long map (:class:`EnvironmentIntegrals`), to relight it at
         any rotation with :meth:`environment` without computing them again."""
+        if self.kind == "neural":  # not a weighted sum: the map as directional lights, one per cell
+            return NeuralEnvironment(envmap, self.basis.frame, self.E, cone=self.cone, oversample=oversample)
         return EnvironmentIntegrals(envmap, self.basis, self.basis.frame, self.E, cone=self.cone, oversample=oversample)
 
     def environment(self, envmap, rotation: float = 0.0, scale: float = 1.0, to_numpy=True):
@@ -387,7 +399,14 @@ class Relighter:
         ``envmap`` is a map ``(H', W', 3)`` or the :meth:`environment_integrals` of one
         (turning a map then costs only its k coefficients and the frame).  Light from
         outside the file's sampled cone is not in the model and is dropped."""
-        integ = envmap if isinstance(envmap, EnvironmentIntegrals) else self.environment_integrals(envmap)
+        integ = envmap if isinstance(envmap, (EnvironmentIntegrals, NeuralEnvironment)) else self.environment_integrals(envmap)
+        if isinstance(integ, NeuralEnvironment) != (self.kind == "neural"):
+            raise SrbfError("these environment integrals are for another kind of representation")
+        if self.kind == "neural":
+            dirs, wts = integ.lights(rotation, scale)
+            dr, m = self.dr, self.m
+            return self._sum_of(self._k_env_neural, [(self._opaque3(d), [dr.opaque(m.Float, float(x)) for x in w])
+                                                     for d, w in zip(dirs, wts)], to_numpy)
         if integ.k != self.k:
             raise SrbfError(f"these environment integrals are for k = {integ.k}, the maps have k = {self.k}")
         e = integ.coefficients(rotation, scale)  # (k, 3)
@@ -409,10 +428,15 @@ class Relighter:
         dr, m = self.dr, self.m
         Iop = [dr.opaque(m.Float, float(I[c])) for c in range(3)]
         nop = self._opaque3(n)
+        return self._sum_of(self._k_area, [(self._opaque3(p), Iop, nop) for p in pts], to_numpy)
+
+    def _sum_of(self, kernel, calls, to_numpy):
+        """The sum of one kernel's images over many argument sets (area samples, environment cells)."""
+        dr = self.dr
         t = time.perf_counter()
         acc = None
-        for p in pts:
-            out = self._call(self._k_area, self._opaque3(p), Iop, nop)
+        for args in calls:
+            out = self._call(kernel, *args)
             acc = out if acc is None else [acc[c] + out[c] for c in range(3)]
             dr.eval(*acc)
         dr.sync_thread()

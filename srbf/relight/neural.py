@@ -1,5 +1,7 @@
 """Relighting a neural representation (:class:`srbf.model.neural.NeuralBasis`): the decoder MLP
-in numpy, per pixel, at each pixel's own light vector for point and spot lights.
+in numpy (:class:`NeuralRelighter`, the reference), per pixel, at each pixel's own light
+vector for point and spot lights; and the pieces of its drjit kernel
+(:func:`first_layer_codes`, :func:`decoder_kernel`) that :class:`srbf.relight.Relighter` runs.
 
 The same interface as :class:`~srbf.relight.Relighter` for the lights a non-linear
 representation can take in one evaluation (directional, point, spot); environment maps
@@ -15,7 +17,7 @@ from .._checks import unit_vector, vec3
 from .._errors import SrbfError
 from .reference import attenuation, check_falloff, light_vectors
 
-__all__ = ["NeuralRelighter"]
+__all__ = ["NeuralRelighter", "first_layer_codes", "decoder_kernel"]
 
 
 class NeuralRelighter:
@@ -76,3 +78,32 @@ class NeuralRelighter:
         raise SrbfError("environment maps need a linear basis (srbf, sh, pca, ptm, hsh): a neural representation is not one")
 
     environment = area = environment_integrals
+
+
+def first_layer_codes(maps, basis) -> np.ndarray:
+    """``(H·W, n₁)`` float32: the code's share of the decoder's first layer plus its bias,
+    ``code @ W₀[:code] + b₀`` per pixel — what a kernel keeps resident, so that a frame
+    adds only the light's three columns (:meth:`NeuralBasis.render` computes the same)."""
+    k, H, W, _ = maps.shape
+    codes = np.asarray(maps, np.float32).transpose(1, 2, 0, 3).reshape(H * W, basis.code)
+    W0, b0 = basis.layers[0]
+    return (codes @ W0[: basis.code] + b0).astype(np.float32)
+
+
+def decoder_kernel(dr, hc, local, layers, scale):
+    """The decoder in drjit for per-pixel (or broadcast) local light vectors ``local``
+    (three Float arrays in the basis frame) given the resident first-layer sums ``hc``
+    (n₁ Float arrays): ``(r, g, b)`` Float arrays.  Weights enter as constants, so a
+    kernel is compiled once per file; the light stays opaque."""
+    WL = layers[0][0][-3:]  # the light's rows of the first layer
+    h = [dr.fma(local[0], float(WL[0, j]), dr.fma(local[1], float(WL[1, j]), dr.fma(local[2], float(WL[2, j]), hc[j])))
+         for j in range(len(hc))]
+    for W, b in layers[1:]:
+        a = [dr.select(x > 0, x, dr.exp(x) - 1.0) for x in h]  # ELU
+        h = []
+        for o in range(W.shape[1]):
+            acc = a[0] * float(W[0, o]) + float(b[o])
+            for j in range(1, W.shape[0]):
+                acc = dr.fma(a[j], float(W[j, o]), acc)
+            h.append(acc)
+    return [x * float(scale) for x in h]

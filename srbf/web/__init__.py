@@ -38,6 +38,8 @@ __all__ = ["build_bundle", "export_web", "export_web_files", "serve", "u8_round_
 
 log = logging.getLogger("srbf")
 BUNDLE_VERSION = 1
+#: the fragment shader's decoder: at most this many layers, units per layer and weights
+MLP_MAX_LAYERS, MLP_MAX_WIDTH, MLP_MAX_WEIGHTS = 8, 64, 4096
 MAPS = ("f16", "u8")
 _STATIC = ("index.html", "viewer.js")
 
@@ -89,8 +91,8 @@ def build_bundle(dec: Decoded, positions=None, coverage=None, maps: str = "f16",
     if maps not in MAPS:
         raise SrbfError(f"maps must be f16 or u8, not {maps!r}", param="maps")
     kind = dec.basis.kind
-    if kind not in ("srbf", "sh", "hsh", "ptm"):
-        raise SrbfError(f"the viewer relights SRBF, SH, HSH and PTM files, not {kind!r}")
+    if kind not in ("srbf", "sh", "hsh", "ptm", "neural"):
+        raise SrbfError(f"the viewer relights SRBF, SH, HSH, PTM and neural files, not {kind!r}")
     k, H, W, _ = dec.maps.shape
     if k > 256:
         raise SrbfError(f"the viewer takes at most 256 maps (a WebGL2 texture array), the file has {k}")
@@ -100,6 +102,13 @@ def build_bundle(dec: Decoded, positions=None, coverage=None, maps: str = "f16",
         p = _viewer_lobe(dec.basis.spread)
         basis.update(centres=dec.basis.centres.tolist(), spread=dec.basis.spread,
                      poly={"coef": p.coef.tolist(), "power": p.power, "c_min": p.c_min, "scale": p.scale})
+    elif kind == "neural":
+        shapes = dec.basis.shapes
+        n = sum(a * b + b for a, b in shapes)
+        if len(shapes) > MLP_MAX_LAYERS or max(max(s) for s in shapes) > MLP_MAX_WIDTH or n > MLP_MAX_WEIGHTS:
+            raise SrbfError(f"the viewer's decoder takes at most {MLP_MAX_LAYERS} layers of {MLP_MAX_WIDTH} units and "
+                            f"{MLP_MAX_WEIGHTS} weights (a 16 KiB uniform block), this file's has {shapes} ({n} weights)")
+        basis.update(code=dec.basis.code, scale=float(dec.basis.scale), shapes=shapes, mlp="mlp.f32")
     elif kind in ("sh", "hsh"):
         basis["lmax"] = dec.basis.lmax
         if getattr(dec.basis, "min_cos", 0.0):
@@ -133,6 +142,9 @@ def build_bundle(dec: Decoded, positions=None, coverage=None, maps: str = "f16",
         g[..., 3] = coverage
         files["geometry.f32"] = np.ascontiguousarray(g, "<f4").tobytes()
         meta["geometry"] = {"file": "geometry.f32", "positions": False}
+    if kind == "neural":  # every layer's W (row-major, n_in × n_out) then b, as in the header, in float32
+        files["mlp.f32"] = np.concatenate([np.concatenate([np.asarray(W, "<f4").ravel(), np.asarray(b, "<f4").ravel()])
+                                           for W, b in dec.basis.layers]).tobytes()
     files["bundle.json"] = json.dumps(meta).encode()
     return files
 
@@ -146,7 +158,7 @@ def _previous_bundle(out_dir: str) -> bool:
             meta = json.load(f)
     except (OSError, ValueError):
         return False
-    known = {"index.html", "viewer.js", "bundle.json", "maps.f16", "geometry.f32"}
+    known = {"index.html", "viewer.js", "bundle.json", "maps.f16", "geometry.f32", "mlp.f32"}
     return isinstance(meta, dict) and meta.get("format") == "srbf-web" and all(
         n in known or (n.startswith("map") and n.endswith(".png")) for n in names)
 

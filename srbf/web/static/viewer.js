@@ -16,6 +16,9 @@ precision highp float; precision highp int;
 precision highp sampler2D; precision highp sampler2DArray;
 uniform sampler2DArray maps;   // k layers of H×W RGB, image rows top first
 uniform sampler2D geom;        // xyz world position, a coverage
+layout(std140) uniform MLP { vec4 mlp[1024]; };  // neural: the decoder's weights (each layer's W row-major, then b), 4 per vec4
+uniform int nLayers, dims[9];  // neural: layers and their widths (dims[0] = code + 3, dims[nLayers] = 3)
+uniform float nscale;          // neural: the images' scale
 uniform sampler2D params;      // row 0: SRBF centres; 1: u8 offsets; 2: u8 scales; 3: SH K factors; 4: this frame's basis values (directional)
 uniform int K, kind, lightType, falloff, hasGeom, u8, lmax, pdeg, ppow;
 uniform vec3 Ldir, S, I, spotAxis, frameA, frameB, frameP;
@@ -64,6 +67,28 @@ vec3 shSum(vec3 L, ivec2 p) {  // real SH without the Condon-Shortley phase, as 
   return acc;
 }
 
+float wAt(int i) { return mlp[i >> 2][i & 3]; }
+
+vec3 neural(vec3 L, ivec2 p) {  // srbf.model.neural.NeuralBasis.render: MLP([code, L in the basis frame]) · scale, ELU between layers
+  float x[64], y[64];
+  int code = dims[0] - 3;
+  for (int i = 0; i < K; ++i) { vec3 v = mapAt(p, i); x[3 * i] = v.r; x[3 * i + 1] = v.g; x[3 * i + 2] = v.b; }
+  x[code] = dot(L, frameA); x[code + 1] = dot(L, frameB); x[code + 2] = dot(L, frameP);
+  int off = 0;
+  for (int l = 0; l < nLayers; ++l) {
+    int ni = dims[l], no = dims[l + 1];
+    for (int o = 0; o < no; ++o) {
+      float acc = wAt(off + ni * no + o);
+      for (int j = 0; j < ni; ++j) acc += x[j] * wAt(off + j * no + o);
+      y[o] = acc;
+    }
+    off += ni * no + no;
+    bool last = l == nLayers - 1;
+    for (int o = 0; o < no; ++o) x[o] = (last || y[o] > 0.0) ? y[o] : exp(y[o]) - 1.0;
+  }
+  return vec3(x[0], x[1], x[2]) * nscale;
+}
+
 void main() {
   ivec2 p = ivec2(gl_FragCoord.xy);  // framebuffer row r holds image row r
   vec4 g = texelFetch(geom, p, 0);
@@ -82,7 +107,8 @@ void main() {
     att = f * I;
   }
   vec3 c = vec3(0.0);
-  if (lightType == 0) { for (int i = 0; i < K; ++i) c += texelFetch(params, ivec2(i, 4), 0).r * mapAt(p, i); }  // eq. 24
+  if (kind == 4) c = neural(L, p);
+  else if (lightType == 0) { for (int i = 0; i < K; ++i) c += texelFetch(params, ivec2(i, 4), 0).r * mapAt(p, i); }  // eq. 24
   else if (kind == 0) { for (int i = 0; i < K; ++i) c += lobe(L, i) * mapAt(p, i); }
   else if (kind == 3) c = ptmSum(L, p);
   else c = shSum(L, p);
@@ -114,7 +140,7 @@ void main() {
 // ---------------------------------------------------------------------------------------
 const st = { type: "directional", dir: null, pos: null, target: null, cutoff: 25, beam: 18, intensity: [1, 1, 1], falloff: "inverse_square",
              exposure: 0, ui: true, height: 1.5 };
-let meta, gl, canvas, progRelight, progDisplay, fbo, linTex, paramsTex, Klm, W, H, dirty = true, view = { zoom: 1, ox: 0, oy: 0 };
+let meta, gl, canvas, progRelight, progDisplay, fbo, linTex, paramsTex, mlpBuf, Klm, W, H, dirty = true, view = { zoom: 1, ox: 0, oy: 0 };
 const frameTimes = [];
 const sync = new Uint8Array(4);
 
@@ -235,6 +261,12 @@ async function load() {
     bitmaps.forEach((b, i) => gl.texSubImage3D(gl.TEXTURE_2D_ARRAY, 0, 0, 0, i, W, H, 1, gl.RGB, gl.UNSIGNED_BYTE, b));
   }
   for (const t of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER]) gl.texParameteri(gl.TEXTURE_2D_ARRAY, t, gl.NEAREST);
+  // the neural decoder's weights: a 16 KiB uniform block (zeros for the other bases)
+  const wpad = new Float32Array(4096);
+  if (meta.basis.kind === "neural") wpad.set(new Float32Array(await fetchBytes(meta.basis.mlp)));
+  mlpBuf = gl.createBuffer();
+  gl.bindBuffer(gl.UNIFORM_BUFFER, mlpBuf);
+  gl.bufferData(gl.UNIFORM_BUFFER, wpad, gl.STATIC_DRAW);
   // geometry (positions and coverage)
   const geom = meta.geometry ? new Float32Array(await fetchBytes(meta.geometry.file)) : new Float32Array(W * H * 4).fill(1);
   texture2D(gl.TEXTURE1, gl.RGBA32F, W, H, gl.RGBA, gl.FLOAT, geom);
@@ -284,7 +316,14 @@ function staticUniforms() {
   gl.useProgram(p);
   gl.uniform1i(p.u("maps"), 0); gl.uniform1i(p.u("geom"), 1); gl.uniform1i(p.u("params"), 2);
   gl.uniform1i(p.u("K"), b.k);
-  gl.uniform1i(p.u("kind"), { srbf: 0, sh: 1, hsh: 2, ptm: 3 }[b.kind]);
+  gl.uniform1i(p.u("kind"), { srbf: 0, sh: 1, hsh: 2, ptm: 3, neural: 4 }[b.kind]);
+  const blk = gl.getUniformBlockIndex(p, "MLP");
+  if (blk !== gl.INVALID_INDEX) { gl.uniformBlockBinding(p, blk, 0); gl.bindBufferBase(gl.UNIFORM_BUFFER, 0, mlpBuf); }
+  if (b.kind === "neural") {
+    gl.uniform1i(p.u("nLayers"), b.shapes.length);
+    gl.uniform1iv(p.u("dims"), new Int32Array([b.shapes[0][0], ...b.shapes.map((s) => s[1]), ...new Array(8 - b.shapes.length).fill(0)]));
+    gl.uniform1f(p.u("nscale"), b.scale);
+  }
   gl.uniform1i(p.u("hasGeom"), meta.geometry ? 1 : 0);
   gl.uniform1i(p.u("u8"), meta.maps.encoding === "u8" ? 1 : 0);
   gl.uniform3fv(p.u("frameA"), b.frame.azimuth_axis); gl.uniform3fv(p.u("frameB"), b.frame.b); gl.uniform3fv(p.u("frameP"), b.frame.pole);
@@ -312,7 +351,7 @@ function render() {
   gl.uniform1i(p.u("lightType"), types[st.type]);
   gl.uniform1i(p.u("falloff"), st.falloff === "inverse" ? 1 : 0);
   gl.uniform3fv(p.u("Ldir"), norm(st.dir));
-  if (st.type === "directional") {  // the k basis values once per frame, in double precision (as srbf.relight)
+  if (st.type === "directional" && meta.basis.kind !== "neural") {  // the k basis values once per frame, in double precision (as srbf.relight)
     const g = basisValues(norm(st.dir)), row = new Float32Array(g.length * 4);
     g.forEach((v, i) => { row[4 * i] = v; });
     gl.activeTexture(gl.TEXTURE2);
