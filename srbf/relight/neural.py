@@ -3,9 +3,10 @@ in numpy (:class:`NeuralRelighter`, the reference), per pixel, at each pixel's o
 vector for point and spot lights; and the pieces of its drjit kernel
 (:func:`first_layer_codes`, :func:`decoder_kernel`) that :class:`srbf.relight.Relighter` runs.
 
-The same interface as :class:`~srbf.relight.Relighter` for the lights a non-linear
-representation can take in one evaluation (directional, point, spot); environment maps
-and area lights integrate a basis over many directions and need a linear basis."""
+:class:`NeuralRelighter` has :class:`~srbf.relight.Relighter`'s interface for the lights
+one decoder pass gives (directional, point, spot): it is the reference the drjit kernel is
+tested against; the kernel also sums the decoder over area-light samples and over the
+cells of an environment map."""
 from __future__ import annotations
 
 import math
@@ -75,7 +76,8 @@ class NeuralRelighter:
         return self._lit(position, intensity, falloff, spot)
 
     def environment_integrals(self, *a, **k):
-        raise SrbfError("environment maps need a linear basis (srbf, sh, pca, ptm, hsh): a neural representation is not one")
+        raise SrbfError("the numpy reference takes directional, point and spot lights: srbf.Relighter relights a neural file "
+                        "under environment maps and area lights")
 
     environment = area = environment_integrals
 
