@@ -158,3 +158,25 @@ def test_the_drjit_kernel_runs_the_numpy_decoder_and_never_recompiles(analytic_d
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)
     assert first and [h["hash"] for h in second] == first and all(h["cache_hit"] for h in second)
+
+
+def test_training_in_compiled_chunks_is_the_same_training(monkeypatch):
+    """Steps scanned CHUNK at a time in one compiled call give the training of one call per
+    step (the same updates, the same random stream)."""
+    from srbf.model import neural
+
+    rng = np.random.default_rng(3)
+    imgs = rng.uniform(0, 1, (20, 6, 8, 3)).astype(np.float32)
+    dirs = rng.normal(size=(20, 3))
+    dirs[:, 2] = np.abs(dirs[:, 2])
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    out = []
+    for chunk in (1, 5):
+        monkeypatch.setattr(neural, "CHUNK", chunk)
+        maps, basis, info = neural.train_neural(imgs, dirs, epochs=2, batch=4, lights_per_step=8)
+        out.append((maps, basis.layers, info["loss"]))
+    np.testing.assert_allclose(out[0][0], out[1][0], rtol=1e-5, atol=1e-6)
+    for (Wa, ba), (Wb, bb) in zip(out[0][1], out[1][1]):  # float16-rounded weights: at most one ulp apart
+        np.testing.assert_allclose(Wa, Wb, rtol=1e-3, atol=1e-4)
+        np.testing.assert_allclose(ba, bb, rtol=1e-3, atol=1e-4)
+    assert out[0][2] == pytest.approx(out[1][2], rel=1e-5)

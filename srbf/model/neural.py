@@ -184,6 +184,8 @@ def _init(rng, sizes):
 
 #: training steps when ``epochs`` is not given (60 epochs of a 128×128 image)
 DEFAULT_STEPS = 61440
+#: steps per compiled call (``jax.lax.scan``); the last call of an epoch may be shorter (one more compilation)
+CHUNK = 256
 
 
 def train_neural(data, directions=None, frame: Frame | None = None, code: int = 9, epochs: int | None = None, batch: int = 16,
@@ -264,18 +266,28 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
         inp = jnp.concatenate([jnp.broadcast_to(c[:, None, :], (x.shape[0], ml, code)), jnp.broadcast_to(Lj[sel][None], (x.shape[0], ml, 3))], -1)
         return jnp.mean((mlp(p["dec"], inp) - tgt) ** 2)
 
-    @jax.jit
-    def step(p, s, x, sel):
-        v, g = jax.value_and_grad(loss_fn)(p, x, sel)
-        u, s = opt.update(g, s, p)
-        return optax.apply_updates(p, u), s, v
+    obs_dev = jnp.asarray(obs)  # resident: each step gathers its pixels on the device
 
+    def one(carry, xs):
+        p, s = carry
+        idx, sel = xs
+        v, g = jax.value_and_grad(loss_fn)(p, obs_dev[idx], sel)
+        u, s = opt.update(g, s, p)
+        return (optax.apply_updates(p, u), s), v
+
+    @jax.jit
+    def steps(p, s, idx, sel):  # CHUNK steps in one compiled call: no Python dispatch per step
+        (p, s), v = jax.lax.scan(one, (p, s), (idx, sel))
+        return p, s, v[-1]
+
+    nb = len(train) // int(batch)
     losses, done = [], 0
     for ep in range(int(epochs)):
-        perm = rng.permutation(train)
-        for b0 in range(0, len(train) - int(batch) + 1, int(batch)):
-            sel = rng.choice(M, ml, replace=False) if ml < M else np.arange(M)
-            params, state, v = step(params, state, jnp.asarray(obs[perm[b0 : b0 + int(batch)]]), jnp.asarray(sel))
+        perm = rng.permutation(train)[: nb * int(batch)].reshape(nb, int(batch))
+        sels = np.stack([rng.choice(M, ml, replace=False) if ml < M else np.arange(M) for _ in range(nb)])
+        for c0 in range(0, nb, CHUNK):
+            c1 = min(nb, c0 + CHUNK)
+            params, state, v = steps(params, state, jnp.asarray(perm[c0:c1]), jnp.asarray(sels[c0:c1]))
         losses.append(float(v))
         done = ep + 1
         if progress:
