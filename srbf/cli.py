@@ -20,6 +20,7 @@ from ._version import __version__
 from .codec import decode, encode, read_header
 from .codec.container import CODEC_NAMES
 from .codec.header import check_header
+from .codec.select import DEFAULT_BUDGET_S
 from .evaluation import evaluate_file, iter_reconstruct
 from .io.colour import srgb_to_linear, write_png_srgb
 from .io.dataset import DatasetWriter, read_dataset
@@ -40,9 +41,12 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("encode", help="fit a dataset and write a .srbf file")
     e.add_argument("dataset")
     e.add_argument("-o", "--output", required=True)
-    e.add_argument("--basis", default="srbf", choices=list(registry.names()),
+    e.add_argument("--basis", default="srbf", choices=[*registry.names(), "auto"],
                    help="; ".join(f"{b.name}: {b.title}" + (f" (needs the [{b.needs}] extra)" if b.needs else "")
-                                  for b in registry.BASES.values()))
+                                  for b in registry.BASES.values())
+                        + "; auto: the one that scores best at a further hold-out of the lights at --bpp (see --budget)")
+    e.add_argument("--budget", type=float_in("--budget", 1, 1e6), default=DEFAULT_BUDGET_S,
+                   help=f"--basis auto: seconds after which no further candidate is tried (default {DEFAULT_BUDGET_S:g})")
     e.add_argument("--k", type=k, default=None,
                    help="number of maps (default " + ", ".join(f"{b.name} {b.default_k}" for b in registry.BASES.values()) + ")")
     fits = ["constrained", "unconstrained", "ridge"]
@@ -146,6 +150,8 @@ def _cmd_encode(a):
         raise SrbfError("--half only applies with --raw")
     if a.basis != "srbf" and a.spread_scale != "1":
         raise SrbfError(f"--spread-scale applies to --basis srbf only, not {a.basis}")
+    if a.basis == "auto":
+        return _encode_auto(a, ds)
     spec = registry.spec(a.basis)
     if a.fit is not None and a.fit not in spec.methods:
         raise SrbfError(f"--fit {a.fit} does not apply to --basis {a.basis}" + (" (it is trained)" if a.basis == "neural" else ""))
@@ -171,6 +177,20 @@ def _cmd_encode(a):
     print(f"{a.output}: {r.file_bytes} bytes, {r.bpp:.4f} bpp, {r.basis} k={r.k} ({r.fit_method}){sp}", file=sys.stderr)
     if a.json:
         print_json(r.to_dict())
+    return 0
+
+
+def _encode_auto(a, ds):
+    if a.k is not None or a.fit is not None or a.raw or a.spread_scale != "1":
+        raise SrbfError("--basis auto chooses the representation, --k and --fit itself, at --bpp (not with --raw or --spread-scale)")
+    r = encode(ds, a.output, basis="auto", hold_out=a.hold_out, epochs=a.epochs, bpp=a.bpp if a.bpp is not None else 0.05,
+               allocation=a.allocation, chroma=a.chroma, budget=a.budget)
+    sel = read_header(a.output).header["selection"]
+    tried = ", ".join(f"{s['basis']} k={s['k']} {s['psnr_db']:.2f}" for s in sel["scores"] if "psnr_db" in s)
+    print(f"{a.output}: {r.file_bytes} bytes, {r.bpp:.4f} bpp, {r.basis} k={r.k} chosen by hold-out in {sel['seconds']:.0f} s "
+          f"({tried} dB)", file=sys.stderr)
+    if a.json:
+        print_json(r.to_dict() | {"selection": sel})
     return 0
 
 
@@ -380,6 +400,12 @@ def _cmd_info(a):
     else:
         what = f"k={h.get('k')} spread={b.get('spread', '-')}" if b.get("kind") == "srbf" else f"k={h.get('k')}"
     print(f"  basis {b.get('kind')} {what}  size {h.get('width')}x{h.get('height')}")
+    if isinstance(h.get("selection"), dict):
+        sel = h["selection"]
+        ch = sel.get("chosen", {})
+        rows = [f"{s.get('basis')} k={s.get('k')} {s['psnr_db']:.2f} dB" for s in sel.get("scores", []) if isinstance(s.get("psnr_db"), (int, float))]
+        print(f"  chosen by --basis auto: {ch.get('basis')} k={ch.get('k')} ({_validation(sel)} "
+              f"at {sel.get('bpp')} bpp: {'; '.join(rows)})")
     if h.get("values") == "display":
         print("  values: display (sRGB-encoded, as relight/OpenLIME fits): PNG and viewer show them as they are")
     src = h.get("source", {})
@@ -424,6 +450,13 @@ def _cmd_export_relight(a):
         note += "; OpenLIME evaluates HSH lights below 8.6 degrees of elevation as at 8.6, this file goes to the horizon"
     print(f"{a.output}: {info['type']} {info['nplanes'] // 3} planes of {info['width']}x{info['height']}{note}", file=sys.stderr)
     return 0
+
+
+def _validation(sel) -> str:
+    v = sel.get("validation") or {}
+    if "leave_one_out" in v:
+        return f"leave-one-out over {v['leave_one_out']} lights"
+    return f"every {ordinal(v.get('every'))} of {v.get('of')} lights validated"
 
 
 def _cmd_bench(a):

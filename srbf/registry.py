@@ -98,7 +98,7 @@ BASES: dict = {s.name: s for s in (
     BasisSpec("ptm", "polynomial texture map (6 biquadratic terms)", 6, _RTI_FITS, True, LIGHTS, "k = 6"),
     BasisSpec("hsh", "hemispherical harmonics", 9, _RTI_FITS, True, LIGHTS, "a square up to 169: 4, 9, 16, ..."),
     BasisSpec("neural", "a NeuralRTI-style code of 3k values per pixel and a decoder MLP", 3, ("neural",), False,
-              ("directional", "point", "spot"), "1 to 32 code maps", needs="neural"),
+              LIGHTS, "1 to 32 code maps", needs="neural"),
 )}
 
 

@@ -111,3 +111,47 @@ def test_a_fit_must_match_the_dataset_and_the_split(small_dataset, analytic_data
     encode(ds, tmp_path / "ok.srbf", fitted=f_kept, hold_out=every, bpp=1.0)
     encode(ds, tmp_path / "own.srbf", k=9, hold_out=every, bpp=1.0)
     assert (tmp_path / "ok.srbf").read_bytes() == (tmp_path / "own.srbf").read_bytes()
+
+
+def test_basis_auto_scores_every_candidate_by_hold_out_and_keeps_the_best(small_dataset, tmp_path):
+    """``basis='auto'``: every candidate fitted without the validation lights, coded at the
+    rate and scored there; the best is what the file holds, and the record is in the header
+    (one score recomputed here independently)."""
+    from srbf.codec.select import CANDIDATES
+    from srbf.metrics import PSNRAccumulator
+
+    ds = srbf.read_dataset(small_dataset)
+    f = tmp_path / "auto.srbf"
+    r = encode(ds, f, basis="auto", bpp=2.0, epochs=2)  # 48x32 pixels: a header is ~0.5 bpp
+    sel = read_header(f).header["selection"]
+    assert [(s["basis"], s["k"]) for s in sel["scores"]] == [(b, min(k, ds.n_lights) if b == "pca" else k) for b, k in CANDIDATES]
+    scored = [s for s in sel["scores"] if s.get("psnr_db") is not None]
+    assert len(scored) >= len(CANDIDATES) - (0 if HAS_JAX else 1)
+    best = max(scored, key=lambda s: s["psnr_db"])
+    assert sel["chosen"] == {"basis": best["basis"], "k": best["k"]} and (r.basis, r.k) == (best["basis"], best["k"])
+    assert decode(f).basis.kind == best["basis"] and sel["validation"] == {"every": 4, "of": ds.n_lights}
+    # PTM's score by hand: fit without every 4th light, code at 2 bpp, decode, PSNR at those lights
+    keep, held = ds.held_out_split(4)
+    sub = ds.subset(keep)
+    fit = srbf.fit(sub, basis="ptm")
+    srbf.encode_maps(fit.maps, fit.basis, sub.directions, tmp_path / "ptm.srbf", bpp=2.0, frame=ds.frame, irradiance=ds.irradiance)
+    dec = decode(tmp_path / "ptm.srbf")
+    acc = PSNRAccumulator()
+    for j, img in zip(held, ds.load_images(held)):
+        acc.add(img, np.tensordot(dec.basis.evaluate(ds.directions[j][None])[0], dec.maps, axes=(0, 0)))
+    assert sel["scores"][0]["psnr_db"] == pytest.approx(acc.psnr(), abs=2e-3)
+    info = run_module("srbf", "info", f)
+    assert "chosen by --basis auto" in info.stdout and f"{best['basis']} k={best['k']}" in info.stdout
+
+
+def test_basis_auto_keeps_to_its_budget_and_refuses_what_it_chooses_itself(small_dataset, tmp_path):
+    ds = srbf.read_dataset(small_dataset)
+    r = encode(ds, tmp_path / "a.srbf", basis="auto", bpp=0.5, budget=1e-3)
+    sel = read_header(tmp_path / "a.srbf").header["selection"]
+    assert "psnr_db" in sel["scores"][0] and all("time budget" in s["skipped"] for s in sel["scores"][1:])
+    assert (r.basis, r.k) == ("ptm", 6)
+    for kw in ({"k": 9}, {"raw": True}, {"method": "ridge"}):
+        with pytest.raises(srbf.SrbfError, match="auto"):
+            encode(ds, tmp_path / "b.srbf", basis="auto", **kw)
+    p = run_module("srbf", "encode", small_dataset, "-o", tmp_path / "c.srbf", "--basis", "auto", "--k", "9")
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and not (tmp_path / "c.srbf").exists()

@@ -8,6 +8,7 @@ reading only the chunks of the maps asked for.
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import math
 import os
 import time
@@ -29,6 +30,7 @@ from . import wavelet
 from .container import file_size, read_chunks, read_header, write_file
 from .frame import OPPONENT, basis_values, energy_order, frame_matrices, gram, klt_colour, n_planes, plane_ids
 from .header import basis_from_header, build_header, check_header, header_directions, header_irradiance, lights_header
+from .select import DEFAULT_BUDGET_S, choose
 
 __all__ = ["encode", "encode_maps", "fit_representation", "decode", "Decoded", "EncodeResult"]
 
@@ -93,7 +95,7 @@ def encode_maps(maps, basis: Basis, directions=None, path=None, *, bpp: float | 
                 source: str | None = None, allocation: str = "rd", split=(2, 1, 1), levels: int | None = None,
                 chroma_floor: bool = True, workers: int | None = None,
                 held_out: dict | None = None, chroma: str = "luma-direction", options=None, lights=None,
-                values: str = "linear") -> EncodeResult:
+                values: str = "linear", selection: dict | None = None) -> EncodeResult:
     """Write relighting maps as a ``.srbf`` file (atomically).
 
     Parameters
@@ -148,6 +150,8 @@ def encode_maps(maps, basis: Basis, directions=None, path=None, *, bpp: float | 
         What the maps reconstruct: linear radiance (default) or display (sRGB-encoded)
         values, as relight/OpenLIME fits do (``srbf import-relight``); outputs then skip
         the sRGB curve (PNG, viewer) or undo it (EXR, ``decode``, ``eval``).
+    selection : dict, optional
+        ``basis='auto'``'s record (:func:`srbf.codec.select.choose`), kept in the header.
 
     Returns
     -------
@@ -172,6 +176,8 @@ def encode_maps(maps, basis: Basis, directions=None, path=None, *, bpp: float | 
     frame = frame or basis.frame
     header = build_header(k, H, W, basis, lights_header(dirs, frame, sampling, (held_out or {}).get("every")), frame, irradiance, fit_info=fit_info,
                           source=source, n_lights=M, held_out=held_out, values=values)
+    if selection is not None:
+        header["selection"] = selection
     if raw:
         name, code, dt = _RAW[raw_dtype]
         if raw_dtype == "float16" and np.abs(maps).max() > np.finfo(np.float16).max:
@@ -285,15 +291,17 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
            raw: bool = False, raw_dtype: str = "float32", allocation: str = "rd", split=(2, 1, 1), levels: int | None = None,
            fitted: FitResult | None = None, progress=None, chroma_floor: bool = True, spread_scale: float = 1.0,
            hold_out: int | None = None, epochs: int | None = None, chroma: str = "luma-direction", options=None,
-           fit_method: str | None = None, yuv_split=None) -> EncodeResult:
+           fit_method: str | None = None, yuv_split=None, budget: float = DEFAULT_BUDGET_S) -> EncodeResult:
     """Fit a dataset (:func:`srbf.fit`) and write it as a ``.srbf`` file (:func:`encode_maps`).
 
     Parameters
     ----------
     data : srbf.Dataset
     path : path of the output file (written atomically)
-    basis : {'srbf', 'sh', 'pca', 'ptm', 'hsh', 'neural'}
-        A name of :mod:`srbf.registry`.
+    basis : {'srbf', 'sh', 'pca', 'ptm', 'hsh', 'neural', 'auto'}
+        A name of :mod:`srbf.registry`, or 'auto': the candidate that scores best at a
+        further hold-out of the lights at ``bpp``, within ``budget`` seconds of trials
+        (:mod:`srbf.codec.select`; its record goes into the header, ``srbf info`` shows it).
     k : int, optional
         Number of maps (default: the registry's — 25; PTM 6; HSH 9; neural 3, a code of
         9 values); the file holds exactly ``k`` maps.
@@ -336,6 +344,17 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
     if hold_out is not None:
         held = {"every": int(hold_out), "of": data.n_lights}
         data = data.subset(data.held_out_split(hold_out)[0])
+    selection = None
+    if basis == "auto":
+        if fitted is not None or k is not None or method is not None or raw:
+            raise SrbfError("basis='auto' chooses the representation, its k and its fit, at a rate: do not pass fitted, k, method "
+                            "or raw", param="basis")
+        selection = choose(data, bpp, budget_s=budget, neural_ok=importlib.util.find_spec("jax") is not None,
+                           fit=lambda d, b, kk: fit_representation(d, b, kk, epochs=epochs),
+                           encode=lambda m, b, dirs, p, r: encode_maps(m, b, dirs, p, bpp=r, frame=data.frame, irradiance=data.irradiance,
+                                                                       allocation=allocation, split=split, chroma=chroma),
+                           decode=decode)
+        basis, k = selection["chosen"]["basis"], selection["chosen"]["k"]
     if fitted is not None:
         _check_fitted(fitted, data, hold_out)
     res = fitted or fit_representation(data, basis, k, method, spread_scale=spread_scale, epochs=epochs, progress=progress)
@@ -343,7 +362,7 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
     out = encode_maps(res.maps, res.basis, data.directions, path, bpp=bpp, raw=raw, raw_dtype=raw_dtype, sampling=sampling,
                       frame=data.frame, irradiance=data.irradiance, fit_info=res.info,
                       # the dataset's name, not its path: the same data coded anywhere gives the same bytes
-                      source=name, held_out=held,
+                      source=name, held_out=held, selection=selection,
                       allocation=allocation, split=split, levels=levels, chroma_floor=chroma_floor, chroma=chroma, options=options)
     return dataclasses.replace(out, seconds_fit=t1 - t0, spread_search=res.info.get("spread_search"), fit_result=res)
 
