@@ -20,7 +20,7 @@ from ._version import __version__
 from .codec import decode, encode, read_header
 from .codec.container import CODEC_NAMES
 from .codec.header import check_header
-from .codec.select import DEFAULT_BUDGET_S
+from .codec.select import CANDIDATES, DEFAULT_BUDGET_S
 from .evaluation import evaluate_file, iter_reconstruct
 from .io.colour import srgb_to_linear, write_png_srgb
 from .io.dataset import DatasetWriter, read_dataset
@@ -183,8 +183,12 @@ def _cmd_encode(a):
 def _encode_auto(a, ds):
     if a.k is not None or a.fit is not None or a.raw or a.spread_scale != "1":
         raise SrbfError("--basis auto chooses the representation, --k and --fit itself, at --bpp (not with --raw or --spread-scale)")
-    r = encode(ds, a.output, basis="auto", hold_out=a.hold_out, epochs=a.epochs, bpp=a.bpp if a.bpp is not None else 0.05,
-               allocation=a.allocation, chroma=a.chroma, budget=a.budget)
+    bar = progress_bar(len(CANDIDATES), "auto (candidates)")
+    try:
+        r = encode(ds, a.output, basis="auto", hold_out=a.hold_out, epochs=a.epochs, bpp=a.bpp if a.bpp is not None else 0.05,
+                   allocation=a.allocation, chroma=a.chroma, budget=a.budget, progress=bar.update)
+    finally:
+        bar.close()
     sel = read_header(a.output).header["selection"]
     tried = ", ".join(f"{s['basis']} k={s['k']} {s['psnr_db']:.2f}" for s in sel["scores"] if "psnr_db" in s)
     print(f"{a.output}: {r.file_bytes} bytes, {r.bpp:.4f} bpp, {r.basis} k={r.k} chosen by hold-out in {sel['seconds']:.0f} s "

@@ -315,7 +315,7 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
         Reuse a fit instead of fitting again.  It must be a fit of this dataset's images
         (of the lights ``hold_out`` keeps): another dataset, size or light set is refused.
     progress : callable, optional
-        Called with 1 per image read by the fit.
+        Called with 1 per image read by the fit (``basis='auto'``: per candidate tried).
     spread_scale : float or 'auto'
         SRBF: the spread as a multiple of the paper's (see :func:`srbf.fit`).
     hold_out : int, optional
@@ -353,8 +353,9 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
                            fit=lambda d, b, kk: fit_representation(d, b, kk, epochs=epochs),
                            encode=lambda m, b, dirs, p, r: encode_maps(m, b, dirs, p, bpp=r, frame=data.frame, irradiance=data.irradiance,
                                                                        allocation=allocation, split=split, chroma=chroma),
-                           decode=decode)
+                           decode=decode, progress=progress)
         basis, k = selection["chosen"]["basis"], selection["chosen"]["k"]
+        progress = None  # it counted candidates
     if fitted is not None:
         _check_fitted(fitted, data, hold_out)
     res = fitted or fit_representation(data, basis, k, method, spread_scale=spread_scale, epochs=epochs, progress=progress)

@@ -88,6 +88,8 @@ def choose(data, bpp: float, *, fit, encode, decode, budget_s: float = DEFAULT_B
                 why = f"the time budget ({budget_s:g} s) was spent"
             if why:
                 row["skipped"] = why
+                if progress:
+                    progress(1)
                 continue
             t = time.perf_counter()
             try:
