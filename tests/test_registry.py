@@ -57,7 +57,7 @@ def test_the_cli_reads_the_registry(small_dataset, tmp_path):
     sub = next(a for a in build_parser()._actions if getattr(a, "choices", None) and "encode" in a.choices)
     enc = sub.choices["encode"]
     basis = next(a for a in enc._actions if a.dest == "basis")
-    assert tuple(basis.choices) == registry.names()
+    assert tuple(basis.choices) == (*registry.names(), "auto")  # auto: chosen among them (srbf.codec.select)
     k_help = next(a for a in enc._actions if a.dest == "k").help
     for name, s in registry.BASES.items():
         assert f"{name} {s.default_k}" in k_help
