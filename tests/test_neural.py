@@ -180,3 +180,31 @@ def test_training_in_compiled_chunks_is_the_same_training(monkeypatch):
         np.testing.assert_allclose(Wa, Wb, rtol=1e-3, atol=1e-4)
         np.testing.assert_allclose(ba, bb, rtol=1e-3, atol=1e-4)
     assert out[0][2] == pytest.approx(out[1][2], rel=1e-5)
+
+
+def test_few_references_train_with_virtual_lights_between_them():
+    """Below FEW_LIGHTS references the trainer adds blended lights between neighbours
+    (by default; none from 32 on), and the decoder then follows the blend between two
+    neighbouring references better than one trained on the references alone."""
+    from srbf.model import neural
+
+    rng = np.random.default_rng(0)
+    H = W = 8
+    nrm = rng.normal(size=(H, W, 3))
+    nrm[..., 2] = np.abs(nrm[..., 2]) + 1
+    nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True)
+    alb = rng.uniform(0.2, 0.9, (H, W, 3))
+    th = np.radians([20, 40, 40, 40, 60, 60, 60, 60])
+    ph = np.radians([0, 0, 120, 240, 60, 180, 300, 0])
+    D = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], 1)
+    imgs = np.stack([(np.maximum(nrm @ d, 0)[..., None] * alb).astype(np.float32) for d in D])
+    assert neural.train_neural(imgs, D, epochs=1)[2]["virtual_lights"] == neural.VIRTUAL_LIGHTS
+    many = np.concatenate([imgs] * 4)
+    assert neural.train_neural(many, np.concatenate([D] * 4), epochs=1)[2]["virtual_lights"] == 0
+    near = np.argsort(-(D @ D.T) + 3 * np.eye(len(D)), axis=1)[:, 0]
+    err = {}
+    for v in (0, 64):
+        maps, b, _ = neural.train_neural(imgs, D, epochs=300, batch=16, virtual=v)
+        err[v] = np.mean([np.mean((b.render(maps, (D[a] + D[c]) / np.linalg.norm(D[a] + D[c])) - 0.5 * (imgs[a] + imgs[c])) ** 2)
+                          for a, c in enumerate(near)])
+    assert err[64] < 0.9 * err[0], err

@@ -184,12 +184,15 @@ def _init(rng, sizes):
 
 #: training steps when ``epochs`` is not given (60 epochs of a 128×128 image)
 DEFAULT_STEPS = 61440
+#: below this many references, training adds :data:`VIRTUAL_LIGHTS` blended lights per step
+FEW_LIGHTS, VIRTUAL_LIGHTS = 32, 64
 #: steps per compiled call (``jax.lax.scan``); the last call of an epoch may be shorter (one more compilation)
 CHUNK = 256
 
 
 def train_neural(data, directions=None, frame: Frame | None = None, code: int = 9, epochs: int | None = None, batch: int = 16,
-                 lights_per_step: int = 128, lr: float = 3e-3, seed: int = 0, progress=None, max_seconds: float | None = None):
+                 lights_per_step: int = 128, lr: float = 3e-3, seed: int = 0, progress=None, max_seconds: float | None = None,
+                 virtual: int | None = None):
     """Train encoder and decoder on a light stack; return ``(maps (code/3, H, W, 3), NeuralBasis, info)``.
 
     Parameters
@@ -208,6 +211,11 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
         Called with 1 per epoch.
     max_seconds : float, optional
         Stop after the epoch that passes this wall time.
+    virtual : int, optional
+        Virtual lights per step: a direction between a reference light and one of its 3
+        nearest, its target the same blend of their two images.  With few references the
+        decoder otherwise memorizes them and invents light elsewhere (the UW cat, 9 lights:
+        it lit the black background).  Default: 64 below :data:`FEW_LIGHTS` references, else 0.
 
     Returns
     -------
@@ -240,6 +248,10 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
     if not all(int(x) >= 1 for x in (epochs, batch, lights_per_step)):
         raise SrbfError("epochs, batch and lights per step must be >= 1")
     L = frame.to_local(np.asarray(directions, np.float64)).astype(np.float32)  # (M, 3)
+    nv = (VIRTUAL_LIGHTS if M < FEW_LIGHTS else 0) if virtual is None else int(virtual)
+    if nv < 0 or M < 2 and nv:
+        raise SrbfError("virtual lights need at least 2 references and a count >= 0")
+    near = np.argsort(-(L @ L.T) + 3 * np.eye(M), axis=1)[:, : min(3, M - 1)] if nv else None  # each light's nearest others
     # the display range [0, 1], as NeuralRTI learns 8-bit photographs: the few highlights
     # above 1 (a third of a percent of ding's values) would otherwise dominate the loss
     scale = 1.0
@@ -260,24 +272,32 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
         W_, b_ = layers[-1]
         return x @ W_ + b_
 
-    def loss_fn(p, x, sel):
+    def loss_fn(p, x, sel, va, vb, vt):
         c = mlp(p["enc"], x.reshape(x.shape[0], -1))  # (B, code)
         tgt = x[:, sel]  # (B, ml, 3)
         inp = jnp.concatenate([jnp.broadcast_to(c[:, None, :], (x.shape[0], ml, code)), jnp.broadcast_to(Lj[sel][None], (x.shape[0], ml, 3))], -1)
-        return jnp.mean((mlp(p["dec"], inp) - tgt) ** 2)
+        loss = jnp.mean((mlp(p["dec"], inp) - tgt) ** 2)
+        if nv:  # blends of two neighbouring references, at the blended direction
+            t = vt[None, :, None]
+            vtgt = t * x[:, va] + (1 - t) * x[:, vb]
+            d = vt[:, None] * Lj[va] + (1 - vt[:, None]) * Lj[vb]
+            d = d / jnp.linalg.norm(d, axis=1, keepdims=True)
+            vin = jnp.concatenate([jnp.broadcast_to(c[:, None, :], (x.shape[0], nv, code)), jnp.broadcast_to(d[None], (x.shape[0], nv, 3))], -1)
+            loss = loss + jnp.mean((mlp(p["dec"], vin) - vtgt) ** 2)
+        return loss
 
     obs_dev = jnp.asarray(obs)  # resident: each step gathers its pixels on the device
 
     def one(carry, xs):
         p, s = carry
-        idx, sel = xs
-        v, g = jax.value_and_grad(loss_fn)(p, obs_dev[idx], sel)
+        idx, sel, va, vb, vt = xs
+        v, g = jax.value_and_grad(loss_fn)(p, obs_dev[idx], sel, va, vb, vt)
         u, s = opt.update(g, s, p)
         return (optax.apply_updates(p, u), s), v
 
     @jax.jit
-    def steps(p, s, idx, sel):  # CHUNK steps in one compiled call: no Python dispatch per step
-        (p, s), v = jax.lax.scan(one, (p, s), (idx, sel))
+    def steps(p, s, idx, sel, va, vb, vt):  # CHUNK steps in one compiled call: no Python dispatch per step
+        (p, s), v = jax.lax.scan(one, (p, s), (idx, sel, va, vb, vt))
         return p, s, v[-1]
 
     nb = len(train) // int(batch)
@@ -285,9 +305,16 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
     for ep in range(int(epochs)):
         perm = rng.permutation(train)[: nb * int(batch)].reshape(nb, int(batch))
         sels = np.stack([rng.choice(M, ml, replace=False) if ml < M else np.arange(M) for _ in range(nb)])
+        if nv:  # drawn after the real lights: without virtual lights the random stream is as before
+            va = rng.integers(0, M, (nb, nv))
+            vb = near[va, rng.integers(0, near.shape[1], (nb, nv))]
+            vt = rng.uniform(0.0, 1.0, (nb, nv)).astype(np.float32)
+        else:
+            va = vb = np.zeros((nb, 1), np.int64)
+            vt = np.zeros((nb, 1), np.float32)
         for c0 in range(0, nb, CHUNK):
             c1 = min(nb, c0 + CHUNK)
-            params, state, v = steps(params, state, jnp.asarray(perm[c0:c1]), jnp.asarray(sels[c0:c1]))
+            params, state, v = steps(params, state, *(jnp.asarray(a[c0:c1]) for a in (perm, sels, va, vb, vt)))
         losses.append(float(v))
         done = ep + 1
         if progress:
@@ -307,6 +334,7 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
     seconds = time.perf_counter() - t0
     info = {"method": "neural", "seconds": seconds, "epochs": done, "steps": done * (len(train) // int(batch)),
             "pixels": int(len(train)), "loss": losses[-1], "losses": [round(x, 6) for x in losses], "code": code, "scale": scale,
-            "encoder": list(ENCODER_HIDDEN), "decoder": list(DECODER_HIDDEN), "lights_per_step": ml, "batch": int(batch)}
+            "encoder": list(ENCODER_HIDDEN), "decoder": list(DECODER_HIDDEN), "lights_per_step": ml, "batch": int(batch),
+            "virtual_lights": nv}
     log.info("neural: %d epochs in %.1f s, last loss %.3g", done, seconds, losses[-1])
     return maps, NeuralBasis(code, dec, scale, frame, info), info
