@@ -58,6 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fit and code without every N-th light (0, N, 2N, ...); srbf eval then scores those held-out lights")
     e.add_argument("--epochs", type=int_in("--epochs", 1, 100000), default=None,
                    help="neural: training epochs (default: about 61,000 steps of 16 pixels, 60 epochs of 128x128)")
+    e.add_argument("--hdr", action="store_true", help="neural: train on the linear values (highlights above 1 kept; loss "
+                                                       "linear to 1, logarithmic above) instead of clamped to [0, 1]")
     e.add_argument("--spread-scale", default="1",
                    help="SRBF spread as a multiple of the paper's (mean nearest-centre distance), 0.1..4, "
                         "or 'auto' (chosen by hold-out on a pixel sample; default 1)")
@@ -169,7 +171,7 @@ def _cmd_encode(a):
     try:
         r = encode(ds, a.output, basis=a.basis, k=k, method=a.fit, hold_out=a.hold_out, epochs=a.epochs, bpp=a.bpp if a.bpp is not None else 0.05,
                    raw=a.raw, raw_dtype="float16" if a.half else "float32", allocation=a.allocation, progress=bar.update,
-                   chroma_floor=not a.strict_split, chroma=a.chroma,
+                   chroma_floor=not a.strict_split, chroma=a.chroma, hdr=a.hdr,
                    spread_scale=a.spread_scale if a.spread_scale == "auto" else _spread_arg(a.spread_scale))
     finally:
         bar.close()

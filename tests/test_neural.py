@@ -208,3 +208,24 @@ def test_few_references_train_with_virtual_lights_between_them():
         err[v] = np.mean([np.mean((b.render(maps, (D[a] + D[c]) / np.linalg.norm(D[a] + D[c])) - 0.5 * (imgs[a] + imgs[c])) ** 2)
                           for a, c in enumerate(near)])
     assert err[64] < 0.9 * err[0], err
+
+
+def test_hdr_training_keeps_highlights_above_one():
+    """``hdr=True`` learns a value of 4 where the default (clamped to [0, 1]) cannot."""
+    from srbf.model.neural import train_neural
+
+    rng = np.random.default_rng(1)
+    M, H, W = 40, 4, 4
+    D = rng.normal(size=(M, 3))
+    D[:, 2] = np.abs(D[:, 2]) + 0.5
+    D /= np.linalg.norm(D, axis=1, keepdims=True)
+    imgs = np.repeat(np.clip(D[:, 2], 0, 1)[:, None, None, None], H, 1).repeat(W, 2).repeat(3, 3).astype(np.float32) * 0.5
+    top = int(np.argmax(D[:, 2]))
+    hi = np.argsort(-D[:, 2])[:8]
+    imgs[np.ix_(hi, [1, 2], [1, 2])] = 4.0  # a highlight under the 8 most overhead lights
+    got = {}
+    for hdr in (False, True):
+        maps, b, info = train_neural(imgs, D, epochs=1000, batch=16, hdr=hdr)
+        assert info["hdr"] is hdr
+        got[hdr] = float(b.render(maps, D[top])[1, 2].mean())
+    assert got[False] < 1.5 and got[True] > 2.0, got

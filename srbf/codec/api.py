@@ -249,7 +249,7 @@ def _renamed(new, old, new_name: str, old_name: str, where: str):
 
 
 def fit_representation(data, basis: str = "srbf", k: int | None = None, method: str | None = None, *, spread_scale=1.0,
-                       epochs: int | None = None, progress=None) -> FitResult:
+                       epochs: int | None = None, progress=None, hdr: bool = False) -> FitResult:
     """The first level :func:`encode` codes: :func:`srbf.fit` or, for ``basis='neural'``,
     :func:`srbf.model.neural.train_neural` with a code of ``3·k`` values.  ``k`` (maps) and
     ``method`` default to the registry's (:mod:`srbf.registry`).  Returns a FitResult."""
@@ -260,10 +260,12 @@ def fit_representation(data, basis: str = "srbf", k: int | None = None, method: 
         if spread_scale != 1.0:
             raise SrbfError(f"a spread scale applies to basis='srbf' only, not {basis!r}")
         k = sp.check_k(sp.default_k if k is None else k)
-        maps, nb, info = train_neural(data, code=3 * k, epochs=epochs, progress=progress)
+        maps, nb, info = train_neural(data, code=3 * k, epochs=epochs, progress=progress, hdr=hdr)
         res = FitResult(maps, nb, np.zeros(0, np.float32), np.zeros(0, np.float32), info, np.asarray(data.directions, np.float64))
         res.info["dataset"] = os.path.realpath(str(data.path))
         return res
+    if hdr:
+        raise SrbfError(f"hdr training applies to basis='neural' (the linear fits keep every value), not {basis!r}", param="hdr")
     return fit(data, basis=basis, k=k, method=method, progress=progress, spread_scale=spread_scale)
 
 
@@ -291,7 +293,7 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
            raw: bool = False, raw_dtype: str = "float32", allocation: str = "rd", split=(2, 1, 1), levels: int | None = None,
            fitted: FitResult | None = None, progress=None, chroma_floor: bool = True, spread_scale: float = 1.0,
            hold_out: int | None = None, epochs: int | None = None, chroma: str = "luma-direction", options=None,
-           fit_method: str | None = None, yuv_split=None, budget: float = DEFAULT_BUDGET_S) -> EncodeResult:
+           fit_method: str | None = None, yuv_split=None, budget: float = DEFAULT_BUDGET_S, hdr: bool = False) -> EncodeResult:
     """Fit a dataset (:func:`srbf.fit`) and write it as a ``.srbf`` file (:func:`encode_maps`).
 
     Parameters
@@ -321,6 +323,9 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
     hold_out : int, optional
         Fit and code the dataset without every ``hold_out``-th light
         (:meth:`Dataset.held_out_split`); the bit rate counts the lights kept.
+    hdr : bool
+        ``basis='neural'``: train on the linear values, highlights above 1 included
+        (:func:`srbf.model.neural.train_neural`); the default clamps to [0, 1].
     epochs : int, optional
         ``basis='neural'``: training epochs (default: about 61,000 steps' worth) (:func:`srbf.model.neural.train_neural`;
         ``progress`` is called once per epoch).
@@ -358,7 +363,7 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
         progress = None  # it counted candidates
     if fitted is not None:
         _check_fitted(fitted, data, hold_out)
-    res = fitted or fit_representation(data, basis, k, method, spread_scale=spread_scale, epochs=epochs, progress=progress)
+    res = fitted or fit_representation(data, basis, k, method, spread_scale=spread_scale, epochs=epochs, progress=progress, hdr=hdr)
     t1 = time.perf_counter()
     out = encode_maps(res.maps, res.basis, data.directions, path, bpp=bpp, raw=raw, raw_dtype=raw_dtype, sampling=sampling,
                       frame=data.frame, irradiance=data.irradiance, fit_info=res.info,

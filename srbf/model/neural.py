@@ -192,7 +192,7 @@ CHUNK = 256
 
 def train_neural(data, directions=None, frame: Frame | None = None, code: int = 9, epochs: int | None = None, batch: int = 16,
                  lights_per_step: int = 128, lr: float = 3e-3, seed: int = 0, progress=None, max_seconds: float | None = None,
-                 virtual: int | None = None):
+                 virtual: int | None = None, hdr: bool = False):
     """Train encoder and decoder on a light stack; return ``(maps (code/3, H, W, 3), NeuralBasis, info)``.
 
     Parameters
@@ -216,6 +216,10 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
         nearest, its target the same blend of their two images.  With few references the
         decoder otherwise memorizes them and invents light elsewhere (the UW cat, 9 lights:
         it lit the black background).  Default: 64 below :data:`FEW_LIGHTS` references, else 0.
+    hdr : bool
+        Train on the linear values as they are, the loss on ``t(x) = x`` up to 1 and
+        ``1 + log x`` above (so highlights above 1 are learned without dominating it),
+        instead of on the values clamped to [0, 1] (the default, as NeuralRTI).
 
     Returns
     -------
@@ -255,7 +259,13 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
     # the display range [0, 1], as NeuralRTI learns 8-bit photographs: the few highlights
     # above 1 (a third of a percent of ding's values) would otherwise dominate the loss
     scale = 1.0
-    np.clip(imgs, 0.0, 1.0, out=imgs)
+    if hdr:
+        np.maximum(imgs, 0.0, out=imgs)
+    else:
+        np.clip(imgs, 0.0, 1.0, out=imgs)
+
+    def tone(x):  # the loss's domain: linear to 1, logarithmic above (continuous, slope 1 at 1)
+        return jnp.where(x > 1.0, 1.0 + jnp.log(jnp.maximum(x, 1.0)), x) if hdr else x
     obs = np.ascontiguousarray(imgs.reshape(M, P, 3).transpose(1, 0, 2))  # (P, M, 3): a pixel's observations together
     del imgs
     rng = np.random.default_rng(seed)
@@ -276,14 +286,14 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
         c = mlp(p["enc"], x.reshape(x.shape[0], -1))  # (B, code)
         tgt = x[:, sel]  # (B, ml, 3)
         inp = jnp.concatenate([jnp.broadcast_to(c[:, None, :], (x.shape[0], ml, code)), jnp.broadcast_to(Lj[sel][None], (x.shape[0], ml, 3))], -1)
-        loss = jnp.mean((mlp(p["dec"], inp) - tgt) ** 2)
+        loss = jnp.mean((tone(mlp(p["dec"], inp)) - tone(tgt)) ** 2)
         if nv:  # blends of two neighbouring references, at the blended direction
             t = vt[None, :, None]
             vtgt = t * x[:, va] + (1 - t) * x[:, vb]
             d = vt[:, None] * Lj[va] + (1 - vt[:, None]) * Lj[vb]
             d = d / jnp.linalg.norm(d, axis=1, keepdims=True)
             vin = jnp.concatenate([jnp.broadcast_to(c[:, None, :], (x.shape[0], nv, code)), jnp.broadcast_to(d[None], (x.shape[0], nv, 3))], -1)
-            loss = loss + jnp.mean((mlp(p["dec"], vin) - vtgt) ** 2)
+            loss = loss + jnp.mean((tone(mlp(p["dec"], vin)) - tone(vtgt)) ** 2)
         return loss
 
     obs_dev = jnp.asarray(obs)  # resident: each step gathers its pixels on the device
@@ -335,6 +345,6 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
     info = {"method": "neural", "seconds": seconds, "epochs": done, "steps": done * (len(train) // int(batch)),
             "pixels": int(len(train)), "loss": losses[-1], "losses": [round(x, 6) for x in losses], "code": code, "scale": scale,
             "encoder": list(ENCODER_HIDDEN), "decoder": list(DECODER_HIDDEN), "lights_per_step": ml, "batch": int(batch),
-            "virtual_lights": nv}
+            "virtual_lights": nv, "hdr": bool(hdr)}
     log.info("neural: %d epochs in %.1f s, last loss %.3g", done, seconds, losses[-1])
     return maps, NeuralBasis(code, dec, scale, frame, info), info
