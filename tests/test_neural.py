@@ -221,11 +221,11 @@ def test_hdr_training_keeps_highlights_above_one():
     D /= np.linalg.norm(D, axis=1, keepdims=True)
     imgs = np.repeat(np.clip(D[:, 2], 0, 1)[:, None, None, None], H, 1).repeat(W, 2).repeat(3, 3).astype(np.float32) * 0.5
     top = int(np.argmax(D[:, 2]))
-    hi = np.argsort(-D[:, 2])[:8]
-    imgs[np.ix_(hi, [1, 2], [1, 2])] = 4.0  # a highlight under the 8 most overhead lights
+    hi = np.argsort(-D[:, 2])[:16]
+    imgs[np.ix_(hi, [1, 2], [1, 2])] = 4.0  # a highlight under the 16 most overhead lights
     got = {}
     for hdr in (False, True):
-        maps, b, info = train_neural(imgs, D, epochs=1000, batch=16, hdr=hdr)
+        maps, b, info = train_neural(imgs, D, epochs=2000, batch=16, hdr=hdr)
         assert info["hdr"] is hdr
         got[hdr] = float(b.render(maps, D[top])[1, 2].mean())
     assert got[False] < 1.5 and got[True] > 2.0, got

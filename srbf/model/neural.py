@@ -186,6 +186,8 @@ def _init(rng, sizes):
 DEFAULT_STEPS = 61440
 #: below this many references, training adds :data:`VIRTUAL_LIGHTS` blended lights per step
 FEW_LIGHTS, VIRTUAL_LIGHTS = 32, 64
+#: ``hdr=True``: the weight of the log-domain error of the values above 1
+HDR_WEIGHT = 0.1
 #: steps per compiled call (``jax.lax.scan``); the last call of an epoch may be shorter (one more compilation)
 CHUNK = 256
 
@@ -217,9 +219,10 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
         decoder otherwise memorizes them and invents light elsewhere (the UW cat, 9 lights:
         it lit the black background).  Default: 64 below :data:`FEW_LIGHTS` references, else 0.
     hdr : bool
-        Train on the linear values as they are, the loss on ``t(x) = x`` up to 1 and
-        ``1 + log x`` above (so highlights above 1 are learned without dominating it),
-        instead of on the values clamped to [0, 1] (the default, as NeuralRTI).
+        Train on the linear values as they are: the squared error of the values clamped to
+        [0, 1] (the default's loss) plus :data:`HDR_WEIGHT` × that of ``log(1 + excess
+        above 1)``, so highlights above 1 are learned without dominating the loss.  The
+        default clamps the images to [0, 1], as NeuralRTI learns 8-bit photographs.
 
     Returns
     -------
@@ -264,8 +267,11 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
     else:
         np.clip(imgs, 0.0, 1.0, out=imgs)
 
-    def tone(x):  # the loss's domain: linear to 1, logarithmic above (continuous, slope 1 at 1)
-        return jnp.where(x > 1.0, 1.0 + jnp.log(jnp.maximum(x, 1.0)), x) if hdr else x
+    def err(pred, tgt):  # the display range as before, plus (hdr) the excess above 1 in log, weighted HDR_WEIGHT
+        e = (jnp.minimum(pred, 1.0) - jnp.minimum(tgt, 1.0)) ** 2 if hdr else (pred - tgt) ** 2
+        if hdr:
+            e = e + HDR_WEIGHT * (jnp.log1p(jnp.maximum(pred - 1.0, 0.0)) - jnp.log1p(jnp.maximum(tgt - 1.0, 0.0))) ** 2
+        return jnp.mean(e)
     obs = np.ascontiguousarray(imgs.reshape(M, P, 3).transpose(1, 0, 2))  # (P, M, 3): a pixel's observations together
     del imgs
     rng = np.random.default_rng(seed)
@@ -286,14 +292,14 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
         c = mlp(p["enc"], x.reshape(x.shape[0], -1))  # (B, code)
         tgt = x[:, sel]  # (B, ml, 3)
         inp = jnp.concatenate([jnp.broadcast_to(c[:, None, :], (x.shape[0], ml, code)), jnp.broadcast_to(Lj[sel][None], (x.shape[0], ml, 3))], -1)
-        loss = jnp.mean((tone(mlp(p["dec"], inp)) - tone(tgt)) ** 2)
+        loss = err(mlp(p["dec"], inp), tgt)
         if nv:  # blends of two neighbouring references, at the blended direction
             t = vt[None, :, None]
             vtgt = t * x[:, va] + (1 - t) * x[:, vb]
             d = vt[:, None] * Lj[va] + (1 - vt[:, None]) * Lj[vb]
             d = d / jnp.linalg.norm(d, axis=1, keepdims=True)
             vin = jnp.concatenate([jnp.broadcast_to(c[:, None, :], (x.shape[0], nv, code)), jnp.broadcast_to(d[None], (x.shape[0], nv, 3))], -1)
-            loss = loss + jnp.mean((tone(mlp(p["dec"], vin)) - tone(vtgt)) ** 2)
+            loss = loss + err(mlp(p["dec"], vin), vtgt)
         return loss
 
     obs_dev = jnp.asarray(obs)  # resident: each step gathers its pixels on the device
