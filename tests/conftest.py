@@ -113,3 +113,20 @@ def analytic_dataset(tmp_path_factory):
         w.write_image(i, im)
     w.write_aov(P, N, np.ones((64, 64), np.float32))
     return str(out)
+
+
+def assert_moving_a_point_light_replays(rl):
+    """A second point-light position runs the kernels the first compiled (all cache hits)."""
+    import drjit as dr
+
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()
+        rl.point([1, -1, 2], 3.0)
+        first = [h["hash"] for h in dr.kernel_history() if h["type"] == dr.KernelType.JIT]
+        rl.point([1.5, -0.5, 2.2], 2.0)
+        second = [h for h in dr.kernel_history() if h["type"] == dr.KernelType.JIT]
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert first and second
+    assert [h["hash"] for h in second] == first and all(h["cache_hit"] for h in second)

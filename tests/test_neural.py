@@ -5,7 +5,7 @@ import pytest
 import srbf
 from srbf.relight import Relighter
 
-from .conftest import run_module
+from .conftest import assert_moving_a_point_light_replays, run_module
 
 jax = pytest.importorskip("jax", reason="the [neural] extra (JAX, optax) is not installed")
 
@@ -121,8 +121,6 @@ def test_bench_relit_every_method_on_an_unseen_scene_with_groundtruth(small_data
 def test_the_drjit_kernel_runs_the_numpy_decoder_and_never_recompiles(analytic_dataset, neural_file):
     """Relighter's neural kernel (LLVM) against NeuralRelighter (numpy) for every light it
     takes; a second light position replays the same compiled kernel."""
-    import drjit as dr
-
     from srbf.relight.environment import area_samples
     from srbf.relight.neural import NeuralRelighter
 
@@ -148,16 +146,7 @@ def test_the_drjit_kernel_runs_the_numpy_decoder_and_never_recompiles(analytic_d
         want += dec.basis.render(dec.maps, Lp) * (2.0 * dA / np.pi) * np.maximum(-(Lp @ n), 0)[..., None] / d2
     want[cov <= 0] = 0
     np.testing.assert_allclose(rl.area(centre, eu, ev, 2.0, samples=16), want, rtol=1e-3, atol=1e-5)
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
-    try:
-        dr.kernel_history()
-        rl.point([1, -1, 2], 3.0)
-        first = [h["hash"] for h in dr.kernel_history() if h["type"] == dr.KernelType.JIT]
-        rl.point([1.5, -0.5, 2.2], 2.0)
-        second = [h for h in dr.kernel_history() if h["type"] == dr.KernelType.JIT]
-    finally:
-        dr.set_flag(dr.JitFlag.KernelHistory, False)
-    assert first and [h["hash"] for h in second] == first and all(h["cache_hit"] for h in second)
+    assert_moving_a_point_light_replays(rl)
 
 
 def test_training_in_compiled_chunks_is_the_same_training(monkeypatch):

@@ -165,6 +165,7 @@ BAD = {
     "scale of the wrong length": (lambda d: _info_edit(d, lambda i: i["materials"][0].update(scale=[1.0])), "'scale' must be a list of 18"),
     "a corrupt plane": (lambda d: (d / "plane_1.jpg").write_bytes(b"\xff\xd8 not a jpeg"), "plane_1.jpg: cannot read image"),
     "not a folder": (lambda d: shutil.rmtree(d), "not a directory"),
+    "srbf's own keys out of range": (lambda d: _info_edit(d, lambda i: i.update(srbf_values="gamma")), "'srbf_values' must be"),
 }
 
 

@@ -8,6 +8,8 @@ import srbf
 from srbf.evaluation import eval_groundtruth
 from srbf.relight import Relighter, relight_reference, spot_profile
 
+from .conftest import assert_moving_a_point_light_replays
+
 
 def _has_cuda():
     try:
@@ -74,22 +76,10 @@ def test_float16_maps_close(fitted):
 
 
 def test_moving_the_light_does_not_recompile(fitted):
-    import drjit as dr
-
     ds, fits = fitted
     r = fits["srbf"]
     rl = Relighter(r.maps, r.basis, positions=ds.positions(), coverage=ds.coverage())
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
-    try:
-        dr.kernel_history()
-        rl.point([1, -1, 2], 3.0)
-        first = [h["hash"] for h in dr.kernel_history() if h["type"] == dr.KernelType.JIT]
-        rl.point([1.5, -0.5, 2.2], 2.0)
-        second = [h for h in dr.kernel_history() if h["type"] == dr.KernelType.JIT]
-    finally:
-        dr.set_flag(dr.JitFlag.KernelHistory, False)
-    assert first and second
-    assert [h["hash"] for h in second] == first and all(h["cache_hit"] for h in second)
+    assert_moving_a_point_light_replays(rl)
 
 
 @pytest.mark.parametrize("basis", ["srbf", "sh"])

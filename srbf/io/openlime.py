@@ -120,6 +120,8 @@ class RelightFolder:
     bias: np.ndarray
     layout: str  # "image" | "deepzoom"
     ext: str
+    values: str = "display"  # "linear" where srbf's export wrote srbf_values (OpenLIME ignores the key)
+    min_cos: float | None = None  # an HSH basis's own clamp, where srbf's export wrote srbf_min_cos
 
     @property
     def terms(self) -> int:
@@ -194,7 +196,13 @@ def read_info(src) -> RelightFolder:
         raise SrbfError(f"{src}: tarzoom/IIIF planes are not supported; export the planes as images or DeepZoom")
     else:
         raise SrbfError(f"{src}: plane_0.{fmt} (or plane_0.dzi) does not exist")
-    return RelightFolder(src, typ, cs, W, H, L / nrm[:, None], scale, bias, layout, fmt)
+    values = info.get("srbf_values", "display")
+    if values not in ("linear", "display"):
+        raise SrbfError(f"{where}: 'srbf_values' must be 'linear' or 'display', not {values!r}")
+    mc = info.get("srbf_min_cos")
+    if mc is not None and (isinstance(mc, bool) or not isinstance(mc, (int, float)) or not 0 <= mc < 1):
+        raise SrbfError(f"{where}: 'srbf_min_cos' must be a number in [0, 1), not {mc!r}")
+    return RelightFolder(src, typ, cs, W, H, L / nrm[:, None], scale, bias, layout, fmt, values, mc)
 
 
 def _read_image(path: str, size) -> np.ndarray:
@@ -278,10 +286,7 @@ def relight_maps(src):
     maps = np.einsum("ij,jhwc->ihwc", X, coef, optimize=True).astype(np.float32)
     if not np.all(np.isfinite(maps)):
         raise SrbfError(f"{f.path}: the dequantized coefficients are not finite (scale/bias out of range)")
-    basis = _basis(f.type)
-    mc = _info_extra(f.path, "srbf_min_cos", None)
-    if f.type == "hsh" and mc is not None:
-        basis = HSHBasis(2, _FRAME, mc)
+    basis = HSHBasis(2, _FRAME, f.min_cos) if f.type == "hsh" and f.min_cos is not None else _basis(f.type)
     return f, basis, maps
 
 
@@ -376,13 +381,7 @@ def import_relight(src, path, bpp: float | None = None, raw_dtype: str = "float1
     floats (float16 holds the 8-bit planes' values to 2⁻¹¹ relative).  Returns the
     :class:`~srbf.EncodeResult`."""
     f, basis, maps = relight_maps(src)
-    values = "linear" if _info_extra(f.path, "srbf_values", "display") == "linear" else "display"
     return encode_maps(maps, basis, f.lights, path, bpp=bpp, raw=bpp is None, raw_dtype=raw_dtype,
-                       source=os.path.basename(os.path.abspath(f.path)), values=values,
+                       source=os.path.basename(os.path.abspath(f.path)), values=f.values,
                        fit_info={"method": f"relight {f.type} {f.colorspace}"})
 
-
-def _info_extra(src: str, key: str, default):
-    """A key srbf's export adds to ``info.json`` (OpenLIME ignores it)."""
-    with open(os.path.join(src, "info.json"), encoding="utf-8") as fh:
-        return json.load(fh).get(key, default)

@@ -41,6 +41,29 @@ def sampled_cone(lights_header: dict, directions, frame: Frame) -> float:
     return float(min(math.pi, th.max()))
 
 
+def map_quadrature(envmap, cone: float, oversample: int):
+    """The quadrature of a lat-long map both environment models use: ``oversample``² points
+    per texel of Mitsuba's bilinear map, ``dω = 2π² sin θ du dv``.  Returns ``(theta (R,),
+    u (N,) = φ/2π, dw (R,) solid angle of one point of each ring, radiance (R, N, 3)
+    float64 masked to the cone, dropped)`` after checking the map and ``oversample``."""
+    m = np.asarray(envmap, np.float32)
+    if m.ndim != 3 or m.shape[2] != 3 or min(m.shape[:2]) < 2:
+        raise SrbfError(f"an environment map must have shape (H, W, 3), got {m.shape}")
+    if not np.all(np.isfinite(m)) or np.any(m < 0):
+        raise SrbfError("an environment map's radiance must be finite and >= 0")
+    if not 1 <= int(oversample) <= 16:
+        raise SrbfError(f"oversample must be in 1..16, got {oversample}")
+    H, W, _ = m.shape
+    s = int(oversample)
+    R, N = s * (H - 1), s * W
+    v = (np.arange(R) + 0.5) / R  # ring centres in v = θ/π
+    u = (np.arange(N) + 0.5) / N
+    theta = np.pi * v
+    dw = 2 * np.pi**2 * np.sin(theta) / (R * N)
+    Lm = lookup(mask_to_cone(m, cone), u[None, :], v[:, None]).astype(np.float64)
+    return theta, u, dw, Lm, energy_outside(m, cone)
+
+
 class EnvironmentIntegrals:
     """``e_i,c(rotation)`` of a map for a basis (SRBF, SH, or any with ``evaluate``).
 
@@ -59,24 +82,10 @@ class EnvironmentIntegrals:
     """
 
     def __init__(self, envmap, basis, frame: Frame, irradiance, cone: float = math.pi / 2, oversample: int = 2):
-        m = np.asarray(envmap, np.float32)
-        if m.ndim != 3 or m.shape[2] != 3 or min(m.shape[:2]) < 2:
-            raise SrbfError(f"an environment map must have shape (H, W, 3), got {m.shape}")
-        if not np.all(np.isfinite(m)) or np.any(m < 0):
-            raise SrbfError("an environment map's radiance must be finite and >= 0")
-        if not 1 <= int(oversample) <= 16:
-            raise SrbfError(f"oversample must be in 1..16, got {oversample}")
-        H, W, _ = m.shape
+        theta, u, dw, Lm, self.dropped = map_quadrature(envmap, cone, oversample)
+        R, N = Lm.shape[:2]
         self.E = np.broadcast_to(np.asarray(irradiance, np.float64), (3,))
         self.k = basis.k
-        s = int(oversample)
-        R, N = s * (H - 1), s * W
-        v = (np.arange(R) + 0.5) / R  # ring centres in v = θ/π
-        u = (np.arange(N) + 0.5) / N
-        theta = np.pi * v
-        dw = 2 * np.pi**2 * np.sin(theta) / (R * N)  # solid angle of one quadrature point of each ring
-        Lm = lookup(mask_to_cone(m, cone), u[None, :], v[:, None]).astype(np.float64)  # (R, N, 3)
-        self.dropped = energy_outside(m, cone)
         self.cone = float(cone)
         # the basis at every quadrature point of the unrotated map, and which way a rotation turns φ
         M0 = to_world_matrix(frame, 0.0)
@@ -144,23 +153,12 @@ class NeuralEnvironment:
     ``tests/test_neural.py`` and docs/results.md."""
 
     def __init__(self, envmap, frame: Frame, irradiance, cone: float = math.pi / 2, cells: int = 128, oversample: int = 2):
-        m = np.asarray(envmap, np.float32)
-        if m.ndim != 3 or m.shape[2] != 3 or min(m.shape[:2]) < 2:
-            raise SrbfError(f"an environment map must have shape (H, W, 3), got {m.shape}")
-        if not np.all(np.isfinite(m)) or np.any(m < 0):
-            raise SrbfError("an environment map's radiance must be finite and >= 0")
         if not 4 <= int(cells) <= 65536:
             raise SrbfError(f"cells must be in 4..65536, got {cells}")
-        H, W, _ = m.shape
+        theta, u, dw, Lm, self.dropped = map_quadrature(envmap, cone, oversample)
+        phi = 2 * np.pi * u
         self.E = np.broadcast_to(np.asarray(irradiance, np.float64), (3,))
         self.frame, self.cone = frame, float(cone)
-        s = int(oversample)
-        R, N = s * (H - 1), s * W
-        theta = np.pi * (np.arange(R) + 0.5) / R
-        phi = 2 * np.pi * (np.arange(N) + 0.5) / N
-        dw = 2 * np.pi**2 * np.sin(theta) / (R * N)
-        Lm = lookup(mask_to_cone(m, cone), (phi / (2 * np.pi))[None, :], (theta / np.pi)[:, None]).astype(np.float64)  # (R, N, 3)
-        self.dropped = energy_outside(m, cone)
         nt = max(1, int(round(math.sqrt(int(cells) / 2))))
         nphi = max(2, int(cells) // nt)
         ti = np.minimum((theta / min(self.cone, math.pi) * nt).astype(int), nt - 1)  # rings beyond the cone carry no radiance
