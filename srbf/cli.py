@@ -409,7 +409,11 @@ def _cmd_info(a):
     if isinstance(h.get("selection"), dict):
         sel = h["selection"]
         ch = sel.get("chosen", {})
-        rows = [f"{s.get('basis')} k={s.get('k')} {s['psnr_db']:.2f} dB" for s in sel.get("scores", []) if isinstance(s.get("psnr_db"), (int, float))]
+        def _spreads(s):  # the spread scales the SRBF candidate's folds searched
+            sc = [v for v in s.get("spread_scales") or [] if isinstance(v, (int, float))]
+            return "" if not sc else f" spread x{min(sc):g}" if min(sc) == max(sc) else f" spread x{min(sc):g}-{max(sc):g}"
+        rows = [f"{s.get('basis')} k={s.get('k')}{_spreads(s)} {s['psnr_db']:.2f} dB" for s in sel.get("scores", [])
+                if isinstance(s.get("psnr_db"), (int, float))]
         print(f"  chosen by --basis auto: {ch.get('basis')} k={ch.get('k')} ({_validation(sel)} "
               f"at {sel.get('bpp')} bpp: {'; '.join(rows)})")
     if h.get("values") == "display":

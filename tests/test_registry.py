@@ -130,6 +130,11 @@ def test_basis_auto_scores_every_candidate_by_hold_out_and_keeps_the_best(small_
     best = max(scored, key=lambda s: s["psnr_db"])
     assert sel["chosen"] == {"basis": best["basis"], "k": best["k"]} and (r.basis, r.k) == (best["basis"], best["k"])
     assert decode(f).basis.kind == best["basis"] and sel["validation"] == {"every": 4, "of": ds.n_lights}
+    # SRBF candidates: the spread searched in the fold (one split: one scale each), from the search's grid
+    from srbf.model.fitting import SPREAD_SCALES
+    for s in sel["scores"]:
+        if s["basis"] == "srbf" and "psnr_db" in s:
+            assert len(s["spread_scales"]) == 1 and s["spread_scales"][0] in SPREAD_SCALES
     # PTM's score by hand: fit without every 4th light, code at 2 bpp, decode, PSNR at those lights
     keep, held = ds.held_out_split(4)
     sub = ds.subset(keep)

@@ -355,11 +355,13 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
             raise SrbfError("basis='auto' chooses the representation, its k and its fit, at a rate: do not pass fitted, k, method "
                             "or raw", param="basis")
         selection = choose(data, bpp, budget_s=budget, neural_ok=importlib.util.find_spec("jax") is not None,
-                           fit=lambda d, b, kk: fit_representation(d, b, kk, epochs=epochs),
+                           fit=lambda d, b, kk: fit_representation(d, b, kk, epochs=epochs, spread_scale="auto" if b == "srbf" else 1.0),
                            encode=lambda m, b, dirs, p, r: encode_maps(m, b, dirs, p, bpp=r, frame=data.frame, irradiance=data.irradiance,
                                                                        allocation=allocation, split=split, chroma=chroma),
                            decode=decode, progress=progress)
         basis, k = selection["chosen"]["basis"], selection["chosen"]["k"]
+        if basis == "srbf":  # its spread searched again on all the lights, as in each fold
+            spread_scale = "auto"
         progress = None  # it counted candidates
     if fitted is not None:
         _check_fitted(fitted, data, hold_out)

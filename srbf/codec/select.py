@@ -4,7 +4,11 @@ The lights the file will be made from are split once more: every ``n``-th of the
 (8th; 4th below 64 lights, 3rd below 12) is a validation light, the others are fitted.  Each candidate
 — PTM, HSH of orders 1–3, SH at k = 25, SRBF at k = 9, 16, 25, 49 and 81, PCA, neural —
 is fitted (or trained) on those, coded at the target rate by the real coder, decoded, and
-scored at the validation lights (the clamped PSNR of docs/design.md §2).  The best is
+scored at the validation lights (the clamped PSNR of docs/design.md §2).  An SRBF
+candidate's spread is chosen inside each fold by the spread search of
+:func:`srbf.model.fitting.fit` (``spread_scale='auto'``, on that fold's fitted lights
+only), and the final SRBF fit searches it again on all the lights: "SRBF at k = 16" is
+SRBF at k = 16 with the spread that fits it best.  The best is
 then fitted to all the lights and written; the header's ``selection`` records every
 candidate's score and time.  Candidates run cheapest first; once ``budget_s`` seconds
 have passed the rest are skipped (said in the record), and the neural decoder is not
@@ -55,7 +59,8 @@ def choose(data, bpp: float, *, fit, encode, decode, budget_s: float = DEFAULT_B
     from) at ``bpp`` and return the record: ``{"chosen": {"basis", "k"}, "scores": [...],
     "validation": {"every", "of"}, "bpp", "budget_s", "seconds"}``.
 
-    ``fit(dataset, basis, k)`` returns a FitResult, ``encode(maps, basis, directions,
+    ``fit(dataset, basis, k)`` returns a FitResult (for ``"srbf"`` with its spread
+    searched), ``encode(maps, basis, directions,
     path, bpp)`` writes a file, ``decode(path)`` reads it.  ``neural_ok=False``: JAX is
     not installed."""
     n = data.n_lights
@@ -98,6 +103,8 @@ def choose(data, bpp: float, *, fit, encode, decode, budget_s: float = DEFAULT_B
                 for keep, held in folds:
                     train = data.subset(keep)
                     r = fit(train, name, registry.spec(name).check_k(min(k, len(keep)) if name == "pca" else k, len(keep)))
+                    if name == "srbf":
+                        row.setdefault("spread_scales", []).append((r.basis.recipe or {}).get("spread_scale", 1.0))
                     p = os.path.join(td, f"{name}{k}.srbf")
                     encode(r.maps, r.basis, train.directions, p, bpp)
                     vimgs = imgs[held] if imgs is not None else data.load_images(held)
