@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from srbf._checks import check_output, parse_area, parse_envmap, parse_intensity, parse_spot, parse_vec3
@@ -45,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--pole", help="X,Y,Z up axis of the light sphere (default: the scene's srbf_pole, else the world axis nearest the camera's up)")
     r.add_argument("--variant", help="Mitsuba variant (default llvm_ad_rgb; SRBF_VARIANT overrides)")
     r.add_argument("--half", action="store_true", help="store images as half floats")
+    r.add_argument("--window-rows", type=int_in("--window-rows", 0, 1 << 20), default=None, metavar="N",
+                   help="render in crop windows of N whole lines, each kept until its image is whole (resumable per window; "
+                        "memory for one window).  Default: whole images up to 4 Mpx, ~2 Mpx windows above; 0: whole images")
     r.add_argument("-D", dest="defines", action="append", default=[], metavar="NAME=VALUE",
                    help="set one of the scene's <default> parameters (e.g. -D max_depth=8); repeatable")
     r.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
@@ -68,6 +72,13 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("-o", "--output", required=True)
     i.add_argument("--gamma", default="auto", choices=["auto", "srgb", "linear"], help="lp only: how 8/16-bit images are encoded")
     i.add_argument("--json", action="store_true")
+
+    e = sub.add_parser("export", help="write a dataset as a dome delivers a capture (8-bit JPEGs + .lp)")
+    e.add_argument("kind", choices=["lp"])
+    e.add_argument("dataset")
+    e.add_argument("-o", "--output", required=True, help="folder for img_NNNN.jpg and dirs.lp")
+    e.add_argument("--quality", type=int_in("--quality", 1, 100), default=90, help="JPEG quality (default 90)")
+    e.add_argument("--json", action="store_true")
     return p
 
 
@@ -79,10 +90,11 @@ def _main(args) -> int:
             args.scene, args.output, grid=args.grid, lights=args.lights,
             size=parse_size(args.size) if args.size else None, spp=args.spp, hemisphere=args.hemisphere,
             workers=args.workers, scheduler=args.scheduler, seed=args.seed, variant=args.variant, pole=pole, half=args.half,
-            defines=_defines(args.defines),
+            defines=_defines(args.defines), window=args.window_rows,
         )
+        win = f", {res['windows']} windows of {res['window_rows']} lines each" if res["windows"] > 1 else ""
         print(f"dataset: {res['path']} ({res['n_lights']} lights; rendered {res['rendered']}, kept {res['kept']}; "
-              f"{res['seconds_per_light']:.3f} s per light)", file=sys.stderr)
+              f"{res['seconds_per_light']:.3f} s per light{win})", file=sys.stderr)
     elif args.cmd == "groundtruth":
         pts = [parse_vec3(p, "--point") for p in args.point]
         spots = [parse_spot(s) for s in args.spot]
@@ -92,6 +104,13 @@ def _main(args) -> int:
                                  envmaps=envs, areas=areas, spp=args.spp)
         res = {"dataset": args.dataset, "rendered": new}
         print(f"groundtruth: {len(new)} new image(s) in {args.dataset}/groundtruth", file=sys.stderr)
+    elif args.cmd == "export":
+        from .exporters import export_lp
+
+        check_output(args.output, [args.dataset])
+        res = export_lp(args.dataset, args.output, quality=args.quality)
+        print(f"capture: {res['path']} ({res['n_lights']} JPEGs, {res['bytes']} bytes; import with "
+              f"python -m pipeline import lp {os.path.join(res['path'], 'dirs.lp')})", file=sys.stderr)
     else:
         check_output(args.output, [args.src])
         if args.kind == "diligent":

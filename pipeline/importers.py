@@ -17,11 +17,14 @@ from srbf._errors import SrbfError
 from srbf._staging import check_replaceable, holds_dataset, staged_dir
 from srbf.io.colour import srgb_to_linear
 from srbf.io.dataset import DatasetWriter
+from srbf.io.exr import StripWriter
 from srbf.model.sphere import Frame, check_unit
 
 __all__ = ["import_diligent", "import_uwpsm", "import_lp"]
 
 POLE = (0.0, 0.0, 1.0)
+#: lines converted and written at a time (an image's floats are never whole in memory)
+STRIP = 256
 
 
 def _imread(path: str) -> np.ndarray:
@@ -106,14 +109,18 @@ def _write(out, images, dirs, intens, mask, source, gamma, progress, extra=None)
             depth = depth or raw.dtype
             if raw.dtype != depth:  # an 8-bit image among 16-bit ones would be taken with the wrong curve and scale
                 raise SrbfError(f"{images[i]}: {raw.dtype} pixels among {depth} images; a capture's images must share one bit depth")
-            a = _to_float(raw)
-            if a.shape[:2] != (H, W):
-                raise SrbfError(f"{images[i]}: size {a.shape[1]}x{a.shape[0]} differs from the mask's {W}x{H}")
-            if gamma == "srgb":
-                a = srgb_to_linear(a)
-            a = a / np.asarray(intens[i], np.float32).reshape(1, 1, 3)
-            a[~mask] = 0.0
-            w.write_image(i, a.astype(np.float32))
+            if raw.shape[:2] != (H, W):
+                raise SrbfError(f"{images[i]}: size {raw.shape[1]}x{raw.shape[0]} differs from the mask's {W}x{H}")
+            scale = np.asarray(intens[i], np.float32).reshape(1, 1, 3)
+            with StripWriter(w.image_path(i), W, H) as sw:  # float32 a strip at a time: memory for the decoded image only
+                for y0 in range(0, H, STRIP):
+                    a = _to_float(raw[y0 : y0 + STRIP])
+                    if gamma == "srgb":
+                        a = srgb_to_linear(a)
+                    a = a / scale
+                    a[~mask[y0 : y0 + STRIP]] = 0.0
+                    sw.write(a.astype(np.float32))
+            del raw
     return {"path": os.path.abspath(out), "n_lights": len(images), "imported": len(images)}
 
 
@@ -246,4 +253,5 @@ def import_lp(src, out, gamma: str = "auto", progress=True) -> dict:
     if gamma == "auto":
         gamma = "srgb" if first.dtype == np.uint8 else "linear"
     mask = np.ones(first.shape[:2], bool)
+    del first
     return _write(out, images, dirs, np.ones((n, 3)), mask, src, gamma, progress, {"capture": "lp"})

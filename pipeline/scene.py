@@ -252,36 +252,70 @@ class LoadedScene:
             out = out[..., :3]
         return np.ascontiguousarray(out)
 
-    def render_direction(self, L) -> np.ndarray:
+    def render_direction(self, L, rows=None, seed: int | None = None) -> np.ndarray:
+        """The image under direction ``L``; ``rows=(y0, y1)``: only those lines, through the
+        film's crop window (memory for that window only), with ``seed`` if given."""
         self.set_direction(L)
-        return self.render()
+        if rows is None:
+            return self.render()
+        return self.render_window(*rows, seed=seed)
 
-    def render_aov(self, sub: int = 4):
+    def _crop(self, y0: int, y1: int) -> None:
+        mi = self.mi
+        p = mi.traverse(self.sensor)
+        p["film.crop_offset"] = mi.ScalarPoint2u(0, int(y0))
+        p["film.crop_size"] = mi.ScalarVector2u(self.width, int(y1 - y0))
+        p.update()
+
+    def render_window(self, y0: int, y1: int, seed: int | None = None) -> np.ndarray:
+        """Lines ``y0 <= y < y1`` of the image with the current light: ``(y1 - y0, W, 3)``.
+        The film's crop window is set for it and put back to the whole film after."""
+        if not (0 <= y0 < y1 <= self.height):
+            raise SrbfError(f"window lines {y0}..{y1} are outside the film's {self.height}")
+        whole = (y0, y1) == (0, self.height)
+        if not whole:
+            self._crop(y0, y1)
+        try:
+            img = self.mi.render(self.scene, spp=self.spp, seed=self.spec.seed if seed is None else int(seed))
+        finally:
+            if not whole:
+                self._crop(0, self.height)
+        out = np.array(img, dtype=np.float32)
+        if out.ndim == 3 and out.shape[2] > 3:
+            out = out[..., :3]
+        return np.ascontiguousarray(out)
+
+    def render_aov(self, sub: int = 4, rows=None):
         """Per-pixel world position, shading normal and coverage by ray casting.
 
         ``sub × sub`` stratified rays per pixel; coverage is the fraction that hit,
         position the mean hit point, normal the normalized mean shading normal
-        (turned to face the camera).  Returns ``(P (H,W,3), N (H,W,3), A (H,W))``.
+        (turned to face the camera).  Returns ``(P (H,W,3), N (H,W,3), A (H,W))``;
+        ``rows=(y0, y1)``: those lines only (the same values as in the whole image's).
         """
         mi = self.mi
         import drjit as dr
 
-        W, H, S = self.width, self.height, int(sub)
+        y0, y1 = rows if rows is not None else (0, self.height)
+        W, H, S = self.width, int(y1 - y0), int(sub)
         n = W * H * S * S
         idx = dr.arange(mi.UInt32, n)
         pix = idx // (S * S)
         s = idx % (S * S)
         x = mi.Float(pix % W) + (mi.Float(s % S) + 0.5) / S
-        y = mi.Float(pix // W) + (mi.Float(s // S) + 0.5) / S
+        y = mi.Float(pix // W + int(y0)) + (mi.Float(s // S) + 0.5) / S
+        H = self.height
         ray, _ = self.sensor.sample_ray(mi.Float(0.0), mi.Float(0.5), mi.Point2f(x / W, y / H), mi.Point2f(0.5, 0.5))
         si = self.scene.ray_intersect(ray)
         valid = si.is_valid()
         nrm = si.sh_frame.n
         flip = dr.dot(nrm, ray.d) > 0
         nrm = dr.select(flip, -nrm, nrm)
-        Pn = np.array(dr.select(valid, si.p, 0.0)).reshape(3, -1).T.reshape(H, W, S * S, 3)
-        Nn = np.array(dr.select(valid, nrm, 0.0)).reshape(3, -1).T.reshape(H, W, S * S, 3)
+        Hw = int(y1 - y0)
+        Pn = np.array(dr.select(valid, si.p, 0.0)).reshape(3, -1).T.reshape(Hw, W, S * S, 3)
+        Nn = np.array(dr.select(valid, nrm, 0.0)).reshape(3, -1).T.reshape(Hw, W, S * S, 3)
         V = np.array(valid).astype(np.float32)
+        H = int(y1 - y0)
         V = V.reshape(H, W, S * S)
         cnt = V.sum(axis=2)
         A = (cnt / (S * S)).astype(np.float32)

@@ -407,6 +407,29 @@ def read_dataset(path) -> Dataset:
     return Dataset(path, _load_manifest(path))
 
 
+#: above this many pixels, checks on finished images read them in strips
+LARGE_PIXELS = 1 << 22
+
+
+def _exr_finite_by_strips(path, H, W, channels=None, rows: int = 256) -> bool:
+    """True when the EXR at ``path`` is ``H`` x ``W``, decodes, and is finite, read
+    ``rows`` lines at a time."""
+    from .exr import exr_shape, read_rows
+
+    if not os.path.isfile(path):
+        return False
+    try:
+        h, w, _ = exr_shape(path)
+        if (h, w) != (H, W):
+            return False
+        for y0 in range(0, H, rows):
+            if not np.all(np.isfinite(read_rows(path, y0, min(y0 + rows, H), channels))):
+                return False
+    except Exception:
+        return False
+    return True
+
+
 class DatasetWriter:
     """Writes a dataset directory: the manifest first, then images atomically.
 
@@ -467,11 +490,14 @@ class DatasetWriter:
         p = self.image_path(i)
         if not os.path.isfile(p):
             return False
+        H, W = self.manifest["height"], self.manifest["width"]
+        if H * W > LARGE_PIXELS:  # strip by strip: a large image is never whole in memory
+            return _exr_finite_by_strips(p, H, W)
         try:
             img = read_rgb(p)
         except Exception:
             return False
-        return img.shape == (self.manifest["height"], self.manifest["width"], 3) and bool(np.all(np.isfinite(img)))
+        return img.shape == (H, W, 3) and bool(np.all(np.isfinite(img)))
 
     def write_image(self, i: int, image, half: bool = False) -> None:
         write_rgb(self.image_path(i), image, half=half)
@@ -488,6 +514,9 @@ class DatasetWriter:
 
     def aov_done(self) -> bool:
         p = os.path.join(self.path, "aov.exr")
+        H, W = self.manifest["height"], self.manifest["width"]
+        if H * W > LARGE_PIXELS:
+            return _exr_finite_by_strips(p, H, W, ("A",))
         try:
             ch = read_channels(p)
         except Exception:

@@ -14,7 +14,8 @@ from .._checks import regular_file
 from .._errors import SrbfError
 from . import _exrzip
 
-__all__ = ["read_rgb", "read_rgb_into", "read_planar_into", "planar_to_rgb", "write_rgb", "read_channels", "write_channels", "atomic_path", "remove_stale_temporaries"]
+__all__ = ["read_rgb", "read_rgb_into", "read_planar_into", "planar_to_rgb", "write_rgb", "read_channels", "write_channels", "atomic_path",
+           "remove_stale_temporaries", "StripWriter", "read_rows", "exr_shape"]
 
 
 _TMP = ".tmp-"
@@ -243,3 +244,125 @@ def _read_into(path, out, planar: bool, expected: str) -> float:
 def planar_to_rgb(a: np.ndarray) -> np.ndarray:
     """``(..., H, 3, W)`` in :func:`read_planar_into`'s layout (B, G, R) as ``(..., H, W, 3)`` RGB (a view)."""
     return a[..., ::-1, :].swapaxes(-1, -2)
+
+
+# -- strips: images larger than memory -------------------------------------------------
+def _legacy_channels(names, half: bool):
+    import Imath
+
+    t = Imath.PixelType(Imath.PixelType.HALF if half else Imath.PixelType.FLOAT)
+    return {c: Imath.Channel(t) for c in names}
+
+
+class StripWriter:
+    """Write an EXR of ``height`` lines top to bottom, a strip of lines at a time, so an
+    image need never be whole in memory; atomic like :func:`write_rgb` (ZIP compression,
+    float32 or float16 with ``half``).  The file is the same format :func:`write_rgb` and
+    :func:`write_channels` write, and reads back with every reader here.
+
+    ``channels``: ``("R", "G", "B")`` (the default; :meth:`write` takes ``(h, W, 3)``)
+    or any names (``(h, W, len(channels))``, in that order).  Leaving the ``with``
+    block before ``height`` lines were written raises and leaves no file.
+    """
+
+    def __init__(self, path, width: int, height: int, channels=("R", "G", "B"), half: bool = False):
+        self.path, self.width, self.height = os.fspath(path), int(width), int(height)
+        self.channels, self.half = tuple(channels), bool(half)
+        self.rows = 0
+        self._atomic = atomic_path(self.path, ".exr")
+        self._out = None
+
+    def __enter__(self):
+        import Imath
+        import OpenEXR
+
+        tmp = self._atomic.__enter__()
+        try:
+            h = OpenEXR.Header(self.width, self.height)
+            h["compression"] = Imath.Compression(Imath.Compression.ZIP_COMPRESSION)
+            h["channels"] = _legacy_channels(self.channels, self.half)
+            self._out = OpenEXR.OutputFile(tmp, h)
+        except BaseException as e:
+            self._atomic.__exit__(type(e), e, None)
+            raise
+        return self
+
+    def write(self, rows) -> None:
+        a = np.asarray(rows)
+        C = len(self.channels)
+        if a.ndim == 2 and C == 1:
+            a = a[..., None]
+        if a.ndim != 3 or a.shape[1:] != (self.width, C):
+            raise SrbfError(f"{self.path}: a strip must have shape (lines, {self.width}, {C}), got {a.shape}")
+        if self.rows + a.shape[0] > self.height:
+            raise SrbfError(f"{self.path}: {self.rows + a.shape[0]} lines written to an image of {self.height}")
+        dt = np.float16 if self.half else np.float32
+        try:
+            self._out.writePixels({c: np.ascontiguousarray(a[..., j], dtype=dt).tobytes() for j, c in enumerate(self.channels)}, a.shape[0])
+        except (RuntimeError, OSError) as e:
+            raise SrbfError(f"{self.path}: cannot write the EXR ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
+        self.rows += a.shape[0]
+
+    def __exit__(self, exc_type, exc, tb):
+        try:
+            if self._out is not None:
+                self._out.close()
+        except Exception as e:  # pragma: no cover - a close that fails is a write that failed
+            if exc_type is None:
+                exc_type, exc = SrbfError, SrbfError(f"{self.path}: cannot write the EXR ({e})")
+        if exc_type is None and self.rows != self.height:
+            exc_type, exc = SrbfError, SrbfError(f"{self.path}: {self.rows} of {self.height} lines written")
+        if exc_type is None:
+            return self._atomic.__exit__(None, None, None)
+        self._atomic.__exit__(exc_type, exc, tb)
+        if isinstance(exc, SrbfError) and exc_type is SrbfError and exc is not None and tb is None:
+            raise exc
+        return False
+
+
+def _input(path):
+    import OpenEXR
+
+    path = regular_file(path, "EXR file")
+    try:
+        return path, OpenEXR.InputFile(path)
+    except Exception as e:
+        raise SrbfError(f"{path}: not a readable EXR file ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
+
+
+def exr_shape(path) -> tuple:
+    """``(height, width, channel names)`` from an EXR's header (no pixels read)."""
+    path, f = _input(path)
+    try:
+        h = f.header()
+        dw = h["dataWindow"]
+        return dw.max.y - dw.min.y + 1, dw.max.x - dw.min.x + 1, tuple(sorted(h["channels"]))
+    finally:
+        f.close()
+
+
+def read_rows(path, y0: int, y1: int, channels=None) -> np.ndarray:
+    """Lines ``y0 <= y < y1`` of an EXR as ``(y1 - y0, W, C)`` float32, reading only the
+    blocks that hold them.  ``channels``: names in order (default ``R, G, B``; a
+    one-channel file gives its channel three times)."""
+    import Imath
+
+    path, f = _input(path)
+    try:
+        h = f.header()
+        dw = h["dataWindow"]
+        H, W = dw.max.y - dw.min.y + 1, dw.max.x - dw.min.x + 1
+        if not (0 <= y0 < y1 <= H):
+            raise SrbfError(f"{path}: lines {y0}..{y1} are outside its {H} lines")
+        have = list(h["channels"])
+        names = list(channels) if channels else (["R", "G", "B"] if all(c in have for c in "RGB") else have[:1] * 3 if len(have) == 1 else None)
+        if not names or any(c not in have for c in names):
+            raise SrbfError(f"{path}: EXR has no {', '.join(channels or 'RGB')} channels (has {', '.join(have)})")
+        ft = Imath.PixelType(Imath.PixelType.FLOAT)
+        try:
+            raw = f.channels(names, ft, dw.min.y + y0, dw.min.y + y1 - 1)
+        except Exception as e:
+            raise SrbfError(f"{path}: not a readable EXR file ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
+        return np.stack([np.frombuffer(r, np.float32).reshape(y1 - y0, W) for r in raw], axis=-1)
+    finally:
+        f.close()

@@ -1,0 +1,146 @@
+"""Large captures (#23), first piece: images that need never be whole in memory.
+
+EXR strips (written and read a block of lines at a time), rendering in crop windows
+(resumable per window), the position/normal pass in strips, a dataset written as a dome
+delivers it (8-bit JPEGs + .lp) and imported back strip by strip.  Memory itself is
+measured by the scaling table (README), not here; these check that the windowed paths
+give the images the whole ones do.
+"""
+import json
+import os
+
+import numpy as np
+import pytest
+
+from srbf import SrbfError, read_dataset
+from srbf.io.exr import StripWriter, exr_shape, read_channels, read_rgb, read_rows
+
+from .conftest import run_module
+
+
+def test_strips_write_and_read_the_image_whole_writes(tmp_path):
+    rng = np.random.default_rng(0)
+    a = (rng.random((70, 53, 3)) * 4).astype(np.float32)
+    with StripWriter(tmp_path / "s.exr", 53, 70) as w:
+        for y in range(0, 70, 16):
+            w.write(a[y : y + 16])
+    np.testing.assert_array_equal(read_rgb(tmp_path / "s.exr"), a)  # srbf's fast reader takes it too
+    assert exr_shape(tmp_path / "s.exr")[:2] == (70, 53)
+    np.testing.assert_array_equal(read_rows(tmp_path / "s.exr", 17, 40), a[17:40])
+    with StripWriter(tmp_path / "c.exr", 53, 70, channels=("P.X", "A")) as w:
+        w.write(a[..., :2])
+    c = read_channels(tmp_path / "c.exr")
+    np.testing.assert_array_equal(c["A"], a[..., 1])
+    # too few lines, a wrong strip, lines out of range: an error, and no file
+    with pytest.raises(SrbfError, match="16 of 70 lines"):
+        with StripWriter(tmp_path / "short.exr", 53, 70) as w:
+            w.write(a[:16])
+    with pytest.raises(SrbfError, match="shape"):
+        with StripWriter(tmp_path / "bad.exr", 53, 70) as w:
+            w.write(a[:16, :50])
+    assert not any(p.name.startswith(("short", "bad", ".tmp-")) for p in tmp_path.iterdir())
+    with pytest.raises(SrbfError, match="outside"):
+        read_rows(tmp_path / "s.exr", 60, 80)
+
+
+def test_windowed_render_matches_the_whole_one_and_resumes_per_window(tmp_path, test_scene, monkeypatch):
+    from pipeline import render_dataset
+    from pipeline.scene import LoadedScene
+
+    args = dict(grid="2x3", size=(40, 30), spp=16, progress=False)
+    whole = render_dataset(test_scene, tmp_path / "whole", **args)
+    assert whole["windows"] == 1
+    r = render_dataset(test_scene, tmp_path / "win", window=8, **args)
+    assert (r["windows"], r["window_rows"]) == (4, 8)  # 8 + 8 + 8 + 6 lines
+    A, B = read_dataset(tmp_path / "win"), read_dataset(tmp_path / "whole")
+    assert A.manifest["identity"]["window_rows"] == 8 and "window_rows" not in B.manifest["identity"]
+    # the position/normal pass, cast in strips, is the whole pass exactly
+    for k, v in read_channels(tmp_path / "whole" / "aov.exr").items():
+        np.testing.assert_array_equal(read_channels(tmp_path / "win" / "aov.exr")[k], v)
+    wi, wh = A.load_images(), B.load_images()
+    np.testing.assert_allclose(wi[:, :8], wh[:, :8], atol=1e-5)  # window 0 keeps the seed: the same samples
+    other = render_dataset(test_scene, tmp_path / "seed1", seed=1, **args)  # noise of an independent render
+    assert other["rendered"] == 6
+    noise = np.mean((read_dataset(tmp_path / "seed1").load_images()[:, 8:] - wh[:, 8:]) ** 2)
+    err = np.mean((wi[:, 8:] - wh[:, 8:]) ** 2)
+    assert 0 < err < 1.5 * noise  # the other windows: independent noise, nothing else (a shifted window would be far off)
+    assert not (tmp_path / "win" / ".windows").exists()
+
+    # interrupted after 7 windows: those are kept, a rerun renders the other 17 and gives the same images
+    calls = {"n": 0}
+    real = LoadedScene.render_window
+
+    def stop_after_7(self, y0, y1, seed=None):
+        if calls["n"] == 7:
+            raise KeyboardInterrupt
+        calls["n"] += 1
+        return real(self, y0, y1, seed)
+
+    monkeypatch.setattr(LoadedScene, "render_window", stop_after_7)
+    with pytest.raises(KeyboardInterrupt):
+        render_dataset(test_scene, tmp_path / "cut", window=8, **args)
+    names = sorted(os.listdir(tmp_path / "cut" / "images"))
+    assert names == ["0000.exr"]  # light 0's four windows joined; light 1's three wait in .windows
+    assert sorted(os.listdir(tmp_path / "cut" / ".windows" / "0001")) == ["w00000.exr", "w00001.exr", "w00002.exr"]
+    calls["n"] = -100
+    r = render_dataset(test_scene, tmp_path / "cut", window=8, **args)
+    assert calls["n"] == -100 + 24 - 7 and (r["kept"], r["rendered"]) == (1, 5)
+    np.testing.assert_array_equal(read_dataset(tmp_path / "cut").load_images(), wi)
+    assert not (tmp_path / "cut" / ".windows").exists()
+    # other windows: another dataset (its noise differs), refused with nothing lost
+    p = run_module("pipeline", "render", test_scene, "-o", tmp_path / "win", "--grid", "2x3", "--size", "40x30", "--spp", "16",
+                   "--window-rows", "10")
+    assert p.returncode == 2 and "different dataset" in p.stderr and len(os.listdir(tmp_path / "win" / "images")) == 6
+
+
+def test_export_lp_and_import_back_as_a_dome_delivers_it(tmp_path, small_dataset):
+    p = run_module("pipeline", "export", "lp", small_dataset, "-o", tmp_path / "cap", "--quality", "95")
+    assert p.returncode == 0, p.stderr
+    lp = (tmp_path / "cap" / "dirs.lp").read_text().split("\n")
+    ds = read_dataset(small_dataset)
+    assert int(lp[0]) == ds.n_lights and lp[1].startswith("img_0000.jpg ")
+    p = run_module("pipeline", "import", "lp", tmp_path / "cap" / "dirs.lp", "-o", tmp_path / "imp")
+    assert p.returncode == 0, p.stderr
+    im = read_dataset(tmp_path / "imp")
+    # the directions: the world's turned into the camera's by a rotation (not a mirror), x to the image's right
+    R, *_ = np.linalg.lstsq(ds.directions, im.directions, rcond=None)
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-6)
+    assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-6)
+    cam = np.array(ds.manifest["camera"]["to_world"])[:3, :3]
+    np.testing.assert_allclose(-cam[:, 2] @ R, [0, 0, 1], atol=1e-6)  # towards the camera: +z
+    import mitsuba as mi
+
+    from pipeline.scene import LoadedScene, SceneSpec
+
+    sc = LoadedScene(SceneSpec(ds.manifest["provenance"]["scene"], size=(ds.width, ds.height), spp=1))
+    ray, _ = sc.sensor.sample_ray(0.0, 0.5, mi.Point2f(0.9, 0.5), mi.Point2f(0.5, 0.5))  # a ray to the image's right
+    assert (np.array(ray.d).ravel() @ R)[0] > 0.2
+    # the pixels: the linear images through 8-bit sRGB JPEG and back (within JPEG's error, in sRGB)
+    from srbf.io.colour import linear_to_srgb
+
+    a, b = (linear_to_srgb(np.clip(x, 0, 1)) for x in (ds.load_images(), im.load_images()))
+    assert 10 * np.log10(1 / np.mean((a - b) ** 2)) > 30
+    # a rerun replaces its own export; a folder of someone else's is refused
+    assert run_module("pipeline", "export", "lp", small_dataset, "-o", tmp_path / "cap").returncode == 0
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("keep")
+    p = run_module("pipeline", "export", "lp", small_dataset, "-o", tmp_path / "mine")
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and (tmp_path / "mine" / "notes.txt").read_text() == "keep"
+
+
+def test_large_images_are_checked_in_strips(tmp_path, monkeypatch):
+    """Above LARGE_PIXELS a finished image is checked strip by strip (never read whole): a
+    NaN in its last strip still marks it unfinished."""
+    import srbf.io.dataset as dsm
+    from srbf.io.dataset import DatasetWriter
+
+    monkeypatch.setattr(dsm, "LARGE_PIXELS", 100)
+    man = {"width": 20, "height": 600, "pole": [0, 0, 1], "azimuth_axis": [1, 0, 0], "irradiance": np.pi,
+           "lights": [{"direction": [0, 0, 1]}, {"direction": [0.6, 0, 0.8]}], "sampling": "list", "list": {"source": "t"}}
+    w = DatasetWriter(tmp_path / "d", json.loads(json.dumps(man)))
+    img = np.ones((600, 20, 3), np.float32)
+    w.write_image(0, img)
+    img[590, 3, 1] = np.nan
+    w.write_image(1, img)
+    monkeypatch.setattr(dsm, "read_rgb", None)  # a whole read would fail
+    assert w.image_done(0) and not w.image_done(1)
