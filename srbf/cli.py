@@ -60,6 +60,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="neural: training epochs (default: about 61,000 steps of 16 pixels, 60 epochs of 128x128)")
     e.add_argument("--hdr", action="store_true", help="neural: train on the linear values (highlights above 1 kept; loss "
                                                        "linear to 1, logarithmic above) instead of clamped to [0, 1]")
+    e.add_argument("--memory", type=_bytes_arg, default=None, metavar="BYTES",
+                   help="memory the encoder may hold, e.g. 4G or 512M (default: half the machine's); beyond it a linear basis "
+                        "is fitted and coded out of core (strips of the images, planes on disk) into the same bitstream")
+    e.add_argument("--scratch", default=None, metavar="DIR", help="out of core: folder for the maps and planes on disk "
+                                                                   "(default: the output's; about 2x the maps)")
     e.add_argument("--spread-scale", default="1",
                    help="SRBF spread as a multiple of the paper's (mean nearest-centre distance), 0.1..4, "
                         "or 'auto' (chosen by hold-out on a pixel sample; default 1)")
@@ -80,6 +85,11 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("decode", help="reconstruct the reference images as EXR (a dataset directory)")
     d.add_argument("file")
     d.add_argument("-o", "--output", required=True)
+    d.add_argument("--memory", type=_bytes_arg, default=None, metavar="BYTES",
+                   help="memory the decoder may hold (default: half the machine's); beyond it a bitstream-2 file is decoded "
+                        "out of core (planes and maps on disk, images written strip by strip)")
+    d.add_argument("--out-of-core", action="store_true", help="decode out of core whatever the size (bitstream 2)")
+    d.add_argument("--scratch", default=None, metavar="DIR", help="out of core: folder for the planes and maps on disk (default: -o's)")
 
     v = sub.add_parser("eval", help="quality and size of a .srbf file against a dataset")
     v.add_argument("file")
@@ -138,6 +148,19 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _bytes_arg(v: str) -> int:
+    """``4G``, ``512M``, ``1.5G``, ``300000000``: bytes (K, M, G, T are powers of 1024)."""
+    t = str(v).strip().upper().removesuffix("B").removesuffix("I")
+    mult = {"K": 1 << 10, "M": 1 << 20, "G": 1 << 30, "T": 1 << 40}.get(t[-1:], 1)
+    try:
+        n = float(t[:-1] if mult > 1 else t) * mult
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a size in bytes (e.g. 4G, 512M): {v!r}") from None
+    if not (np.isfinite(n) and n >= 64 << 20):
+        raise argparse.ArgumentTypeError(f"must be at least 64M, got {v!r}")
+    return int(n)
+
+
 def _spread_arg(v: str) -> float:
     try:
         return float(v)
@@ -171,12 +194,15 @@ def _cmd_encode(a):
     try:
         r = encode(ds, a.output, basis=a.basis, k=k, method=a.fit, hold_out=a.hold_out, epochs=a.epochs, bpp=a.bpp if a.bpp is not None else 0.05,
                    raw=a.raw, raw_dtype="float16" if a.half else "float32", allocation=a.allocation, progress=bar.update,
-                   chroma_floor=not a.strict_split, chroma=a.chroma, hdr=a.hdr,
+                   chroma_floor=not a.strict_split, chroma=a.chroma, hdr=a.hdr, memory=a.memory, scratch=a.scratch,
                    spread_scale=a.spread_scale if a.spread_scale == "auto" else _spread_arg(a.spread_scale))
     finally:
         bar.close()
     sp = f", spread {r.spread:.4f} rad ({r.spread_scale:g}x the paper's)" if r.spread else ""
-    print(f"{a.output}: {r.file_bytes} bytes, {r.bpp:.4f} bpp, {r.basis} k={r.k} ({r.fit_method}){sp}", file=sys.stderr)
+    ooc = (r.rate_control or {}).get("out_of_core")
+    oc = (f"; out of core: {ooc['in_memory_bytes'] / 2**30:.1f} GiB in memory would exceed {ooc['memory'] / 2**30:.1f} GiB"
+          if ooc else "")
+    print(f"{a.output}: {r.file_bytes} bytes, {r.bpp:.4f} bpp, {r.basis} k={r.k} ({r.fit_method}){sp}{oc}", file=sys.stderr)
     if a.json:
         print_json(r.to_dict())
     return 0
@@ -201,8 +227,32 @@ def _encode_auto(a, ds):
 
 
 def _cmd_decode(a):
+    from .codec.outofcore import decode_bytes, decode_to_file
+
     check_output(a.output, [a.file])
-    dec = decode(a.file)
+    h = read_header(a.file).header
+    k, H, W = (h.get(x) for x in ("k", "height", "width"))
+    budget = a.memory or _half_the_machine()
+    ooc = a.out_of_core or (all(isinstance(v, int) for v in (k, H, W)) and decode_bytes(k, H, W) > budget
+                            and (h.get("codec") or {}).get("version") == 2)
+    scratch = a.scratch or os.path.dirname(os.path.abspath(a.output))
+    dec = decode_to_file(a.file, scratch=scratch) if ooc else decode(a.file)
+    try:
+        return _write_decoded(a, dec, ooc)
+    finally:
+        if ooc:
+            dec.maps.close()
+
+
+def _half_the_machine() -> int:
+    from .codec.api import _half_the_machine as half
+
+    return half()
+
+
+def _write_decoded(a, dec, ooc: bool) -> int:
+    from .codec.outofcore import write_reconstructions
+
     dirs = dec.directions
     H, W = dec.maps.shape[1:3]
     fr = dec.header["lights"]
@@ -219,23 +269,34 @@ def _cmd_decode(a):
     try:
         with staged_dir(out) as tmp:  # all or nothing: a failure leaves -o as it was
             w = DatasetWriter(tmp, man)
-            # EXR compression dominates (OpenEXR releases the GIL): write in threads, a
-            # bounded number of images in flight
-            nthreads = max(1, min(os.cpu_count() or 1, 8))
-            with ThreadPoolExecutor(nthreads) as ex:
-                pending = []
-                for b0, imgs in iter_reconstruct(dec, dirs):
-                    for j in range(len(imgs)):
-                        pending.append(ex.submit(w.write_image, b0 + j, imgs[j]))
-                        while len(pending) > 2 * nthreads:
-                            pending.pop(0).result()
-                            bar.update(1)
-                for f in pending:
-                    f.result()
-                    bar.update(1)
+            if ooc:  # every image a strip at a time
+                write_reconstructions(dec, dirs, [w.image_path(i) for i in range(len(dirs))], progress=bar.update)
+            else:
+                _write_images(w, dec, dirs, bar)
     finally:
         bar.close()
-    print(f"{a.output}: {len(dirs)} reconstructed images", file=sys.stderr)
+    return _decoded_said(a, dirs, ooc)
+
+
+def _write_images(w, dec, dirs, bar) -> None:
+    # EXR compression dominates (OpenEXR releases the GIL): write in threads, a bounded
+    # number of images in flight
+    nthreads = max(1, min(os.cpu_count() or 1, 8))
+    with ThreadPoolExecutor(nthreads) as ex:
+        pending = []
+        for b0, imgs in iter_reconstruct(dec, dirs):
+            for j in range(len(imgs)):
+                pending.append(ex.submit(w.write_image, b0 + j, imgs[j]))
+                while len(pending) > 2 * nthreads:
+                    pending.pop(0).result()
+                    bar.update(1)
+        for f in pending:
+            f.result()
+            bar.update(1)
+
+
+def _decoded_said(a, dirs, ooc: bool) -> int:
+    print(f"{a.output}: {len(dirs)} reconstructed images" + (" (decoded out of core)" if ooc else ""), file=sys.stderr)
     return 0
 
 

@@ -144,3 +144,84 @@ def test_large_images_are_checked_in_strips(tmp_path, monkeypatch):
     w.write_image(1, img)
     monkeypatch.setattr(dsm, "read_rgb", None)  # a whole read would fail
     assert w.image_done(0) and not w.image_done(1)
+
+
+@pytest.mark.parametrize("basis,k", [("srbf", 25), ("hsh", 9)])
+def test_out_of_core_coding_writes_the_in_memory_file_byte_for_byte(tmp_path, small_dataset, basis, k):
+    """Maps on disk (a MapFile) go through bitstream 2's coder a strip or a plane at a time
+    and give the very bytes of the in-memory coder; the strip-by-strip fit gives the
+    in-memory fit's weights to float rounding."""
+    import filecmp
+
+    import srbf
+    from srbf.codec.outofcore import MapFile, fit_to_file
+
+    ds = read_dataset(small_dataset)
+    r = srbf.fit(ds, basis=basis, k=k)
+    with MapFile(*r.maps.shape[:3], directory=tmp_path) as mf:
+        mf.write_rows(0, r.maps)
+        kw = dict(bpp=1.0, frame=ds.frame, irradiance=ds.irradiance, fit_info=r.info)
+        srbf.encode_maps(r.maps, r.basis, ds.directions, tmp_path / "mem.srbf", **kw)
+        srbf.encode_maps(mf, r.basis, ds.directions, tmp_path / "ooc.srbf", **kw)
+    assert filecmp.cmp(tmp_path / "mem.srbf", tmp_path / "ooc.srbf", shallow=False)
+    mf, info = fit_to_file(ds, r.basis, r.info["method"], scratch=tmp_path, strip_bytes=64 << 10)  # strips of a few lines
+    assert info["strip_rows"] < ds.height
+    with mf:
+        for i in range(k):
+            np.testing.assert_allclose(mf[i], r.maps[i], rtol=1e-5, atol=1e-6)
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith("srbf-")]  # scratch removed
+
+
+def test_encode_goes_out_of_core_beyond_its_memory_and_says_so(tmp_path, small_dataset, monkeypatch):
+    import srbf
+    from srbf.codec import outofcore
+
+    ds = read_dataset(small_dataset)
+    mem = srbf.encode(ds, tmp_path / "mem.srbf", k=25, bpp=1.0, hold_out=8)
+    ooc = srbf.encode(ds, tmp_path / "ooc.srbf", k=25, bpp=1.0, hold_out=8, memory=64 << 20, scratch=tmp_path)
+    assert mem.rate_control.get("out_of_core") is None and ooc.rate_control["out_of_core"]["memory"] == 64 << 20
+    a, b = srbf.evaluate_file(tmp_path / "mem.srbf", ds), srbf.evaluate_file(tmp_path / "ooc.srbf", ds)
+    # the fits differ by float rounding (a different tiling of the same sums), so the rate search may stop a step apart
+    assert abs(a["held_out"]["psnr_db"] - b["held_out"]["psnr_db"]) < 0.1 and abs(mem.file_bytes - ooc.file_bytes) <= 0.01 * mem.file_bytes
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith("srbf-")]
+    p = run_module("srbf", "encode", small_dataset, "-o", tmp_path / "cli.srbf", "--memory", "64M", "--bpp", "1")
+    assert p.returncode == 0 and "out of core" in p.stderr, p.stderr
+    # what cannot be coded out of core is refused with the numbers, nothing written
+    for kw in ({"basis": "pca"}, {"raw": True}, {"allocation": "equal"}):
+        with pytest.raises(SrbfError, match="out of core only the linear bases"):
+            srbf.encode(ds, tmp_path / "no.srbf", memory=64 << 20, **({"bpp": 1.0} | kw))
+    for bad in ("10M", "lots"):
+        p = run_module("srbf", "encode", small_dataset, "-o", tmp_path / "no.srbf", "--memory", bad)
+        assert p.returncode == 2 and "--memory" in p.stderr
+    assert not (tmp_path / "no.srbf").exists()
+    # interrupted while coding: no output, no scratch left
+    monkeypatch.setattr(outofcore, "encode_planes_v2", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt()))
+    with pytest.raises(KeyboardInterrupt):
+        srbf.encode(ds, tmp_path / "cut.srbf", k=25, bpp=1.0, memory=64 << 20, scratch=tmp_path)
+    assert not (tmp_path / "cut.srbf").exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(("srbf-", ".tmp-"))]
+
+
+def test_decode_out_of_core_gives_the_in_memory_maps_and_images(tmp_path, small_dataset):
+    import srbf
+    from srbf.codec.outofcore import decode_to_file
+
+    ds = read_dataset(small_dataset)
+    f = tmp_path / "a.srbf"
+    srbf.encode(ds, f, k=16, bpp=1.0)
+    a = srbf.decode(f)
+    b = decode_to_file(f, scratch=tmp_path, strip_bytes=32 << 10)
+    with b.maps:
+        for i in range(16):  # plane by plane and strip by strip: the same arithmetic
+            np.testing.assert_array_equal(b.maps[i], a.maps[i])
+    for args in ((), ("--out-of-core", "--scratch", tmp_path)):
+        p = run_module("srbf", "decode", f, "-o", tmp_path / f"d{len(args)}", *args)
+        assert p.returncode == 0, p.stderr
+        assert ("out of core" in p.stderr) == bool(args)
+    np.testing.assert_allclose(read_dataset(tmp_path / "d3").load_images(), read_dataset(tmp_path / "d0").load_images(), atol=1e-5)
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(("srbf-", ".tmp-"))]
+    # a version-1 file is decoded in memory, as before
+    srbf.encode(ds, tmp_path / "v1.srbf", k=9, bpp=1.0, allocation="equal")
+    with pytest.raises(SrbfError, match="bitstream 2"):
+        decode_to_file(tmp_path / "v1.srbf")
+    p = run_module("srbf", "decode", tmp_path / "v1.srbf", "-o", tmp_path / "v1", "--out-of-core")
+    assert p.returncode == 2 and "bitstream 2" in p.stderr and not (tmp_path / "v1").exists()

@@ -158,11 +158,17 @@ def encode_maps(maps, basis: Basis, directions=None, path=None, *, bpp: float | 
     EncodeResult
     """
     t0 = time.perf_counter()
-    maps = np.asarray(maps, np.float32)
+    from .outofcore import MapFile
+
+    ooc = isinstance(maps, MapFile)  # maps on disk (srbf.codec.outofcore): coded a strip or a plane at a time
+    if not ooc:
+        maps = np.asarray(maps, np.float32)
     if maps.ndim != 4 or maps.shape[-1] != 3 or maps.shape[0] != basis.k:
         raise SrbfError(f"maps must have shape ({basis.k}, H, W, 3) for this basis, got {maps.shape}")
-    if not all(np.isfinite(maps[i]).all() for i in range(maps.shape[0])):  # map by map: no full-size mask
+    if not (np.isfinite(maps.max_abs()) if ooc else all(np.isfinite(maps[i]).all() for i in range(maps.shape[0]))):  # no full-size mask
         raise SrbfError("maps contain NaN or Inf")
+    if ooc and (raw or allocation != "rd"):
+        raise SrbfError("maps on disk (out of core) are coded by bitstream 2 only (allocation 'rd', not raw)")
     if raw_dtype not in _RAW:
         raise SrbfError(f"raw dtype must be float32 or float16, not {raw_dtype!r}")
     if not raw and (bpp is None or not (np.isfinite(bpp) and 0 < bpp <= 64)):
@@ -293,7 +299,8 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
            raw: bool = False, raw_dtype: str = "float32", allocation: str = "rd", split=(2, 1, 1), levels: int | None = None,
            fitted: FitResult | None = None, progress=None, chroma_floor: bool = True, spread_scale: float = 1.0,
            hold_out: int | None = None, epochs: int | None = None, chroma: str = "luma-direction", options=None,
-           fit_method: str | None = None, yuv_split=None, budget: float = DEFAULT_BUDGET_S, hdr: bool = False) -> EncodeResult:
+           fit_method: str | None = None, yuv_split=None, budget: float = DEFAULT_BUDGET_S, hdr: bool = False,
+           memory: float | None = None, scratch=None) -> EncodeResult:
     """Fit a dataset (:func:`srbf.fit`) and write it as a ``.srbf`` file (:func:`encode_maps`).
 
     Parameters
@@ -329,11 +336,18 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
     epochs : int, optional
         ``basis='neural'``: training epochs (default: about 61,000 steps' worth) (:func:`srbf.model.neural.train_neural`;
         ``progress`` is called once per epoch).
+    memory : float, optional
+        Bytes the encoder may hold (default: half the machine's memory).  When fitting and
+        coding in memory would need more (about ``(2k + 2)·12`` bytes a pixel), a linear
+        basis is fitted and coded out of core (:mod:`srbf.codec.outofcore`: strips of the
+        images, planes on disk in ``scratch``, default beside ``path``), with the same coder
+        and so the same bitstream; the neural and PCA representations, raw files and
+        bitstream 1 are refused then, with what they would need.
 
     Returns
     -------
     EncodeResult
-        With ``fit_result`` set.
+        With ``fit_result`` set (None when fitted out of core: the maps were on disk).
     """
     t0 = time.perf_counter()
     method = _renamed(method, fit_method, "method", "fit_method", "encode")
@@ -365,14 +379,84 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
         progress = None  # it counted candidates
     if fitted is not None:
         _check_fitted(fitted, data, hold_out)
-    res = fitted or fit_representation(data, basis, k, method, spread_scale=spread_scale, epochs=epochs, progress=progress, hdr=hdr)
+    ooc = fitted is None and _out_of_core(data, basis, k, raw, allocation, memory)
+    if ooc:
+        res = _fit_out_of_core(data, basis, k, method, spread_scale, ooc, scratch if scratch is not None else os.path.dirname(os.path.abspath(path)),
+                               progress)
+    else:
+        res = fitted or fit_representation(data, basis, k, method, spread_scale=spread_scale, epochs=epochs, progress=progress, hdr=hdr)
     t1 = time.perf_counter()
-    out = encode_maps(res.maps, res.basis, data.directions, path, bpp=bpp, raw=raw, raw_dtype=raw_dtype, sampling=sampling,
-                      frame=data.frame, irradiance=data.irradiance, fit_info=res.info,
-                      # the dataset's name, not its path: the same data coded anywhere gives the same bytes
-                      source=name, held_out=held, selection=selection,
-                      allocation=allocation, split=split, levels=levels, chroma_floor=chroma_floor, chroma=chroma, options=options)
-    return dataclasses.replace(out, seconds_fit=t1 - t0, spread_search=res.info.get("spread_search"), fit_result=res)
+    try:
+        out = encode_maps(res.maps, res.basis, data.directions, path, bpp=bpp, raw=raw, raw_dtype=raw_dtype, sampling=sampling,
+                          frame=data.frame, irradiance=data.irradiance, fit_info=res.info,
+                          # the dataset's name, not its path: the same data coded anywhere gives the same bytes
+                          source=name, held_out=held, selection=selection, workers=ooc.get("threads") if ooc else None,
+                          allocation=allocation, split=split, levels=levels, chroma_floor=chroma_floor, chroma=chroma, options=options)
+    finally:
+        if ooc:
+            res.maps.close()
+    out = dataclasses.replace(out, seconds_fit=t1 - t0, spread_search=res.info.get("spread_search"), fit_result=None if ooc else res)
+    if ooc:
+        out.rate_control["out_of_core"] = {k: v for k, v in ooc.items()}
+    return out
+
+
+def in_memory_bytes(k: int, H: int, W: int) -> int:
+    """About what fitting and coding ``k`` maps of ``H × W`` in memory hold at their peak:
+    the maps, the planes, λ and N_o (``(2k + 2)·12`` bytes a pixel) and two batches of images."""
+    from ..model.projection import STREAM_BATCH_BYTES
+
+    return (2 * k + 2) * 12 * H * W + 2 * STREAM_BATCH_BYTES
+
+
+def _half_the_machine() -> int:
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2)
+    except (ValueError, OSError, AttributeError):  # pragma: no cover
+        return 8 << 30
+
+
+def _out_of_core(data, basis, k, raw, allocation, memory) -> dict | None:
+    """None when the encode fits ``memory`` (default: half the machine's) in memory, else
+    the out-of-core plan ``{"memory", "strip_bytes", "threads"}``; a representation that
+    cannot be coded out of core is refused here with the numbers."""
+    from .._threads import plane_threads
+    from ..registry import linear_names
+
+    if memory is not None and not (np.isfinite(memory) and memory >= 64 << 20):
+        raise SrbfError(f"memory must be at least 64 MiB (64M), got {memory:g} bytes", param="memory")
+    budget = int(memory) if memory is not None else _half_the_machine()
+    H, W = data.height, data.width
+    kk = k if k is not None else basis_spec(basis).default_k if basis in linear_names() or basis in ("pca", "neural") else 25
+    need = in_memory_bytes(kk, H, W)
+    if need <= budget:
+        return None
+    gib = lambda b: f"{b / 2**30:.1f} GiB"  # noqa: E731
+    if basis not in linear_names() or basis == "pca" or raw or allocation != "rd":
+        what = "raw maps" if raw else f"bitstream 1 (--allocation {allocation})" if allocation != "rd" else f"--basis {basis}"
+        raise SrbfError(f"{H}x{W} at k = {kk} needs about {gib(need)} in memory, beyond the {gib(budget)} allowed (--memory); "
+                        f"out of core only the linear bases are coded, with bitstream 2 — not {what}", param="memory")
+    plane = 4 * H * W
+    per_thread = 5 * plane  # a plane, its quantized copy and the walk's temporaries
+    threads = max(1, min(plane_threads(3 * kk, 3 * kk * H * W), (budget // 2) // per_thread))
+    if per_thread > budget:
+        raise SrbfError(f"{H}x{W}: one coded plane takes about {gib(per_thread)}, beyond the {gib(budget)} allowed (--memory)",
+                        param="memory")
+    return {"memory": budget, "strip_bytes": int(max(8 << 20, min(budget // 4, 1 << 30))), "threads": int(threads), "in_memory_bytes": need}
+
+
+def _fit_out_of_core(data, basis, k, method, spread_scale, plan, scratch, progress) -> FitResult:
+    from ..model.fitting import _defaults, _resolve_basis
+    from .outofcore import fit_to_file
+
+    k, method = _defaults(data, basis, k, method)
+    b, search = _resolve_basis(data, basis, k, data.directions, data.frame, method, 1e-3, "newton", spread_scale)
+    n, H = data.n_lights, data.height
+    maps, info = fit_to_file(data, b, method, scratch=scratch, strip_bytes=plan["strip_bytes"],
+                             progress=(lambda rows: progress(n * rows / H)) if progress else None)
+    info["spread_search"] = search
+    info["dataset"] = os.path.realpath(str(data.path))
+    return FitResult(maps, b, np.zeros(0, np.float32), np.zeros(0, np.float32), info, np.asarray(data.directions, np.float64))
 
 
 @dataclass

@@ -257,7 +257,7 @@ def _check_basis(h: dict, k: int, where: str) -> None:
         raise FormatError(f"{w}: unknown basis kind {kind!r} (this reader knows {', '.join(registry.names())})")
 
 
-def check_header(info) -> tuple:
+def check_header(info, out_of_core: bool = False) -> tuple:
     """Validate a parsed file (:class:`~.container.SrbfFile`) before anything is allocated:
     every field's type and range, the sizes' product against the memory budget
     (:func:`srbf._checks.memory_budget`), and the chunk table against the header.
@@ -270,7 +270,8 @@ def check_header(info) -> tuple:
     W = get_int(h, "width", 1, MAX_SIDE, where, FormatError)
     H = get_int(h, "height", 1, MAX_SIDE, where, FormatError)
     budget = memory_budget()
-    need = 2 * k * H * W * 3 * 4  # the maps, and as much again while decoding
+    # the maps, and as much again while decoding; out of core (srbf.codec.outofcore) a few planes
+    need = 5 * H * W * 4 if out_of_core else 2 * k * H * W * 3 * 4
     if need > budget:
         raise FormatError(f"{path}: decoding {k} maps of {W}x{H} needs about {need / 2**30:.1f} GiB, more than the budget of "
                           f"{budget / 2**30:.1f} GiB (set SRBF_MAX_DECODE_BYTES to change it)")

@@ -16,6 +16,7 @@ Nothing here writes files (that is :mod:`.container`'s job).
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -149,18 +150,27 @@ def encode_maps_v2(maps, codec: dict, R, C, *, target_bytes: float, overhead: in
     predict = codec.get("chroma") == "luma-direction"
     N = n_planes(k, predict)
     t = plane_threads(N, N * H * W) if workers is None else max(1, int(workers))
-    planes = forward_planes(maps, R, C, predict, threads=t, order=order)
-    if chroma_maps is not None:  # chroma (residuals) of the first chroma_maps frame planes only
-        for i in range(min(chroma_maps, k), k):
-            planes[3 * i + 1] = 0.0
-            planes[3 * i + 2] = 0.0
-    coef = fwd97(planes, L, inplace=True, threads=t)
-    amax = float(max(-coef.min(), coef.max())) if coef.size else 0.0
-    if not (np.isfinite(amax) and amax <= MAX_COEFFICIENT):
-        raise SrbfError(f"the maps hold values whose wavelet coefficients reach {amax:.3g}, beyond what {NAME} can code "
-                        f"(|c| <= {MAX_COEFFICIENT:g}): rescale the reference images, or store the maps with --raw")
-    payload = target_bytes - overhead
-    chunks, step, rounds, walks = code_one_step(coef, L, payload, workers=workers, tol=tol, version=2)
+    from .outofcore import MapFile, encode_planes_v2
+
+    if isinstance(maps, MapFile):  # out of core: the same planes, a strip or a plane at a time, on disk
+        coef, amax = encode_planes_v2(maps, R, C, predict, L, order, chroma_maps, scratch=os.path.dirname(maps.path), workers=workers)
+    else:
+        planes = forward_planes(maps, R, C, predict, threads=t, order=order)
+        if chroma_maps is not None:  # chroma (residuals) of the first chroma_maps frame planes only
+            for i in range(min(chroma_maps, k), k):
+                planes[3 * i + 1] = 0.0
+                planes[3 * i + 2] = 0.0
+        coef = fwd97(planes, L, inplace=True, threads=t)
+        amax = float(max(-coef.min(), coef.max())) if coef.size else 0.0
+    try:
+        if not (np.isfinite(amax) and amax <= MAX_COEFFICIENT):
+            raise SrbfError(f"the maps hold values whose wavelet coefficients reach {amax:.3g}, beyond what {NAME} can code "
+                            f"(|c| <= {MAX_COEFFICIENT:g}): rescale the reference images, or store the maps with --raw")
+        payload = target_bytes - overhead
+        chunks, step, rounds, walks = code_one_step(coef, L, payload, workers=workers, tol=tol, version=2)
+    finally:
+        if isinstance(maps, MapFile):
+            coef.close()
     nz = [len(c) > 1 for c in chunks]
     info = {"levels": L, "version": 2, "allocation": "rd", "step": step, "rounds": rounds, "overhead_bytes": overhead,
             "target_bytes": target_bytes, "walks_per_plane": walks, "planes": N,

@@ -1,0 +1,409 @@
+"""Maps and coded planes larger than memory: fitting and coding a capture in strips.
+
+A 50-megapixel capture's maps at k = 25 are 15 GB of float32, more than this project's
+machines hold with the images beside them.  :func:`fit_to_file` fits a linear basis strip
+by strip — each strip of lines read from every reference image (:func:`srbf.io.exr.read_rows`),
+projected and solved exactly as :func:`srbf.model.fitting.fit` does (the same light batches,
+the same kernels, so the same weights bit for bit) — into a :class:`MapFile` on disk.
+:func:`srbf.codec.api.encode_maps` takes a MapFile where it takes maps, and bitstream 2's
+coder then works a strip or a plane at a time (:func:`encode_planes_v2`): the frame and
+colour transform strip by strip into a :class:`PlaneFile`, the wavelet plane by plane,
+the one-step rate search reading each plane when it codes it.  The file is the one the
+in-memory coder writes, byte for byte: the wavelet is the whole image's, so there are no
+tile seams to measure.
+
+Memory: a strip of every image (``rows`` lines x M lights) while fitting, then per coding
+thread one plane and its quantized copy — bounded by the image's width and height, not by
+k or the number of lights beyond those strips.  Scratch space on disk: the maps and the
+planes (about twice the maps), in ``scratch`` (default: beside the output file), removed
+afterwards.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+import threading
+
+import numpy as np
+
+from .._errors import SrbfError
+from .._threads import map_threads, plane_threads
+
+__all__ = ["MapFile", "PlaneFile", "fit_to_file", "strip_rows", "encode_planes_v2", "decode_to_file", "write_reconstructions",
+           "decode_bytes", "DEFAULT_STRIP_BYTES"]
+
+#: bytes of images read per strip while fitting (all lights' lines of the strip)
+DEFAULT_STRIP_BYTES = 256 << 20
+
+
+class _Scratch:
+    """A float32 array of ``shape`` in a scratch file, read and written by explicit I/O
+    (never memory-mapped: mapped pages would count as the process's memory)."""
+
+    def __init__(self, shape, directory=None, prefix="srbf-scratch-"):
+        self.shape = tuple(int(s) for s in shape)
+        self.size = int(np.prod(self.shape))
+        self.dtype = np.dtype(np.float32)
+        try:
+            fd, self.path = tempfile.mkstemp(prefix=prefix, suffix=".f32", dir=directory)
+        except OSError as e:
+            raise SrbfError(f"{directory or tempfile.gettempdir()}: cannot make scratch space there ({e.strerror or e})") from None
+        try:
+            os.ftruncate(fd, self.size * 4)
+        except OSError as e:
+            os.close(fd)
+            os.unlink(self.path)
+            raise SrbfError(f"{self.path}: cannot make {self.size * 4 / 2**30:.1f} GiB of scratch space ({e.strerror or e})") from None
+        self._fd = fd
+
+    @property
+    def ndim(self):
+        return len(self.shape)
+
+    def _read(self, offset: int, count: int) -> np.ndarray:
+        out = np.empty(count, np.float32)
+        mv = memoryview(out).cast("B")
+        done = 0
+        while done < mv.nbytes:
+            n = os.preadv(self._fd, [mv[done:]], offset * 4 + done)
+            if n <= 0:
+                raise SrbfError(f"{self.path}: scratch file ended early")
+            done += n
+        return out
+
+    def _write(self, offset: int, a: np.ndarray) -> None:
+        mv = memoryview(np.ascontiguousarray(a, np.float32)).cast("B")
+        done = 0
+        while done < mv.nbytes:
+            try:
+                n = os.pwritev(self._fd, [mv[done:]], offset * 4 + done)
+            except OSError as e:
+                raise SrbfError(f"{self.path}: cannot write scratch data ({e.strerror or e})") from None
+            done += n
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+            try:
+                os.unlink(self.path)
+            except OSError:
+                pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    def __del__(self):  # pragma: no cover - a forgotten close still frees the disk
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+class MapFile(_Scratch):
+    """Maps ``(k, H, W, 3)`` float32 on disk, map after map, line after line.
+
+    ``m[i]`` reads map i; ``m[:, rows, cols, :]`` with slices reads those lines of every
+    map (what the coder's subsamples ask for); :meth:`read_rows`/:meth:`write_rows` a strip
+    of lines of every map."""
+
+    def __init__(self, k, H, W, directory=None):
+        super().__init__((k, H, W, 3), directory, "srbf-maps-")
+
+    def write_rows(self, y0: int, a) -> None:
+        k, H, W, _ = self.shape
+        a = np.asarray(a, np.float32)
+        for i in range(k):
+            self._write((i * H + y0) * W * 3, a[i])
+
+    def read_rows(self, y0: int, y1: int) -> np.ndarray:
+        k, H, W, _ = self.shape
+        return np.stack([self._read((i * H + y0) * W * 3, (y1 - y0) * W * 3).reshape(y1 - y0, W, 3) for i in range(k)])
+
+    def __getitem__(self, key):
+        k, H, W, _ = self.shape
+        if isinstance(key, (int, np.integer)):
+            i = int(key)
+            return self._read(i * H * W * 3, H * W * 3).reshape(H, W, 3)
+        if isinstance(key, tuple) and len(key) == 4 and key[0] == slice(None) and all(isinstance(s, slice) for s in key):
+            ys = range(H)[key[1]]
+            out = np.empty((k, len(ys), len(range(W)[key[2]]), len(range(3)[key[3]])), np.float32)
+            for j, y in enumerate(ys):
+                out[:, j] = self.read_rows(y, y + 1)[:, 0][:, key[2], key[3]]
+            return out
+        raise TypeError(f"MapFile takes m[i] or m[:, rows, cols, :], not {key!r}")
+
+    def __len__(self):
+        return self.shape[0]
+
+    def max_abs(self, rows: int = 64) -> float:
+        """max |value| over the maps, strip by strip (NaN if one is NaN)."""
+        from ..io._exrzip import max_abs
+
+        k, H, W, _ = self.shape
+        m = 0.0
+        for y0 in range(0, H, rows):
+            v = max_abs(self.read_rows(y0, min(H, y0 + rows)).reshape(1, -1))
+            if not np.isfinite(v):
+                return v
+            m = max(m, v)
+        return m
+
+
+class PlaneFile(_Scratch):
+    """Coefficient planes ``(N, H, W)`` float32 on disk that the rate search and the
+    coder index like an array: ``p[i]``, ``p[i, rows, cols]`` and ``p[a:b]`` read plane(s)
+    when asked; each thread keeps the last plane it read (the coder asks for one plane's
+    subbands one after another), :meth:`forget` drops them."""
+
+    def __init__(self, N, H, W, directory=None):
+        super().__init__((N, H, W), directory, "srbf-planes-")
+        self._cache = {}
+        self._lock = threading.Lock()
+
+    def plane(self, i: int) -> np.ndarray:
+        tid = threading.get_ident()
+        hit = self._cache.get(tid)
+        if hit is not None and hit[0] == i:
+            return hit[1]
+        _, H, W = self.shape
+        a = self._read(i * H * W, H * W).reshape(H, W)
+        with self._lock:
+            self._cache[tid] = (i, a)
+        return a
+
+    def forget(self) -> None:
+        with self._lock:
+            self._cache.clear()
+
+    def write_plane(self, i: int, a) -> None:
+        _, H, W = self.shape
+        self._write(i * H * W, a)
+        with self._lock:
+            for t, (j, _) in list(self._cache.items()):
+                if j == i:
+                    del self._cache[t]
+
+    def write_rows(self, y0: int, a) -> None:
+        """Lines ``y0..`` of every plane from ``a`` ``(N, rows, W)``."""
+        N, H, W = self.shape
+        for i in range(N):
+            self._write((i * H + y0) * W, a[i])
+
+    def __getitem__(self, key):
+        if isinstance(key, (int, np.integer)):
+            return self.plane(int(key))
+        if isinstance(key, tuple) and isinstance(key[0], (int, np.integer)):
+            return self.plane(int(key[0]))[key[1:]]
+        if isinstance(key, slice):
+            return np.stack([self.plane(i) for i in range(self.shape[0])[key]])
+        raise TypeError(f"PlaneFile takes p[i], p[i, ...] or p[a:b], not {key!r}")
+
+
+def strip_rows(width: int, per_line_bytes: int, budget: int = DEFAULT_STRIP_BYTES) -> int:
+    """Lines per strip so that a strip's ``per_line_bytes`` (per line) fit ``budget``: at
+    least 1, a multiple of 16 when more."""
+    r = max(1, int(budget) // max(1, int(per_line_bytes)))
+    return r if r < 16 else r // 16 * 16
+
+
+def fit_to_file(ds, basis, method: str = "constrained", *, weights=None, tol: float = 1e-3, solver: str = "newton",
+                ridge: float | None = None, batch: int = 64, tile: int = 1 << 14, scratch=None, strip_bytes: int | None = None,
+                progress=None):
+    """:func:`srbf.model.fitting.fit` of the linear ``basis`` to dataset ``ds`` strip by
+    strip into a :class:`MapFile`.  Returns ``(MapFile, info)`` (``info`` as fit's, without
+    the per-pixel λ and N_o; ``fraction_constrained`` over all pixels)."""
+    import time
+
+    from threadpoolctl import threadpool_limits
+
+    from ..io._exrzip import max_abs
+    from ..io.exr import read_rows
+    from ..model.fitting import RTI_BASES, RTI_RIDGE, _Problem, _solve_tiles
+    from ..model.projection import MAX_VALUE, batch_size, project_array
+    from ..model.quadrature import dataset_weights
+
+    t0 = time.perf_counter()
+    M, H, W, k = ds.n_lights, ds.height, ds.width, basis.k
+    weights = dataset_weights(ds) if weights is None else np.asarray(weights, np.float64)
+    prob = _Problem(basis, ds.directions, weights)
+    if method == "ridge" and ridge is None:
+        ridge = (RTI_RIDGE if basis.kind in RTI_BASES else 1e-3) * float(prob.s.max())
+    wq32 = weights.astype(np.float32)
+    b = batch_size(batch, M, H * W * 3)  # the whole image's light batches: the in-memory fit's sums
+    rows = strip_rows(W, M * W * 3 * 4, strip_bytes or DEFAULT_STRIP_BYTES)
+    out = MapFile(k, H, W, scratch)
+    n_constrained = 0
+    try:
+        for y0 in range(0, H, rows):
+            y1 = min(H, y0 + rows)
+            X = np.empty((M, y1 - y0, W, 3), np.float32)
+            for j in range(M):
+                X[j] = read_rows(ds.image_path(j), y0, y1)
+            amax = max_abs(X.reshape(M, -1))
+            if not np.isfinite(amax):
+                raise SrbfError(f"{ds.path}: images contain NaN or Inf (lines {y0}..{y1})")
+            if not amax <= MAX_VALUE:
+                raise SrbfError(f"{ds.path}: values reach {amax:.3g}; the fit takes |value| <= {MAX_VALUE:g}")
+            with threadpool_limits(1, user_api="blas"):
+                z, energy = project_array(X.reshape(M, -1), prob.A, wq32, b)
+            del X
+            maps, lam, _ = _solve_tiles(prob, z, energy, method, tol, solver, ridge, tile)
+            n_constrained += int(np.count_nonzero(lam > 0)) if method == "constrained" else 0
+            out.write_rows(y0, maps.reshape(k, y1 - y0, W, 3))
+            if progress:
+                progress(y1 - y0)
+    except BaseException:
+        out.close()
+        raise
+    info = {"method": method, "solver": solver if method == "constrained" else None, "tol": tol, "rho": prob.rho, "ridge": ridge,
+            "eigenvalues": prob.s.tolist(), "fraction_constrained": n_constrained / (H * W * 3) if method == "constrained" else 0.0,
+            "seconds": time.perf_counter() - t0, "strip_rows": rows, "out_of_core": True}
+    return out, info
+
+
+def encode_planes_v2(maps: MapFile, R, C, predict: bool, L: int, order, chroma_maps, scratch=None, workers=None,
+                     strip_bytes: int | None = None):
+    """The planes of :func:`srbf.codec.wavelet.encode_maps_v2` — frame and colour, then
+    the wavelet — in a :class:`PlaneFile`, strip by strip and plane by plane.  Returns
+    ``(PlaneFile, max |coefficient|)``."""
+    from .frame import forward_planes, n_planes
+    from .transform import fwd97
+
+    k, H, W, _ = maps.shape
+    N = n_planes(k, predict)
+    pf = PlaneFile(N, H, W, scratch)
+    try:
+        rows = strip_rows(W, (k * 3 + N) * W * 4, strip_bytes or DEFAULT_STRIP_BYTES)
+        t = plane_threads(N, N * H * W) if workers is None else max(1, int(workers))
+        for y0 in range(0, H, rows):
+            y1 = min(H, y0 + rows)
+            planes = forward_planes(maps.read_rows(y0, y1), R, C, predict, threads=t, order=order)
+            if chroma_maps is not None:
+                for i in range(min(chroma_maps, k), k):
+                    planes[3 * i + 1] = 0.0
+                    planes[3 * i + 2] = 0.0
+            pf.write_rows(y0, planes)
+            del planes
+        amax = np.zeros(N)
+
+        def one(i):
+            p = pf._read(i * H * W, H * W).reshape(1, H, W)
+            fwd97(p, L, inplace=True, threads=1)
+            amax[i] = max(-float(p.min()), float(p.max())) if p.size else 0.0
+            pf.write_plane(i, p[0])
+
+        map_threads(one, N, t)
+    except BaseException:
+        pf.close()
+        raise
+    return pf, float(amax.max()) if N else 0.0
+
+
+def decode_to_file(path, indices=None, scratch=None, workers=None, strip_bytes: int | None = None):
+    """:func:`srbf.decode` into a :class:`MapFile` (the caller closes ``.maps``): each
+    plane decoded and inverse-transformed alone into a :class:`PlaneFile`, then the frame
+    and colour undone strip by strip — the in-memory decoder's arithmetic, plane for plane
+    and pixel for pixel, so the same maps.  Bitstream 2 only (version 1 decodes a few maps
+    at a time already)."""
+    import time
+
+    from .._errors import FormatError
+    from .api import Decoded
+    from .coder import decode_planes
+    from .container import read_chunks, read_header
+    from .frame import frame_matrices, inverse_maps, plane_ids
+    from .header import check_header, header_directions
+    from .transform import inv97
+    from .wavelet import _check_params
+
+    t0 = time.perf_counter()
+    info = read_header(path)
+    h = info.header
+    k, H, W, basis, codec_name = check_header(info, out_of_core=True)
+    if codec_name != "wavelet-v1" or int(h["codec"].get("version", 1)) != 2:
+        raise SrbfError(f"{info.path}: decoding out of core reads bitstream 2 (this file is {codec_name} "
+                        f"version {h['codec'].get('version', 1)}); decode it in memory")
+    idx = list(range(k)) if indices is None else [int(i) for i in indices]
+    for i in idx:
+        if not (0 <= i < k):
+            raise SrbfError(f"map index {i} out of range 0..{k - 1}")
+    L, matrix, _ = _check_params(h, info.path)
+    codec = h["codec"]
+    predict = codec.get("chroma") == "luma-direction"
+    _, T, order, _ = frame_matrices(codec, basis, header_directions(h))
+    ids = plane_ids(k, predict)
+    data = read_chunks(info, ids)
+    N = len(ids)
+    t = plane_threads(N, N * H * W) if workers is None else max(1, int(workers))
+    pf = PlaneFile(N, H, W, scratch)
+    out = None
+    try:
+        def one(i):
+            c = decode_planes([data[ids[i]]], H, W, L, threads=1, version=2)
+            inv97(c, L, inplace=True, threads=1)
+            pf.write_plane(i, c[0])
+
+        try:
+            map_threads(one, N, t)
+        except FormatError as e:
+            raise FormatError(f"{info.path}: {e}") from None
+        except SrbfError:
+            raise
+        except Exception as e:  # garbage that passed the checksum: never crash
+            raise FormatError(f"{info.path}: wavelet data does not decode ({type(e).__name__})") from None
+        data.clear()  # the payloads are no longer needed
+        out = MapFile(len(idx), H, W, scratch)
+        rows = strip_rows(W, (N + 3 * len(idx)) * W * 4, strip_bytes or DEFAULT_STRIP_BYTES)
+        for y0 in range(0, H, rows):
+            y1 = min(H, y0 + rows)
+            planes = np.stack([pf._read((i * H + y0) * W, (y1 - y0) * W).reshape(y1 - y0, W) for i in range(N)])
+            maps = inverse_maps(planes, T, matrix, predict, idx, threads=t, order=order)
+            if not np.all(np.isfinite(maps)):
+                raise FormatError(f"{info.path}: decoded maps contain NaN or Inf (corrupt file)")
+            out.write_rows(y0, maps)
+    except BaseException:
+        if out is not None:
+            out.close()
+        raise
+    finally:
+        pf.close()
+    return Decoded(out, idx, basis, h, info.file_bytes, time.perf_counter() - t0)
+
+
+def decode_bytes(k: int, H: int, W: int) -> int:
+    """About what decoding ``k`` maps of ``H × W`` in memory holds (the maps, and as much again)."""
+    return 2 * k * H * W * 12
+
+
+def write_reconstructions(dec, directions, paths, strip_bytes: int | None = None, progress=None) -> None:
+    """The images at ``directions`` from ``dec`` (a Decoded whose maps are a MapFile),
+    written strip by strip into the EXRs ``paths`` (all open at once, each atomic: a failure
+    leaves none of them)."""
+    from contextlib import ExitStack
+
+    from ..evaluation import reconstruct
+    from ..io.colour import srgb_to_linear
+    from ..io.exr import StripWriter
+
+    k, H, W, _ = dec.maps.shape
+    M = len(directions)
+    display = getattr(dec, "values", "linear") == "display"
+    rows = strip_rows(W, (k + M) * W * 12, strip_bytes or DEFAULT_STRIP_BYTES)
+    with ExitStack() as stack:
+        writers = [stack.enter_context(StripWriter(p, W, H)) for p in paths]
+        for y0 in range(0, H, rows):
+            y1 = min(H, y0 + rows)
+            strip = dec.maps.read_rows(y0, y1)
+            imgs = reconstruct(strip, directions, dec.basis)
+            if display:
+                imgs = srgb_to_linear(imgs)
+            for w, img in zip(writers, imgs):
+                w.write(img)
+            if progress:
+                progress(M * (y1 - y0) / H)
+
