@@ -10,6 +10,7 @@ from srbf._cliutil import int_in, print_json, run_cli
 from srbf._errors import SrbfError
 
 from . import importers
+from .exporters import export_lp
 from .groundtruth import render_groundtruth
 from .lights import parse_size
 from .render import render_dataset
@@ -105,8 +106,6 @@ def _main(args) -> int:
         res = {"dataset": args.dataset, "rendered": new}
         print(f"groundtruth: {len(new)} new image(s) in {args.dataset}/groundtruth", file=sys.stderr)
     elif args.cmd == "export":
-        from .exporters import export_lp
-
         check_output(args.output, [args.dataset])
         res = export_lp(args.dataset, args.output, quality=args.quality)
         print(f"capture: {res['path']} ({res['n_lights']} JPEGs, {res['bytes']} bytes; import with "

@@ -14,6 +14,8 @@ import sys
 import threading
 import warnings
 
+import numpy as np
+
 from ._errors import BackendError, SrbfError
 
 __all__ = ["run_cli", "int_in", "float_in", "positive_float", "progress_bar", "join_negative_values", "strict_json", "print_json"]
@@ -215,3 +217,16 @@ def progress_bar(total, desc, unit: str = "img"):
     except ImportError:
         return _NoBar()
     return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True, disable=None)
+
+
+def bytes_arg(v: str) -> int:
+    """``4G``, ``512M``, ``1.5G``, ``300000000``: bytes (K, M, G, T are powers of 1024)."""
+    t = str(v).strip().upper().removesuffix("B").removesuffix("I")
+    mult = {"K": 1 << 10, "M": 1 << 20, "G": 1 << 30, "T": 1 << 40}.get(t[-1:], 1)
+    try:
+        n = float(t[:-1] if mult > 1 else t) * mult
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a size in bytes (e.g. 4G, 512M): {v!r}") from None
+    if not (np.isfinite(n) and n >= 64 << 20):
+        raise argparse.ArgumentTypeError(f"must be at least 64M, got {v!r}")
+    return int(n)

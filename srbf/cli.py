@@ -7,21 +7,22 @@ import signal
 import sys
 import time
 import webbrowser
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from . import bench, registry
 from ._checks import check_output, ordinal, parse_area, parse_intensity, parse_spot, parse_vec3, unit_vector
-from ._cliutil import float_in, int_in, positive_float, print_json, progress_bar, run_cli
+from ._cliutil import bytes_arg, float_in, int_in, positive_float, print_json, progress_bar, run_cli
 from ._errors import SrbfError
 from ._staging import check_replaceable, holds_dataset, staged_dir
 from ._version import __version__
 from .codec import decode, encode, read_header
 from .codec.container import CODEC_NAMES
 from .codec.header import check_header
+from .codec.large import decode_out_of_core, half_the_machine
+from .codec.outofcore import decode_bytes
 from .codec.select import CANDIDATES, DEFAULT_BUDGET_S
-from .evaluation import evaluate_file, iter_reconstruct
+from .evaluation import evaluate_file, write_dataset_images, write_reconstructions
 from .io.colour import srgb_to_linear, write_png_srgb
 from .io.dataset import DatasetWriter, read_dataset
 from .io.exr import write_rgb
@@ -60,11 +61,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="neural: training epochs (default: about 61,000 steps of 16 pixels, 60 epochs of 128x128)")
     e.add_argument("--hdr", action="store_true", help="neural: train on the linear values (highlights above 1 kept; loss "
                                                        "linear to 1, logarithmic above) instead of clamped to [0, 1]")
-    e.add_argument("--memory", type=_bytes_arg, default=None, metavar="BYTES",
+    e.add_argument("--memory", type=bytes_arg, default=None, metavar="BYTES",
                    help="memory the encoder may hold, e.g. 4G or 512M (default: half the machine's); beyond it a linear basis "
                         "is fitted and coded out of core (strips of the images, planes on disk) into the same bitstream")
-    e.add_argument("--scratch", default=None, metavar="DIR", help="out of core: folder for the maps and planes on disk "
-                                                                   "(default: the output's; about 2x the maps)")
+    e.add_argument("--scratch", metavar="DIR", help="out of core: folder for the maps and planes on disk (default: -o's)")
     e.add_argument("--spread-scale", default="1",
                    help="SRBF spread as a multiple of the paper's (mean nearest-centre distance), 0.1..4, "
                         "or 'auto' (chosen by hold-out on a pixel sample; default 1)")
@@ -85,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("decode", help="reconstruct the reference images as EXR (a dataset directory)")
     d.add_argument("file")
     d.add_argument("-o", "--output", required=True)
-    d.add_argument("--memory", type=_bytes_arg, default=None, metavar="BYTES",
+    d.add_argument("--memory", type=bytes_arg, default=None, metavar="BYTES",
                    help="memory the decoder may hold (default: half the machine's); beyond it a bitstream-2 file is decoded "
                         "out of core (planes and maps on disk, images written strip by strip)")
     d.add_argument("--out-of-core", action="store_true", help="decode out of core whatever the size (bitstream 2)")
@@ -148,19 +148,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _bytes_arg(v: str) -> int:
-    """``4G``, ``512M``, ``1.5G``, ``300000000``: bytes (K, M, G, T are powers of 1024)."""
-    t = str(v).strip().upper().removesuffix("B").removesuffix("I")
-    mult = {"K": 1 << 10, "M": 1 << 20, "G": 1 << 30, "T": 1 << 40}.get(t[-1:], 1)
-    try:
-        n = float(t[:-1] if mult > 1 else t) * mult
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a size in bytes (e.g. 4G, 512M): {v!r}") from None
-    if not (np.isfinite(n) and n >= 64 << 20):
-        raise argparse.ArgumentTypeError(f"must be at least 64M, got {v!r}")
-    return int(n)
-
-
 def _spread_arg(v: str) -> float:
     try:
         return float(v)
@@ -200,8 +187,7 @@ def _cmd_encode(a):
         bar.close()
     sp = f", spread {r.spread:.4f} rad ({r.spread_scale:g}x the paper's)" if r.spread else ""
     ooc = (r.rate_control or {}).get("out_of_core")
-    oc = (f"; out of core: {ooc['in_memory_bytes'] / 2**30:.1f} GiB in memory would exceed {ooc['memory'] / 2**30:.1f} GiB"
-          if ooc else "")
+    oc = f"; out of core: {ooc['in_memory_bytes'] / 2**30:.1f} GiB in memory > {ooc['memory'] / 2**30:.1f} GiB" if ooc else ""
     print(f"{a.output}: {r.file_bytes} bytes, {r.bpp:.4f} bpp, {r.basis} k={r.k} ({r.fit_method}){sp}{oc}", file=sys.stderr)
     if a.json:
         print_json(r.to_dict())
@@ -227,16 +213,11 @@ def _encode_auto(a, ds):
 
 
 def _cmd_decode(a):
-    from .codec.outofcore import decode_bytes, decode_to_file
-
     check_output(a.output, [a.file])
-    h = read_header(a.file).header
-    k, H, W = (h.get(x) for x in ("k", "height", "width"))
-    budget = a.memory or _half_the_machine()
-    ooc = a.out_of_core or (all(isinstance(v, int) for v in (k, H, W)) and decode_bytes(k, H, W) > budget
-                            and (h.get("codec") or {}).get("version") == 2)
-    scratch = a.scratch or os.path.dirname(os.path.abspath(a.output))
-    dec = decode_to_file(a.file, scratch=scratch) if ooc else decode(a.file)
+    h = read_header(a.file).header  # out of core beyond --memory (bitstream 2), or when asked
+    size = [h.get(x) if isinstance(h.get(x), int) else 0 for x in ("k", "height", "width")]
+    ooc = a.out_of_core or ((h.get("codec") or {}).get("version") == 2 and decode_bytes(*size) > (a.memory or half_the_machine()))
+    dec = decode_out_of_core(a.file, scratch=a.scratch or os.path.dirname(os.path.abspath(a.output))) if ooc else decode(a.file)
     try:
         return _write_decoded(a, dec, ooc)
     finally:
@@ -244,15 +225,7 @@ def _cmd_decode(a):
             dec.maps.close()
 
 
-def _half_the_machine() -> int:
-    from .codec.api import _half_the_machine as half
-
-    return half()
-
-
 def _write_decoded(a, dec, ooc: bool) -> int:
-    from .codec.outofcore import write_reconstructions
-
     dirs = dec.directions
     H, W = dec.maps.shape[1:3]
     fr = dec.header["lights"]
@@ -272,30 +245,9 @@ def _write_decoded(a, dec, ooc: bool) -> int:
             if ooc:  # every image a strip at a time
                 write_reconstructions(dec, dirs, [w.image_path(i) for i in range(len(dirs))], progress=bar.update)
             else:
-                _write_images(w, dec, dirs, bar)
+                write_dataset_images(w, dec, dirs, bar.update)
     finally:
         bar.close()
-    return _decoded_said(a, dirs, ooc)
-
-
-def _write_images(w, dec, dirs, bar) -> None:
-    # EXR compression dominates (OpenEXR releases the GIL): write in threads, a bounded
-    # number of images in flight
-    nthreads = max(1, min(os.cpu_count() or 1, 8))
-    with ThreadPoolExecutor(nthreads) as ex:
-        pending = []
-        for b0, imgs in iter_reconstruct(dec, dirs):
-            for j in range(len(imgs)):
-                pending.append(ex.submit(w.write_image, b0 + j, imgs[j]))
-                while len(pending) > 2 * nthreads:
-                    pending.pop(0).result()
-                    bar.update(1)
-        for f in pending:
-            f.result()
-            bar.update(1)
-
-
-def _decoded_said(a, dirs, ooc: bool) -> int:
     print(f"{a.output}: {len(dirs)} reconstructed images" + (" (decoded out of core)" if ooc else ""), file=sys.stderr)
     return 0
 

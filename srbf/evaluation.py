@@ -5,15 +5,18 @@ from __future__ import annotations
 
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import ExitStack
 
 import numpy as np
 
 from ._checks import check_unit, ordinal
 from ._errors import SrbfError
 from .codec import Decoded, decode
+from .codec.outofcore import DEFAULT_STRIP_BYTES, strip_rows
 from .io.colour import srgb_to_linear
 from .io.dataset import Dataset, read_dataset
-from .io.exr import read_rgb
+from .io.exr import StripWriter, read_rgb
 from .metrics import PSNRAccumulator, bits_per_pixel, psnr, psnr_hdr
 from .model.fitting import FitResult, fit
 from .model.quadrature import voronoi_weights
@@ -241,3 +244,43 @@ def leave_one_out(ds, basis: str = "srbf", k: int = 25, stride: int = 1, method:
         if progress:
             progress(1)
     return {"basis": basis, "k": k, "method": "pca" if basis == "pca" else method, "psnr_db": acc.psnr(), "psnr_hdr_db": acc.psnr_hdr(), "n_held_out": len(held)}
+
+
+def write_reconstructions(dec, directions, paths, strip_bytes: int | None = None, progress=None) -> None:
+    """The images at ``directions`` from ``dec`` (a Decoded whose maps are a MapFile),
+    written strip by strip into the EXRs ``paths`` (all open at once, each atomic: a failure
+    leaves none of them)."""
+    k, H, W, _ = dec.maps.shape
+    M = len(directions)
+    display = getattr(dec, "values", "linear") == "display"
+    rows = strip_rows(W, (k + M) * W * 12, strip_bytes or DEFAULT_STRIP_BYTES)
+    with ExitStack() as stack:
+        writers = [stack.enter_context(StripWriter(p, W, H)) for p in paths]
+        for y0 in range(0, H, rows):
+            y1 = min(H, y0 + rows)
+            strip = dec.maps.read_rows(y0, y1)
+            imgs = reconstruct(strip, directions, dec.basis)
+            if display:
+                imgs = srgb_to_linear(imgs)
+            for w, img in zip(writers, imgs):
+                w.write(img)
+            if progress:
+                progress(M * (y1 - y0) / H)
+
+
+def write_dataset_images(w, dec, dirs, progress=None) -> None:
+    """The images at ``dirs`` reconstructed from ``dec`` written by the DatasetWriter ``w``."""
+    # EXR compression dominates (OpenEXR releases the GIL): write in threads, a bounded
+    # number of images in flight
+    nthreads = max(1, min(os.cpu_count() or 1, 8))
+    with ThreadPoolExecutor(nthreads) as ex:
+        pending = []
+        for b0, imgs in iter_reconstruct(dec, dirs):
+            for j in range(len(imgs)):
+                pending.append(ex.submit(w.write_image, b0 + j, imgs[j]))
+                while len(pending) > 2 * nthreads:
+                    pending.pop(0).result()
+                    progress and progress(1)
+        for f in pending:
+            f.result()
+            progress and progress(1)

@@ -134,7 +134,7 @@ def test_large_images_are_checked_in_strips(tmp_path, monkeypatch):
     import srbf.io.dataset as dsm
     from srbf.io.dataset import DatasetWriter
 
-    monkeypatch.setattr(dsm, "LARGE_PIXELS", 100)
+    monkeypatch.setattr(dsm, "LARGE_PIXELS", 100)  # the name dataset.py checks against
     man = {"width": 20, "height": 600, "pole": [0, 0, 1], "azimuth_axis": [1, 0, 0], "irradiance": np.pi,
            "lights": [{"direction": [0, 0, 1]}, {"direction": [0.6, 0, 0.8]}], "sampling": "list", "list": {"source": "t"}}
     w = DatasetWriter(tmp_path / "d", json.loads(json.dumps(man)))
@@ -174,7 +174,7 @@ def test_out_of_core_coding_writes_the_in_memory_file_byte_for_byte(tmp_path, sm
 
 def test_encode_goes_out_of_core_beyond_its_memory_and_says_so(tmp_path, small_dataset, monkeypatch):
     import srbf
-    from srbf.codec import outofcore
+    from srbf.codec import wavelet
 
     ds = read_dataset(small_dataset)
     mem = srbf.encode(ds, tmp_path / "mem.srbf", k=25, bpp=1.0, hold_out=8)
@@ -195,7 +195,7 @@ def test_encode_goes_out_of_core_beyond_its_memory_and_says_so(tmp_path, small_d
         assert p.returncode == 2 and "--memory" in p.stderr
     assert not (tmp_path / "no.srbf").exists()
     # interrupted while coding: no output, no scratch left
-    monkeypatch.setattr(outofcore, "encode_planes_v2", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt()))
+    monkeypatch.setattr(wavelet, "encode_planes_v2", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt()))
     with pytest.raises(KeyboardInterrupt):
         srbf.encode(ds, tmp_path / "cut.srbf", k=25, bpp=1.0, memory=64 << 20, scratch=tmp_path)
     assert not (tmp_path / "cut.srbf").exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(("srbf-", ".tmp-"))]
@@ -203,7 +203,7 @@ def test_encode_goes_out_of_core_beyond_its_memory_and_says_so(tmp_path, small_d
 
 def test_decode_out_of_core_gives_the_in_memory_maps_and_images(tmp_path, small_dataset):
     import srbf
-    from srbf.codec.outofcore import decode_to_file
+    from srbf.codec.large import decode_out_of_core as decode_to_file
 
     ds = read_dataset(small_dataset)
     f = tmp_path / "a.srbf"

@@ -13,7 +13,6 @@ import math
 import os
 import time
 import warnings
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -29,59 +28,15 @@ from ..registry import spec as basis_spec
 from . import wavelet
 from .container import file_size, read_chunks, read_header, write_file
 from .frame import OPPONENT, basis_values, energy_order, frame_matrices, gram, klt_colour, n_planes, plane_ids
-from .header import basis_from_header, build_header, check_header, header_directions, header_irradiance, lights_header
+from .header import basis_from_header, build_header, check_header, header_directions, lights_header
+from .large import fit_out_of_core, plan_out_of_core
+from .outofcore import MapFile
+from .results import Decoded, EncodeResult
 from .select import DEFAULT_BUDGET_S, choose
 
 __all__ = ["encode", "encode_maps", "fit_representation", "decode", "Decoded", "EncodeResult"]
 
 _RAW = {"float32": ("raw-f32", 0, "<f4"), "float16": ("raw-f16", 1, "<f2")}
-
-
-@dataclass(frozen=True)
-class EncodeResult:
-    """What :func:`encode` / :func:`encode_maps` wrote.
-
-    Attributes
-    ----------
-    path : str
-    file_bytes : int
-        Size of the file written.
-    bpp : float
-        Bit rate (docs/design.md §2): ``file_bytes × 8 / (n_lights × width × height)``.
-    k : int
-    basis : str
-        ``'srbf'``, ``'sh'`` or ``'pca'``.
-    fit_method : str or None
-    spread, spread_scale : float or None
-        SRBF only: Δ in radians and its multiple of the paper's spread.
-    spread_search : dict or None
-        ``spread_scale='auto'``: the hold-out scores.
-    seconds_fit, seconds_code : float
-    rate_control : dict
-        Rounds, steps and overhead of the wavelet rate control (empty for raw files).
-    fit_result : FitResult or None
-        The fit, from :func:`encode` (not part of :meth:`to_dict`).
-    """
-
-    path: str
-    file_bytes: int
-    bpp: float
-    k: int
-    basis: str
-    fit_method: str | None = None
-    spread: float | None = None
-    spread_scale: float | None = None
-    spread_search: dict | None = None
-    seconds_fit: float = 0.0
-    seconds_code: float = 0.0
-    rate_control: dict = field(default_factory=dict)
-    fit_result: FitResult | None = field(default=None, repr=False, compare=False)
-
-    def to_dict(self) -> dict:
-        """JSON-ready fields (what ``srbf encode --json`` prints)."""
-        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "fit_result"}
-        d["fit"] = d.pop("fit_method")
-        return d
 
 
 def _spread_fields(basis):
@@ -158,8 +113,6 @@ def encode_maps(maps, basis: Basis, directions=None, path=None, *, bpp: float | 
     EncodeResult
     """
     t0 = time.perf_counter()
-    from .outofcore import MapFile
-
     ooc = isinstance(maps, MapFile)  # maps on disk (srbf.codec.outofcore): coded a strip or a plane at a time
     if not ooc:
         maps = np.asarray(maps, np.float32)
@@ -379,9 +332,9 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
         progress = None  # it counted candidates
     if fitted is not None:
         _check_fitted(fitted, data, hold_out)
-    ooc = fitted is None and _out_of_core(data, basis, k, raw, allocation, memory)
+    ooc = fitted is None and plan_out_of_core(data, basis, k, raw, allocation, memory)
     if ooc:
-        res = _fit_out_of_core(data, basis, k, method, spread_scale, ooc, scratch if scratch is not None else os.path.dirname(os.path.abspath(path)),
+        res = fit_out_of_core(data, basis, k, method, spread_scale, ooc, scratch if scratch is not None else os.path.dirname(os.path.abspath(path)),
                                progress)
     else:
         res = fitted or fit_representation(data, basis, k, method, spread_scale=spread_scale, epochs=epochs, progress=progress, hdr=hdr)
@@ -399,112 +352,6 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
     if ooc:
         out.rate_control["out_of_core"] = {k: v for k, v in ooc.items()}
     return out
-
-
-def in_memory_bytes(k: int, H: int, W: int) -> int:
-    """About what fitting and coding ``k`` maps of ``H × W`` in memory hold at their peak:
-    the maps, the planes, λ and N_o (``(2k + 2)·12`` bytes a pixel) and two batches of images."""
-    from ..model.projection import STREAM_BATCH_BYTES
-
-    return (2 * k + 2) * 12 * H * W + 2 * STREAM_BATCH_BYTES
-
-
-def _half_the_machine() -> int:
-    try:
-        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2)
-    except (ValueError, OSError, AttributeError):  # pragma: no cover
-        return 8 << 30
-
-
-def _out_of_core(data, basis, k, raw, allocation, memory) -> dict | None:
-    """None when the encode fits ``memory`` (default: half the machine's) in memory, else
-    the out-of-core plan ``{"memory", "strip_bytes", "threads"}``; a representation that
-    cannot be coded out of core is refused here with the numbers."""
-    from .._threads import plane_threads
-    from ..registry import linear_names
-
-    if memory is not None and not (np.isfinite(memory) and memory >= 64 << 20):
-        raise SrbfError(f"memory must be at least 64 MiB (64M), got {memory:g} bytes", param="memory")
-    budget = int(memory) if memory is not None else _half_the_machine()
-    H, W = data.height, data.width
-    kk = k if k is not None else basis_spec(basis).default_k if basis in linear_names() or basis in ("pca", "neural") else 25
-    need = in_memory_bytes(kk, H, W)
-    if need <= budget:
-        return None
-    gib = lambda b: f"{b / 2**30:.1f} GiB"  # noqa: E731
-    if basis not in linear_names() or basis == "pca" or raw or allocation != "rd":
-        what = "raw maps" if raw else f"bitstream 1 (--allocation {allocation})" if allocation != "rd" else f"--basis {basis}"
-        raise SrbfError(f"{H}x{W} at k = {kk} needs about {gib(need)} in memory, beyond the {gib(budget)} allowed (--memory); "
-                        f"out of core only the linear bases are coded, with bitstream 2 — not {what}", param="memory")
-    plane = 4 * H * W
-    per_thread = 5 * plane  # a plane, its quantized copy and the walk's temporaries
-    threads = max(1, min(plane_threads(3 * kk, 3 * kk * H * W), (budget // 2) // per_thread))
-    if per_thread > budget:
-        raise SrbfError(f"{H}x{W}: one coded plane takes about {gib(per_thread)}, beyond the {gib(budget)} allowed (--memory)",
-                        param="memory")
-    return {"memory": budget, "strip_bytes": int(max(8 << 20, min(budget // 4, 1 << 30))), "threads": int(threads), "in_memory_bytes": need}
-
-
-def _fit_out_of_core(data, basis, k, method, spread_scale, plan, scratch, progress) -> FitResult:
-    from ..model.fitting import _defaults, _resolve_basis
-    from .outofcore import fit_to_file
-
-    k, method = _defaults(data, basis, k, method)
-    b, search = _resolve_basis(data, basis, k, data.directions, data.frame, method, 1e-3, "newton", spread_scale)
-    n, H = data.n_lights, data.height
-    maps, info = fit_to_file(data, b, method, scratch=scratch, strip_bytes=plan["strip_bytes"],
-                             progress=(lambda rows: progress(n * rows / H)) if progress else None)
-    info["spread_search"] = search
-    info["dataset"] = os.path.realpath(str(data.path))
-    return FitResult(maps, b, np.zeros(0, np.float32), np.zeros(0, np.float32), info, np.asarray(data.directions, np.float64))
-
-
-@dataclass
-class Decoded:
-    """Maps and metadata read back from a ``.srbf`` file.
-
-    Attributes
-    ----------
-    maps : ndarray, shape (len(indices), H, W, 3), float32
-        RGB relighting maps, in the order of ``indices``.
-    indices : list of int
-        Which of the file's k maps ``maps`` holds.
-    basis : basis object (all k functions)
-    header : dict
-    file_bytes : int
-    seconds : float
-        Time to decode.
-    """
-
-    maps: np.ndarray
-    indices: list
-    basis: Basis
-    header: dict
-    file_bytes: int
-    seconds: float = 0.0
-
-    @property
-    def k(self) -> int:
-        return self.basis.k
-
-    @property
-    def values(self) -> str:
-        """"linear" (radiance) or "display" (sRGB-encoded values: files from relight/OpenLIME)."""
-        return self.header.get("values", "linear")
-
-    @property
-    def complete(self) -> bool:
-        """Whether all k maps were decoded, in order."""
-        return list(self.indices) == list(range(self.k))
-
-    @property
-    def directions(self) -> np.ndarray:
-        """The reference light directions ``(M, 3)`` of the encoded dataset."""
-        return header_directions(self.header)
-
-    @property
-    def irradiance(self) -> np.ndarray:
-        return header_irradiance(self.header)
 
 
 def decode(path, indices=None) -> Decoded:

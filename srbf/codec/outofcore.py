@@ -23,14 +23,22 @@ from __future__ import annotations
 import os
 import tempfile
 import threading
+import time
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from .._errors import SrbfError
 from .._threads import map_threads, plane_threads
+from ..io._exrzip import max_abs
+from ..io.exr import read_rows
+from ..model.fitting import RTI_BASES, RTI_RIDGE, _Problem, _solve_tiles
+from ..model.projection import MAX_VALUE, batch_size, project_array
+from ..model.quadrature import dataset_weights
+from .frame import forward_planes, n_planes
+from .transform import fwd97
 
-__all__ = ["MapFile", "PlaneFile", "fit_to_file", "strip_rows", "encode_planes_v2", "decode_to_file", "write_reconstructions",
-           "decode_bytes", "DEFAULT_STRIP_BYTES"]
+__all__ = ["MapFile", "PlaneFile", "fit_to_file", "strip_rows", "encode_planes_v2", "decode_bytes", "DEFAULT_STRIP_BYTES"]
 
 #: bytes of images read per strip while fitting (all lights' lines of the strip)
 DEFAULT_STRIP_BYTES = 256 << 20
@@ -104,31 +112,75 @@ class _Scratch:
             pass
 
 
-class MapFile(_Scratch):
-    """Maps ``(k, H, W, 3)`` float32 on disk, map after map, line after line.
+class MapFile:
+    """Maps ``(k, H, W, 3)`` float32 on disk, in strips of ``rows`` lines (one scratch
+    file per strip, every map's lines of it), so that a consumer going down the image can
+    give each strip's disk back when it is done with it (:meth:`release_above`).
 
     ``m[i]`` reads map i; ``m[:, rows, cols, :]`` with slices reads those lines of every
     map (what the coder's subsamples ask for); :meth:`read_rows`/:meth:`write_rows` a strip
-    of lines of every map."""
+    of lines of every map.  ``consumable``: the encoder may release strips as it codes
+    (set by whoever made the maps only for the encoder)."""
 
-    def __init__(self, k, H, W, directory=None):
-        super().__init__((k, H, W, 3), directory, "srbf-maps-")
+    def __init__(self, k, H, W, directory=None, rows: int | None = None):
+        self.shape = (int(k), int(H), int(W), 3)
+        self.ndim, self.dtype = 4, np.dtype(np.float32)
+        self.size = int(np.prod(self.shape))
+        self.rows = int(rows) if rows else int(H)
+        self.directory = directory
+        self.consumable = False
+        self._strips = {}
+        try:
+            for y0 in range(0, H, self.rows):
+                self._strips[y0] = _Scratch((k, min(self.rows, H - y0), W, 3), directory, "srbf-maps-")
+        except BaseException:
+            self.close()
+            raise
+
+    @property
+    def path(self) -> str:
+        return next(iter(self._strips.values())).path if self._strips else ""
+
+    def _spans(self, y0: int, y1: int):
+        """``(strip start, strip, first line, last line)`` of the strips lines y0..y1 cross."""
+        for s0 in range(y0 // self.rows * self.rows, y1, self.rows):
+            st = self._strips.get(s0)
+            if st is None:
+                raise SrbfError("maps on disk: these lines were released already")
+            yield s0, st, max(y0, s0) - s0, min(y1, s0 + st.shape[1]) - s0
 
     def write_rows(self, y0: int, a) -> None:
         k, H, W, _ = self.shape
         a = np.asarray(a, np.float32)
-        for i in range(k):
-            self._write((i * H + y0) * W * 3, a[i])
+        for s0, st, r0, r1 in self._spans(y0, y0 + a.shape[1]):
+            n = st.shape[1]
+            for i in range(k):
+                st._write((i * n + r0) * W * 3, a[i, s0 + r0 - y0 : s0 + r1 - y0])
 
     def read_rows(self, y0: int, y1: int) -> np.ndarray:
         k, H, W, _ = self.shape
-        return np.stack([self._read((i * H + y0) * W * 3, (y1 - y0) * W * 3).reshape(y1 - y0, W, 3) for i in range(k)])
+        out = np.empty((k, y1 - y0, W, 3), np.float32)
+        for s0, st, r0, r1 in self._spans(y0, y1):
+            n = st.shape[1]
+            for i in range(k):
+                out[i, s0 + r0 - y0 : s0 + r1 - y0] = st._read((i * n + r0) * W * 3, (r1 - r0) * W * 3).reshape(r1 - r0, W, 3)
+        return out
+
+    def release_above(self, y: int) -> None:
+        """Give back the disk of every strip that ends at or above line ``y``."""
+        for s0 in list(self._strips):
+            if s0 + self._strips[s0].shape[1] <= y:
+                self._strips.pop(s0).close()
 
     def __getitem__(self, key):
         k, H, W, _ = self.shape
         if isinstance(key, (int, np.integer)):
             i = int(key)
-            return self._read(i * H * W * 3, H * W * 3).reshape(H, W, 3)
+            out = np.empty((H, W, 3), np.float32)
+            for s0, st, r0, r1 in self._spans(0, H):
+                n = st.shape[1]
+                out[s0 + r0 : s0 + r1] = st._read((i * n + r0) * W * 3, (r1 - r0) * W * 3).reshape(r1 - r0, W, 3)
+            return out
         if isinstance(key, tuple) and len(key) == 4 and key[0] == slice(None) and all(isinstance(s, slice) for s in key):
             ys = range(H)[key[1]]
             out = np.empty((k, len(ys), len(range(W)[key[2]]), len(range(3)[key[3]])), np.float32)
@@ -142,8 +194,6 @@ class MapFile(_Scratch):
 
     def max_abs(self, rows: int = 64) -> float:
         """max |value| over the maps, strip by strip (NaN if one is NaN)."""
-        from ..io._exrzip import max_abs
-
         k, H, W, _ = self.shape
         m = 0.0
         for y0 in range(0, H, rows):
@@ -152,6 +202,18 @@ class MapFile(_Scratch):
                 return v
             m = max(m, v)
         return m
+
+    def close(self) -> None:
+        for st in self._strips.values():
+            st.close()
+        self._strips.clear()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
 
 
 class PlaneFile(_Scratch):
@@ -217,16 +279,6 @@ def fit_to_file(ds, basis, method: str = "constrained", *, weights=None, tol: fl
     """:func:`srbf.model.fitting.fit` of the linear ``basis`` to dataset ``ds`` strip by
     strip into a :class:`MapFile`.  Returns ``(MapFile, info)`` (``info`` as fit's, without
     the per-pixel λ and N_o; ``fraction_constrained`` over all pixels)."""
-    import time
-
-    from threadpoolctl import threadpool_limits
-
-    from ..io._exrzip import max_abs
-    from ..io.exr import read_rows
-    from ..model.fitting import RTI_BASES, RTI_RIDGE, _Problem, _solve_tiles
-    from ..model.projection import MAX_VALUE, batch_size, project_array
-    from ..model.quadrature import dataset_weights
-
     t0 = time.perf_counter()
     M, H, W, k = ds.n_lights, ds.height, ds.width, basis.k
     weights = dataset_weights(ds) if weights is None else np.asarray(weights, np.float64)
@@ -236,7 +288,7 @@ def fit_to_file(ds, basis, method: str = "constrained", *, weights=None, tol: fl
     wq32 = weights.astype(np.float32)
     b = batch_size(batch, M, H * W * 3)  # the whole image's light batches: the in-memory fit's sums
     rows = strip_rows(W, M * W * 3 * 4, strip_bytes or DEFAULT_STRIP_BYTES)
-    out = MapFile(k, H, W, scratch)
+    out = MapFile(k, H, W, scratch, rows=rows)
     n_constrained = 0
     try:
         for y0 in range(0, H, rows):
@@ -271,9 +323,6 @@ def encode_planes_v2(maps: MapFile, R, C, predict: bool, L: int, order, chroma_m
     """The planes of :func:`srbf.codec.wavelet.encode_maps_v2` — frame and colour, then
     the wavelet — in a :class:`PlaneFile`, strip by strip and plane by plane.  Returns
     ``(PlaneFile, max |coefficient|)``."""
-    from .frame import forward_planes, n_planes
-    from .transform import fwd97
-
     k, H, W, _ = maps.shape
     N = n_planes(k, predict)
     pf = PlaneFile(N, H, W, scratch)
@@ -289,6 +338,8 @@ def encode_planes_v2(maps: MapFile, R, C, predict: bool, L: int, order, chroma_m
                     planes[3 * i + 2] = 0.0
             pf.write_rows(y0, planes)
             del planes
+            if maps.consumable:  # the encoder's own maps: their disk back as soon as coded
+                maps.release_above(y1)
         amax = np.zeros(N)
 
         def one(i):
@@ -304,106 +355,7 @@ def encode_planes_v2(maps: MapFile, R, C, predict: bool, L: int, order, chroma_m
     return pf, float(amax.max()) if N else 0.0
 
 
-def decode_to_file(path, indices=None, scratch=None, workers=None, strip_bytes: int | None = None):
-    """:func:`srbf.decode` into a :class:`MapFile` (the caller closes ``.maps``): each
-    plane decoded and inverse-transformed alone into a :class:`PlaneFile`, then the frame
-    and colour undone strip by strip — the in-memory decoder's arithmetic, plane for plane
-    and pixel for pixel, so the same maps.  Bitstream 2 only (version 1 decodes a few maps
-    at a time already)."""
-    import time
-
-    from .._errors import FormatError
-    from .api import Decoded
-    from .coder import decode_planes
-    from .container import read_chunks, read_header
-    from .frame import frame_matrices, inverse_maps, plane_ids
-    from .header import check_header, header_directions
-    from .transform import inv97
-    from .wavelet import _check_params
-
-    t0 = time.perf_counter()
-    info = read_header(path)
-    h = info.header
-    k, H, W, basis, codec_name = check_header(info, out_of_core=True)
-    if codec_name != "wavelet-v1" or int(h["codec"].get("version", 1)) != 2:
-        raise SrbfError(f"{info.path}: decoding out of core reads bitstream 2 (this file is {codec_name} "
-                        f"version {h['codec'].get('version', 1)}); decode it in memory")
-    idx = list(range(k)) if indices is None else [int(i) for i in indices]
-    for i in idx:
-        if not (0 <= i < k):
-            raise SrbfError(f"map index {i} out of range 0..{k - 1}")
-    L, matrix, _ = _check_params(h, info.path)
-    codec = h["codec"]
-    predict = codec.get("chroma") == "luma-direction"
-    _, T, order, _ = frame_matrices(codec, basis, header_directions(h))
-    ids = plane_ids(k, predict)
-    data = read_chunks(info, ids)
-    N = len(ids)
-    t = plane_threads(N, N * H * W) if workers is None else max(1, int(workers))
-    pf = PlaneFile(N, H, W, scratch)
-    out = None
-    try:
-        def one(i):
-            c = decode_planes([data[ids[i]]], H, W, L, threads=1, version=2)
-            inv97(c, L, inplace=True, threads=1)
-            pf.write_plane(i, c[0])
-
-        try:
-            map_threads(one, N, t)
-        except FormatError as e:
-            raise FormatError(f"{info.path}: {e}") from None
-        except SrbfError:
-            raise
-        except Exception as e:  # garbage that passed the checksum: never crash
-            raise FormatError(f"{info.path}: wavelet data does not decode ({type(e).__name__})") from None
-        data.clear()  # the payloads are no longer needed
-        out = MapFile(len(idx), H, W, scratch)
-        rows = strip_rows(W, (N + 3 * len(idx)) * W * 4, strip_bytes or DEFAULT_STRIP_BYTES)
-        for y0 in range(0, H, rows):
-            y1 = min(H, y0 + rows)
-            planes = np.stack([pf._read((i * H + y0) * W, (y1 - y0) * W).reshape(y1 - y0, W) for i in range(N)])
-            maps = inverse_maps(planes, T, matrix, predict, idx, threads=t, order=order)
-            if not np.all(np.isfinite(maps)):
-                raise FormatError(f"{info.path}: decoded maps contain NaN or Inf (corrupt file)")
-            out.write_rows(y0, maps)
-    except BaseException:
-        if out is not None:
-            out.close()
-        raise
-    finally:
-        pf.close()
-    return Decoded(out, idx, basis, h, info.file_bytes, time.perf_counter() - t0)
-
-
 def decode_bytes(k: int, H: int, W: int) -> int:
     """About what decoding ``k`` maps of ``H × W`` in memory holds (the maps, and as much again)."""
     return 2 * k * H * W * 12
-
-
-def write_reconstructions(dec, directions, paths, strip_bytes: int | None = None, progress=None) -> None:
-    """The images at ``directions`` from ``dec`` (a Decoded whose maps are a MapFile),
-    written strip by strip into the EXRs ``paths`` (all open at once, each atomic: a failure
-    leaves none of them)."""
-    from contextlib import ExitStack
-
-    from ..evaluation import reconstruct
-    from ..io.colour import srgb_to_linear
-    from ..io.exr import StripWriter
-
-    k, H, W, _ = dec.maps.shape
-    M = len(directions)
-    display = getattr(dec, "values", "linear") == "display"
-    rows = strip_rows(W, (k + M) * W * 12, strip_bytes or DEFAULT_STRIP_BYTES)
-    with ExitStack() as stack:
-        writers = [stack.enter_context(StripWriter(p, W, H)) for p in paths]
-        for y0 in range(0, H, rows):
-            y1 = min(H, y0 + rows)
-            strip = dec.maps.read_rows(y0, y1)
-            imgs = reconstruct(strip, directions, dec.basis)
-            if display:
-                imgs = srgb_to_linear(imgs)
-            for w, img in zip(writers, imgs):
-                w.write(img)
-            if progress:
-                progress(M * (y1 - y0) / H)
 

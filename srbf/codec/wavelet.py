@@ -16,7 +16,6 @@ Nothing here writes files (that is :mod:`.container`'s job).
 from __future__ import annotations
 
 import logging
-import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +25,7 @@ from .._threads import map_threads, plane_threads
 from .coder import decode_planes
 from .frame import FRAME_RIDGE, check_orthonormal, forward_planes, frame_matrices, inverse_maps, n_planes, plane_ids
 from .lifting import planes_to_pixels
+from .outofcore import MapFile, encode_planes_v2
 from .quantize import RECON
 from .ratecontrol import allocation_shares, code_one_step, code_to_rate
 from .transform import default_levels, fwd97, inv97
@@ -150,10 +150,8 @@ def encode_maps_v2(maps, codec: dict, R, C, *, target_bytes: float, overhead: in
     predict = codec.get("chroma") == "luma-direction"
     N = n_planes(k, predict)
     t = plane_threads(N, N * H * W) if workers is None else max(1, int(workers))
-    from .outofcore import MapFile, encode_planes_v2
-
     if isinstance(maps, MapFile):  # out of core: the same planes, a strip or a plane at a time, on disk
-        coef, amax = encode_planes_v2(maps, R, C, predict, L, order, chroma_maps, scratch=os.path.dirname(maps.path), workers=workers)
+        coef, amax = encode_planes_v2(maps, R, C, predict, L, order, chroma_maps, scratch=maps.directory, workers=workers)
     else:
         planes = forward_planes(maps, R, C, predict, threads=t, order=order)
         if chroma_maps is not None:  # chroma (residuals) of the first chroma_maps frame planes only

@@ -24,7 +24,7 @@ from .._errors import DatasetError, SrbfError
 from .._frozen import freeze
 from .._threads import read_ahead as _read_ahead
 from ..model.sphere import Frame, check_unit, grid_directions, hammersley
-from .exr import atomic_path, read_channels, read_planar_into, read_rgb, read_rgb_into, remove_stale_temporaries, write_channels, write_rgb
+from .exr import LARGE_PIXELS, atomic_path, exr_is_finite, read_channels, read_planar_into, read_rgb, read_rgb_into, remove_stale_temporaries, write_channels, write_rgb
 
 __all__ = ["FORMAT", "VERSION", "Dataset", "read_dataset", "DatasetWriter", "write_json_atomic", "image_name"]
 
@@ -407,29 +407,6 @@ def read_dataset(path) -> Dataset:
     return Dataset(path, _load_manifest(path))
 
 
-#: above this many pixels, checks on finished images read them in strips
-LARGE_PIXELS = 1 << 22
-
-
-def _exr_finite_by_strips(path, H, W, channels=None, rows: int = 256) -> bool:
-    """True when the EXR at ``path`` is ``H`` x ``W``, decodes, and is finite, read
-    ``rows`` lines at a time."""
-    from .exr import exr_shape, read_rows
-
-    if not os.path.isfile(path):
-        return False
-    try:
-        h, w, _ = exr_shape(path)
-        if (h, w) != (H, W):
-            return False
-        for y0 in range(0, H, rows):
-            if not np.all(np.isfinite(read_rows(path, y0, min(y0 + rows, H), channels))):
-                return False
-    except Exception:
-        return False
-    return True
-
-
 class DatasetWriter:
     """Writes a dataset directory: the manifest first, then images atomically.
 
@@ -492,7 +469,7 @@ class DatasetWriter:
             return False
         H, W = self.manifest["height"], self.manifest["width"]
         if H * W > LARGE_PIXELS:  # strip by strip: a large image is never whole in memory
-            return _exr_finite_by_strips(p, H, W)
+            return exr_is_finite(p, H, W)
         try:
             img = read_rgb(p)
         except Exception:
@@ -513,12 +490,11 @@ class DatasetWriter:
         write_channels(os.path.join(self.path, "mask.exr"), {"A": np.asarray(mask, np.float32)})
 
     def aov_done(self) -> bool:
-        p = os.path.join(self.path, "aov.exr")
-        H, W = self.manifest["height"], self.manifest["width"]
+        p, H, W = os.path.join(self.path, "aov.exr"), self.manifest["height"], self.manifest["width"]
         if H * W > LARGE_PIXELS:
-            return _exr_finite_by_strips(p, H, W, ("A",))
+            return exr_is_finite(p, H, W, ("A",))
         try:
             ch = read_channels(p)
         except Exception:
             return False
-        return "A" in ch and ch["A"].shape == (self.manifest["height"], self.manifest["width"])
+        return "A" in ch and ch["A"].shape == (H, W)

@@ -15,7 +15,7 @@ from .._errors import SrbfError
 from . import _exrzip
 
 __all__ = ["read_rgb", "read_rgb_into", "read_planar_into", "planar_to_rgb", "write_rgb", "read_channels", "write_channels", "atomic_path",
-           "remove_stale_temporaries", "StripWriter", "read_rows", "exr_shape"]
+           "remove_stale_temporaries", "StripWriter", "read_rows", "exr_shape", "exr_is_finite", "LARGE_PIXELS"]
 
 
 _TMP = ".tmp-"
@@ -366,3 +366,24 @@ def read_rows(path, y0: int, y1: int, channels=None) -> np.ndarray:
         return np.stack([np.frombuffer(r, np.float32).reshape(y1 - y0, W) for r in raw], axis=-1)
     finally:
         f.close()
+
+
+#: above this many pixels, checks on finished images read them in strips
+LARGE_PIXELS = 1 << 22
+
+
+def exr_is_finite(path, H, W, channels=None, rows: int = 256) -> bool:
+    """True when the EXR at ``path`` is ``H`` x ``W``, decodes, and is finite, read
+    ``rows`` lines at a time."""
+    if not os.path.isfile(path):
+        return False
+    try:
+        h, w, _ = exr_shape(path)
+        if (h, w) != (H, W):
+            return False
+        for y0 in range(0, H, rows):
+            if not np.all(np.isfinite(read_rows(path, y0, min(y0 + rows, H), channels))):
+                return False
+    except Exception:
+        return False
+    return True

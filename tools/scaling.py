@@ -1,0 +1,109 @@
+"""The large-capture scaling table (issue #23, README "Large captures"): every step run as
+the command a user runs, under GNU time, its wall time and peak RSS recorded.
+
+    python tools/scaling.py --sizes 2048x2048 4096x3072 --grid 6x8 --data data/scaling \
+        --json docs/results/scaling.json
+
+For each size: ``pipeline render`` of ``scenes/ding.xml`` (1 spp, kept and resumed if the
+dataset is there already: its time is then the first run's, read from the record), ``pipeline
+export lp`` + ``pipeline import lp`` (the same capture as 8-bit JPEGs + .lp), ``srbf encode``
+at each ``--k`` with ``--memory``, ``srbf decode`` of the k = 25 file with ``--memory``.
+``--quality`` also encodes the 4 Mpx capture in memory and prints both files' PSNR over all
+lights (``srbf eval``).  Scratch and outputs go under ``--data``; nothing is estimated.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def timed(cmd, log=None) -> dict:
+    """Run ``cmd`` under ``/usr/bin/time -v``: ``{"seconds", "peak_rss_bytes", "stderr"}``."""
+    p = subprocess.run(["/usr/bin/time", "-v", *map(str, cmd)], capture_output=True, text=True, cwd=ROOT)
+    if p.returncode != 0:
+        sys.exit(f"{' '.join(map(str, cmd))} failed ({p.returncode}):\n{p.stderr[-2000:]}")
+    rss = int(re.search(r"Maximum resident set size \(kbytes\): (\d+)", p.stderr).group(1)) * 1024
+    m = re.search(r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): (?:(\d+):)?(\d+):([\d.]+)", p.stderr)
+    secs = int(m.group(1) or 0) * 3600 + int(m.group(2)) * 60 + float(m.group(3))
+    if log:
+        print(f"  {os.path.basename(str(cmd[2])) if cmd[1] == '-m' else cmd[0]} {' '.join(map(str, cmd[3:5]))}: "
+              f"{secs:.1f} s, {rss / 2**30:.2f} GiB", file=sys.stderr, flush=True)
+    return {"seconds": round(secs, 2), "peak_rss_bytes": rss, "stderr_tail": p.stderr.split("\tCommand being timed")[0][-400:]}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", nargs="+", default=["2048x2048", "4096x3072", "5792x4344", "8192x6144"])
+    ap.add_argument("--grid", default="6x8", help="light grid (default 6x8: 48 lights)")
+    ap.add_argument("--ks", nargs="+", type=int, default=[25])
+    ap.add_argument("--memory", default="4G")
+    ap.add_argument("--bpp", type=float, default=0.05)
+    ap.add_argument("--data", default=os.path.join(ROOT, "data", "scaling"))
+    ap.add_argument("--scene", default=os.path.join(ROOT, "scenes", "ding.xml"))
+    ap.add_argument("--quality", action="store_true", help="also encode the first size in memory and compare PSNR")
+    ap.add_argument("--keep", action="store_true", help="keep the imported capture, decoded images and files")
+    ap.add_argument("--json", help="write the record here")
+    a = ap.parse_args(argv)
+    py = sys.executable
+    rows = []
+    old = {}
+    if a.json and os.path.isfile(a.json):
+        with open(a.json) as f:
+            old = {r["size"]: r for r in json.load(f).get("rows", [])}
+    for size in a.sizes:
+        W, H = map(int, size.split("x"))
+        d = os.path.join(a.data, f"ding_{size}")
+        print(f"{size} ({W * H / 1e6:.1f} Mpx):", file=sys.stderr, flush=True)
+        row = {"size": size, "megapixels": round(W * H / 1e6, 2), "grid": a.grid}
+        if os.path.isfile(os.path.join(d, "manifest.json")) and size in old and "render" in old[size]:
+            row["render"] = old[size]["render"]
+            timed([py, "-m", "pipeline", "render", a.scene, "-o", d, "--grid", a.grid, "--size", size, "--spp", "1"])  # resume check
+        else:
+            row["render"] = timed([py, "-m", "pipeline", "render", a.scene, "-o", d, "--grid", a.grid, "--size", size, "--spp", "1"], log=True)
+        cap, imp = d + "_lp", d + "_imported"
+        row["export_lp"] = timed([py, "-m", "pipeline", "export", "lp", d, "-o", cap], log=True)
+        row["import_lp"] = timed([py, "-m", "pipeline", "import", "lp", os.path.join(cap, "dirs.lp"), "-o", imp], log=True)
+        if not a.keep:
+            shutil.rmtree(cap, ignore_errors=True)
+            shutil.rmtree(imp, ignore_errors=True)
+        for k in a.ks:
+            f = os.path.join(a.data, f"ding_{size}_k{k}.srbf")
+            r = timed([py, "-m", "srbf", "encode", d, "-o", f, "--k", k, "--bpp", a.bpp, "--memory", a.memory], log=True)
+            r["file_bytes"] = os.path.getsize(f)
+            row[f"encode_k{k}"] = r
+        f = os.path.join(a.data, f"ding_{size}_k{a.ks[0]}.srbf")
+        out = os.path.join(a.data, f"ding_{size}_decoded")
+        row["decode"] = timed([py, "-m", "srbf", "decode", f, "-o", out, "--memory", a.memory], log=True)
+        shutil.rmtree(out, ignore_errors=True)
+        if a.quality and size == a.sizes[0]:
+            fm = os.path.join(a.data, f"ding_{size}_k{a.ks[0]}_inmemory.srbf")
+            row["encode_in_memory"] = timed([py, "-m", "srbf", "encode", d, "-o", fm, "--k", a.ks[0], "--bpp", a.bpp], log=True)
+            row["encode_in_memory"]["file_bytes"] = os.path.getsize(fm)
+            for name, path in (("psnr_out_of_core", f), ("psnr_in_memory", fm)):
+                p = subprocess.run([py, "-m", "srbf", "eval", path, d, "--json"], capture_output=True, text=True, cwd=ROOT)
+                row[name] = round(json.loads(p.stdout)["psnr_db"], 3)
+            print(f"  PSNR out of core {row['psnr_out_of_core']} dB, in memory {row['psnr_in_memory']} dB", file=sys.stderr)
+        rows.append(row)
+        if a.json:
+            os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)
+            with open(a.json + ".tmp", "w") as fh:
+                json.dump({"memory": a.memory, "bpp": a.bpp, "ks": a.ks, "rows": rows + [r for s, r in old.items() if s not in [x["size"] for x in rows]]}, fh, indent=1)
+            os.replace(a.json + ".tmp", a.json)
+    print("| size | Mpx | render | export lp | import lp | " + " | ".join(f"encode k={k} (file)" for k in a.ks) + " | decode |")
+    print("|---|---|---|---|---|" + "---|" * len(a.ks) + "---|")
+    g = lambda r: f"{r['seconds']:.0f} s, {r['peak_rss_bytes'] / 2**30:.2f} GiB"  # noqa: E731
+    for r in rows:
+        enc = " | ".join(f"{g(r[f'encode_k{k}'])} ({r[f'encode_k{k}']['file_bytes']:,} B)" for k in a.ks)
+        print(f"| {r['size']} | {r['megapixels']} | {g(r['render'])} | {g(r['export_lp'])} | {g(r['import_lp'])} | {enc} | {g(r['decode'])} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
