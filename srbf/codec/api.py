@@ -13,7 +13,6 @@ import math
 import os
 import time
 import warnings
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -29,59 +28,15 @@ from ..registry import spec as basis_spec
 from . import wavelet
 from .container import file_size, read_chunks, read_header, write_file
 from .frame import OPPONENT, basis_values, energy_order, frame_matrices, gram, klt_colour, n_planes, plane_ids
-from .header import basis_from_header, build_header, check_header, header_directions, header_irradiance, lights_header
+from .header import basis_from_header, build_header, check_header, header_directions, lights_header
+from .large import fit_out_of_core, plan_out_of_core
+from .outofcore import MapFile
+from .results import Decoded, EncodeResult
 from .select import DEFAULT_BUDGET_S, choose
 
 __all__ = ["encode", "encode_maps", "fit_representation", "decode", "Decoded", "EncodeResult"]
 
 _RAW = {"float32": ("raw-f32", 0, "<f4"), "float16": ("raw-f16", 1, "<f2")}
-
-
-@dataclass(frozen=True)
-class EncodeResult:
-    """What :func:`encode` / :func:`encode_maps` wrote.
-
-    Attributes
-    ----------
-    path : str
-    file_bytes : int
-        Size of the file written.
-    bpp : float
-        Bit rate (docs/design.md §2): ``file_bytes × 8 / (n_lights × width × height)``.
-    k : int
-    basis : str
-        ``'srbf'``, ``'sh'`` or ``'pca'``.
-    fit_method : str or None
-    spread, spread_scale : float or None
-        SRBF only: Δ in radians and its multiple of the paper's spread.
-    spread_search : dict or None
-        ``spread_scale='auto'``: the hold-out scores.
-    seconds_fit, seconds_code : float
-    rate_control : dict
-        Rounds, steps and overhead of the wavelet rate control (empty for raw files).
-    fit_result : FitResult or None
-        The fit, from :func:`encode` (not part of :meth:`to_dict`).
-    """
-
-    path: str
-    file_bytes: int
-    bpp: float
-    k: int
-    basis: str
-    fit_method: str | None = None
-    spread: float | None = None
-    spread_scale: float | None = None
-    spread_search: dict | None = None
-    seconds_fit: float = 0.0
-    seconds_code: float = 0.0
-    rate_control: dict = field(default_factory=dict)
-    fit_result: FitResult | None = field(default=None, repr=False, compare=False)
-
-    def to_dict(self) -> dict:
-        """JSON-ready fields (what ``srbf encode --json`` prints)."""
-        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "fit_result"}
-        d["fit"] = d.pop("fit_method")
-        return d
 
 
 def _spread_fields(basis):
@@ -158,11 +113,15 @@ def encode_maps(maps, basis: Basis, directions=None, path=None, *, bpp: float | 
     EncodeResult
     """
     t0 = time.perf_counter()
-    maps = np.asarray(maps, np.float32)
+    ooc = isinstance(maps, MapFile)  # maps on disk (srbf.codec.outofcore): coded a strip or a plane at a time
+    if not ooc:
+        maps = np.asarray(maps, np.float32)
     if maps.ndim != 4 or maps.shape[-1] != 3 or maps.shape[0] != basis.k:
         raise SrbfError(f"maps must have shape ({basis.k}, H, W, 3) for this basis, got {maps.shape}")
-    if not all(np.isfinite(maps[i]).all() for i in range(maps.shape[0])):  # map by map: no full-size mask
+    if not (np.isfinite(maps.max_abs()) if ooc else all(np.isfinite(maps[i]).all() for i in range(maps.shape[0]))):  # no full-size mask
         raise SrbfError("maps contain NaN or Inf")
+    if ooc and (raw or allocation != "rd"):
+        raise SrbfError("maps on disk (out of core) are coded by bitstream 2 only (allocation 'rd', not raw)")
     if raw_dtype not in _RAW:
         raise SrbfError(f"raw dtype must be float32 or float16, not {raw_dtype!r}")
     if not raw and (bpp is None or not (np.isfinite(bpp) and 0 < bpp <= 64)):
@@ -293,7 +252,8 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
            raw: bool = False, raw_dtype: str = "float32", allocation: str = "rd", split=(2, 1, 1), levels: int | None = None,
            fitted: FitResult | None = None, progress=None, chroma_floor: bool = True, spread_scale: float = 1.0,
            hold_out: int | None = None, epochs: int | None = None, chroma: str = "luma-direction", options=None,
-           fit_method: str | None = None, yuv_split=None, budget: float = DEFAULT_BUDGET_S, hdr: bool = False) -> EncodeResult:
+           fit_method: str | None = None, yuv_split=None, budget: float = DEFAULT_BUDGET_S, hdr: bool = False,
+           memory: float | None = None, scratch=None) -> EncodeResult:
     """Fit a dataset (:func:`srbf.fit`) and write it as a ``.srbf`` file (:func:`encode_maps`).
 
     Parameters
@@ -329,11 +289,18 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
     epochs : int, optional
         ``basis='neural'``: training epochs (default: about 61,000 steps' worth) (:func:`srbf.model.neural.train_neural`;
         ``progress`` is called once per epoch).
+    memory : float, optional
+        Bytes the encoder may hold (default: half the machine's memory).  When fitting and
+        coding in memory would need more (about ``(2k + 2)·12`` bytes a pixel), a linear
+        basis is fitted and coded out of core (:mod:`srbf.codec.outofcore`: strips of the
+        images, planes on disk in ``scratch``, default beside ``path``), with the same coder
+        and so the same bitstream; the neural and PCA representations, raw files and
+        bitstream 1 are refused then, with what they would need.
 
     Returns
     -------
     EncodeResult
-        With ``fit_result`` set.
+        With ``fit_result`` set (None when fitted out of core: the maps were on disk).
     """
     t0 = time.perf_counter()
     method = _renamed(method, fit_method, "method", "fit_method", "encode")
@@ -355,70 +322,36 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
             raise SrbfError("basis='auto' chooses the representation, its k and its fit, at a rate: do not pass fitted, k, method "
                             "or raw", param="basis")
         selection = choose(data, bpp, budget_s=budget, neural_ok=importlib.util.find_spec("jax") is not None,
-                           fit=lambda d, b, kk: fit_representation(d, b, kk, epochs=epochs),
+                           fit=lambda d, b, kk: fit_representation(d, b, kk, epochs=epochs, spread_scale="auto" if b == "srbf" else 1.0),
                            encode=lambda m, b, dirs, p, r: encode_maps(m, b, dirs, p, bpp=r, frame=data.frame, irradiance=data.irradiance,
                                                                        allocation=allocation, split=split, chroma=chroma),
                            decode=decode, progress=progress)
         basis, k = selection["chosen"]["basis"], selection["chosen"]["k"]
+        if basis == "srbf":  # its spread searched again on all the lights, as in each fold
+            spread_scale = "auto"
         progress = None  # it counted candidates
     if fitted is not None:
         _check_fitted(fitted, data, hold_out)
-    res = fitted or fit_representation(data, basis, k, method, spread_scale=spread_scale, epochs=epochs, progress=progress, hdr=hdr)
+    ooc = fitted is None and plan_out_of_core(data, basis, k, raw, allocation, memory)
+    if ooc:
+        res = fit_out_of_core(data, basis, k, method, spread_scale, ooc, scratch if scratch is not None else os.path.dirname(os.path.abspath(path)),
+                               progress)
+    else:
+        res = fitted or fit_representation(data, basis, k, method, spread_scale=spread_scale, epochs=epochs, progress=progress, hdr=hdr)
     t1 = time.perf_counter()
-    out = encode_maps(res.maps, res.basis, data.directions, path, bpp=bpp, raw=raw, raw_dtype=raw_dtype, sampling=sampling,
-                      frame=data.frame, irradiance=data.irradiance, fit_info=res.info,
-                      # the dataset's name, not its path: the same data coded anywhere gives the same bytes
-                      source=name, held_out=held, selection=selection,
-                      allocation=allocation, split=split, levels=levels, chroma_floor=chroma_floor, chroma=chroma, options=options)
-    return dataclasses.replace(out, seconds_fit=t1 - t0, spread_search=res.info.get("spread_search"), fit_result=res)
-
-
-@dataclass
-class Decoded:
-    """Maps and metadata read back from a ``.srbf`` file.
-
-    Attributes
-    ----------
-    maps : ndarray, shape (len(indices), H, W, 3), float32
-        RGB relighting maps, in the order of ``indices``.
-    indices : list of int
-        Which of the file's k maps ``maps`` holds.
-    basis : basis object (all k functions)
-    header : dict
-    file_bytes : int
-    seconds : float
-        Time to decode.
-    """
-
-    maps: np.ndarray
-    indices: list
-    basis: Basis
-    header: dict
-    file_bytes: int
-    seconds: float = 0.0
-
-    @property
-    def k(self) -> int:
-        return self.basis.k
-
-    @property
-    def values(self) -> str:
-        """"linear" (radiance) or "display" (sRGB-encoded values: files from relight/OpenLIME)."""
-        return self.header.get("values", "linear")
-
-    @property
-    def complete(self) -> bool:
-        """Whether all k maps were decoded, in order."""
-        return list(self.indices) == list(range(self.k))
-
-    @property
-    def directions(self) -> np.ndarray:
-        """The reference light directions ``(M, 3)`` of the encoded dataset."""
-        return header_directions(self.header)
-
-    @property
-    def irradiance(self) -> np.ndarray:
-        return header_irradiance(self.header)
+    try:
+        out = encode_maps(res.maps, res.basis, data.directions, path, bpp=bpp, raw=raw, raw_dtype=raw_dtype, sampling=sampling,
+                          frame=data.frame, irradiance=data.irradiance, fit_info=res.info,
+                          # the dataset's name, not its path: the same data coded anywhere gives the same bytes
+                          source=name, held_out=held, selection=selection, workers=ooc.get("threads") if ooc else None,
+                          allocation=allocation, split=split, levels=levels, chroma_floor=chroma_floor, chroma=chroma, options=options)
+    finally:
+        if ooc:
+            res.maps.close()
+    out = dataclasses.replace(out, seconds_fit=t1 - t0, spread_search=res.info.get("spread_search"), fit_result=None if ooc else res)
+    if ooc:
+        out.rate_control["out_of_core"] = {k: v for k, v in ooc.items()}
+    return out
 
 
 def decode(path, indices=None) -> Decoded:

@@ -24,7 +24,7 @@ from .._errors import DatasetError, SrbfError
 from .._frozen import freeze
 from .._threads import read_ahead as _read_ahead
 from ..model.sphere import Frame, check_unit, grid_directions, hammersley
-from .exr import atomic_path, read_channels, read_planar_into, read_rgb, read_rgb_into, remove_stale_temporaries, write_channels, write_rgb
+from .exr import LARGE_PIXELS, atomic_path, exr_is_finite, read_channels, read_planar_into, read_rgb, read_rgb_into, remove_stale_temporaries, write_channels, write_rgb
 
 __all__ = ["FORMAT", "VERSION", "Dataset", "read_dataset", "DatasetWriter", "write_json_atomic", "image_name"]
 
@@ -467,11 +467,14 @@ class DatasetWriter:
         p = self.image_path(i)
         if not os.path.isfile(p):
             return False
+        H, W = self.manifest["height"], self.manifest["width"]
+        if H * W > LARGE_PIXELS:  # strip by strip: a large image is never whole in memory
+            return exr_is_finite(p, H, W)
         try:
             img = read_rgb(p)
         except Exception:
             return False
-        return img.shape == (self.manifest["height"], self.manifest["width"], 3) and bool(np.all(np.isfinite(img)))
+        return img.shape == (H, W, 3) and bool(np.all(np.isfinite(img)))
 
     def write_image(self, i: int, image, half: bool = False) -> None:
         write_rgb(self.image_path(i), image, half=half)
@@ -487,9 +490,11 @@ class DatasetWriter:
         write_channels(os.path.join(self.path, "mask.exr"), {"A": np.asarray(mask, np.float32)})
 
     def aov_done(self) -> bool:
-        p = os.path.join(self.path, "aov.exr")
+        p, H, W = os.path.join(self.path, "aov.exr"), self.manifest["height"], self.manifest["width"]
+        if H * W > LARGE_PIXELS:
+            return exr_is_finite(p, H, W, ("A",))
         try:
             ch = read_channels(p)
         except Exception:
             return False
-        return "A" in ch and ch["A"].shape == (self.manifest["height"], self.manifest["width"])
+        return "A" in ch and ch["A"].shape == (H, W)
