@@ -8,8 +8,8 @@ For each size: ``pipeline render`` of ``scenes/ding.xml`` (1 spp, kept and resum
 dataset is there already: its time is then the first run's, read from the record), ``pipeline
 export lp`` + ``pipeline import lp`` (the same capture as 8-bit JPEGs + .lp), ``srbf encode``
 at each ``--k`` with ``--memory``, ``srbf decode`` of the k = 25 file with ``--memory``.
-``--quality`` also encodes the 4 Mpx capture in memory and prints both files' PSNR over all
-lights (``srbf eval``).  Scratch and outputs go under ``--data``; nothing is estimated.
+``--quality`` also encodes the first size forced out of core (``--memory 1G``) and records
+both files' PSNR over all lights (``srbf eval``).  Scratch and outputs go under ``--data``; nothing is estimated.
 """
 from __future__ import annotations
 
@@ -62,9 +62,9 @@ def main(argv=None) -> int:
         d = os.path.join(a.data, f"ding_{size}")
         print(f"{size} ({W * H / 1e6:.1f} Mpx):", file=sys.stderr, flush=True)
         row = {"size": size, "megapixels": round(W * H / 1e6, 2), "grid": a.grid}
-        if os.path.isfile(os.path.join(d, "manifest.json")) and size in old and "render" in old[size]:
-            row["render"] = old[size]["render"]
-            timed([py, "-m", "pipeline", "render", a.scene, "-o", d, "--grid", a.grid, "--size", size, "--spp", "1"])  # resume check
+        if os.path.isfile(os.path.join(d, "manifest.json")):  # there already: its render time is the record's, if any
+            row["render"] = (old.get(size) or {}).get("render") or {"note": "the dataset was there already: its render was not timed"}
+            timed([py, "-m", "pipeline", "render", a.scene, "-o", d, "--grid", a.grid, "--size", size, "--spp", "1"])  # finishes it
         else:
             row["render"] = timed([py, "-m", "pipeline", "render", a.scene, "-o", d, "--grid", a.grid, "--size", size, "--spp", "1"], log=True)
         cap, imp = d + "_lp", d + "_imported"
@@ -82,14 +82,14 @@ def main(argv=None) -> int:
         out = os.path.join(a.data, f"ding_{size}_decoded")
         row["decode"] = timed([py, "-m", "srbf", "decode", f, "-o", out, "--memory", a.memory], log=True)
         shutil.rmtree(out, ignore_errors=True)
-        if a.quality and size == a.sizes[0]:
-            fm = os.path.join(a.data, f"ding_{size}_k{a.ks[0]}_inmemory.srbf")
-            row["encode_in_memory"] = timed([py, "-m", "srbf", "encode", d, "-o", fm, "--k", a.ks[0], "--bpp", a.bpp], log=True)
-            row["encode_in_memory"]["file_bytes"] = os.path.getsize(fm)
-            for name, path in (("psnr_out_of_core", f), ("psnr_in_memory", fm)):
+        if a.quality and size == a.sizes[0]:  # the same encode forced out of core (--memory 1G): its time and its PSNR
+            fo = os.path.join(a.data, f"ding_{size}_k{a.ks[0]}_outofcore.srbf")
+            row["encode_out_of_core"] = timed([py, "-m", "srbf", "encode", d, "-o", fo, "--k", a.ks[0], "--bpp", a.bpp, "--memory", "1G"], log=True)
+            row["encode_out_of_core"]["file_bytes"] = os.path.getsize(fo)
+            for name, path in (("psnr_db", f), ("psnr_db_out_of_core", fo)):
                 p = subprocess.run([py, "-m", "srbf", "eval", path, d, "--json"], capture_output=True, text=True, cwd=ROOT)
                 row[name] = round(json.loads(p.stdout)["psnr_db"], 3)
-            print(f"  PSNR out of core {row['psnr_out_of_core']} dB, in memory {row['psnr_in_memory']} dB", file=sys.stderr)
+            print(f"  PSNR {row['psnr_db']} dB; forced out of core {row['psnr_db_out_of_core']} dB", file=sys.stderr)
         rows.append(row)
         if a.json:
             os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)
@@ -98,7 +98,7 @@ def main(argv=None) -> int:
             os.replace(a.json + ".tmp", a.json)
     print("| size | Mpx | render | export lp | import lp | " + " | ".join(f"encode k={k} (file)" for k in a.ks) + " | decode |")
     print("|---|---|---|---|---|" + "---|" * len(a.ks) + "---|")
-    g = lambda r: f"{r['seconds']:.0f} s, {r['peak_rss_bytes'] / 2**30:.2f} GiB"  # noqa: E731
+    g = lambda r: f"{r['seconds']:.0f} s, {r['peak_rss_bytes'] / 2**30:.2f} GiB" if "seconds" in r else "–"  # noqa: E731
     for r in rows:
         enc = " | ".join(f"{g(r[f'encode_k{k}'])} ({r[f'encode_k{k}']['file_bytes']:,} B)" for k in a.ks)
         print(f"| {r['size']} | {r['megapixels']} | {g(r['render'])} | {g(r['export_lp'])} | {g(r['import_lp'])} | {enc} | {g(r['decode'])} |")

@@ -58,16 +58,16 @@ def plan_out_of_core(data, basis, k, raw, allocation, memory) -> dict | None:
     need = in_memory_bytes(kk, H, W)
     if need <= budget:
         return None
-    gib = lambda b: f"{b / 2**30:.1f} GiB"  # noqa: E731
+    gib = lambda b: f"{b / 2**30:.1f} GiB" if b >= 1 << 30 else f"{b / 2**20:.0f} MiB"  # noqa: E731
     if basis not in linear_names() or basis == "pca" or raw or allocation != "rd":
         what = "raw maps" if raw else f"bitstream 1 (--allocation {allocation})" if allocation != "rd" else f"--basis {basis}"
-        raise SrbfError(f"{H}x{W} at k = {kk} needs about {gib(need)} in memory, beyond the {gib(budget)} allowed (--memory); "
+        raise SrbfError(f"{H}x{W} at k = {kk} needs about {gib(need)} in memory, beyond the {gib(budget)} allowed; "
                         f"out of core only the linear bases are coded, with bitstream 2 — not {what}", param="memory")
     plane = 4 * H * W
     per_thread = 5 * plane  # a plane, its quantized copy and the walk's temporaries
     threads = max(1, min(plane_threads(3 * kk, 3 * kk * H * W), (budget // 2) // per_thread))
     if per_thread > budget:
-        raise SrbfError(f"{H}x{W}: one coded plane takes about {gib(per_thread)}, beyond the {gib(budget)} allowed (--memory)",
+        raise SrbfError(f"{H}x{W}: coding one plane takes about {gib(per_thread)}, beyond the {gib(budget)} allowed",
                         param="memory")
     return {"memory": budget, "strip_bytes": int(max(8 << 20, min(budget // 8, 512 << 20))), "threads": int(threads), "in_memory_bytes": need}
 
