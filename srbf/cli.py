@@ -65,6 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="memory the encoder may hold, e.g. 4G or 512M (default: half the machine's); beyond it a linear basis "
                         "is fitted and coded out of core (strips of the images, planes on disk) into the same bitstream")
     e.add_argument("--scratch", metavar="DIR", help="out of core: folder for the maps and planes on disk (default: -o's)")
+    e.add_argument("--scheduler", help="tcp://HOST:PORT of a Dask scheduler: its workers fit the strips (out of core; same bytes)")
     e.add_argument("--spread-scale", default="1",
                    help="SRBF spread as a multiple of the paper's (mean nearest-centre distance), 0.1..4, "
                         "or 'auto' (chosen by hold-out on a pixel sample; default 1)")
@@ -85,11 +86,10 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("decode", help="reconstruct the reference images as EXR (a dataset directory)")
     d.add_argument("file")
     d.add_argument("-o", "--output", required=True)
-    d.add_argument("--memory", type=bytes_arg, default=None, metavar="BYTES",
-                   help="memory the decoder may hold (default: half the machine's); beyond it a bitstream-2 file is decoded "
-                        "out of core (planes and maps on disk, images written strip by strip)")
+    d.add_argument("--memory", type=bytes_arg, metavar="BYTES", help="memory the decoder may hold (default: half the machine's); "
+                   "beyond it a bitstream-2 file is decoded out of core (planes and maps on disk, images written strip by strip)")
     d.add_argument("--out-of-core", action="store_true", help="decode out of core whatever the size (bitstream 2)")
-    d.add_argument("--scratch", default=None, metavar="DIR", help="out of core: folder for the planes and maps on disk (default: -o's)")
+    d.add_argument("--scratch", metavar="DIR", help="out of core: folder for the planes and maps on disk (default: -o's)")
 
     v = sub.add_parser("eval", help="quality and size of a .srbf file against a dataset")
     v.add_argument("file")
@@ -181,13 +181,13 @@ def _cmd_encode(a):
     try:
         r = encode(ds, a.output, basis=a.basis, k=k, method=a.fit, hold_out=a.hold_out, epochs=a.epochs, bpp=a.bpp if a.bpp is not None else 0.05,
                    raw=a.raw, raw_dtype="float16" if a.half else "float32", allocation=a.allocation, progress=bar.update,
-                   chroma_floor=not a.strict_split, chroma=a.chroma, hdr=a.hdr, memory=a.memory, scratch=a.scratch,
+                   chroma_floor=not a.strict_split, chroma=a.chroma, hdr=a.hdr, memory=a.memory, scratch=a.scratch, scheduler=a.scheduler,
                    spread_scale=a.spread_scale if a.spread_scale == "auto" else _spread_arg(a.spread_scale))
     finally:
         bar.close()
     sp = f", spread {r.spread:.4f} rad ({r.spread_scale:g}x the paper's)" if r.spread else ""
-    ooc = (r.rate_control or {}).get("out_of_core")
-    oc = f"; out of core: {ooc['in_memory_bytes'] / 2**30:.1f} GiB in memory > {ooc['memory'] / 2**30:.1f} GiB" if ooc else ""
+    oc = (f"; out of core: {o['in_memory_bytes'] / 2**30:.1f} GiB in memory > {o['memory'] / 2**30:.1f} GiB"
+          if (o := (r.rate_control or {}).get("out_of_core")) else "")
     print(f"{a.output}: {r.file_bytes} bytes, {r.bpp:.4f} bpp, {r.basis} k={r.k} ({r.fit_method}){sp}{oc}", file=sys.stderr)
     if a.json:
         print_json(r.to_dict())

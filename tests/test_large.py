@@ -15,7 +15,7 @@ import pytest
 from srbf import SrbfError, read_dataset
 from srbf.io.exr import StripWriter, exr_shape, read_channels, read_rgb, read_rows
 
-from .conftest import run_module
+from .conftest import ROOT, run_module
 
 
 def test_strips_write_and_read_the_image_whole_writes(tmp_path):
@@ -225,3 +225,46 @@ def test_decode_out_of_core_gives_the_in_memory_maps_and_images(tmp_path, small_
         decode_to_file(tmp_path / "v1.srbf")
     p = run_module("srbf", "decode", tmp_path / "v1.srbf", "-o", tmp_path / "v1", "--out-of-core")
     assert p.returncode == 2 and "bitstream 2" in p.stderr and not (tmp_path / "v1").exists()
+
+
+def test_dask_encode_is_the_local_out_of_core_encode_byte_for_byte(tmp_path, small_dataset):
+    """``srbf encode --scheduler``: a real ``dask scheduler`` and two ``dask worker``
+    processes on loopback fit the strips; the file is the local run's, byte for byte."""
+    import socket
+    import subprocess
+    import sys
+
+    import srbf
+
+    pytest.importorskip("distributed")
+    dask = os.path.join(os.path.dirname(sys.executable), "dask")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    addr = f"tcp://127.0.0.1:{port}"
+    logs = open(tmp_path / "dask.log", "w")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([ROOT, *filter(None, [os.environ.get("PYTHONPATH")])]))  # this checkout's srbf
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"], stdout=logs, stderr=logs,
+                              env=env, cwd=ROOT)]
+    try:
+        from distributed import Client
+
+        procs += [subprocess.Popen([dask, "worker", addr, "--nworkers", "1", "--nthreads", "1", "--no-dashboard", "--name", f"w{i}"],
+                                   stdout=logs, stderr=logs, env=env, cwd=ROOT) for i in range(2)]
+        with Client(addr, timeout=60) as c:
+            c.wait_for_workers(2, timeout=120)
+        ds = read_dataset(small_dataset)
+        local = srbf.encode(ds, tmp_path / "local.srbf", k=25, bpp=1.0, memory=64 << 20)
+        p = run_module("srbf", "encode", small_dataset, "-o", tmp_path / "dask.srbf", "--k", "25", "--bpp", "1", "--memory", "64M",
+                       "--scheduler", addr, "--json")
+        assert p.returncode == 0, p.stderr
+        assert local.rate_control["out_of_core"] and (tmp_path / "dask.srbf").read_bytes() == (tmp_path / "local.srbf").read_bytes()
+    finally:
+        for q in procs[::-1]:
+            q.terminate()
+        for q in procs:
+            q.wait(timeout=30)
+        logs.close()
+    # no scheduler there: one line, exit 2, nothing written
+    p = run_module("srbf", "encode", small_dataset, "-o", tmp_path / "none.srbf", "--scheduler", addr)
+    assert p.returncode == 2 and "cannot connect" in p.stderr and not (tmp_path / "none.srbf").exists()

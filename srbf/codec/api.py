@@ -253,7 +253,7 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
            fitted: FitResult | None = None, progress=None, chroma_floor: bool = True, spread_scale: float = 1.0,
            hold_out: int | None = None, epochs: int | None = None, chroma: str = "luma-direction", options=None,
            fit_method: str | None = None, yuv_split=None, budget: float = DEFAULT_BUDGET_S, hdr: bool = False,
-           memory: float | None = None, scratch=None) -> EncodeResult:
+           memory: float | None = None, scratch=None, scheduler: str | None = None) -> EncodeResult:
     """Fit a dataset (:func:`srbf.fit`) and write it as a ``.srbf`` file (:func:`encode_maps`).
 
     Parameters
@@ -296,6 +296,10 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
         images, planes on disk in ``scratch``, default beside ``path``), with the same coder
         and so the same bitstream; the neural and PCA representations, raw files and
         bitstream 1 are refused then, with what they would need.
+    scheduler : str, optional
+        ``tcp://HOST:PORT`` of a Dask scheduler: the out-of-core fit's strips run on its
+        workers (which read the dataset at the same path), the coding here; the file is the
+        local out-of-core run's, byte for byte, on machines with the same numerics.
 
     Returns
     -------
@@ -332,10 +336,12 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
         progress = None  # it counted candidates
     if fitted is not None:
         _check_fitted(fitted, data, hold_out)
-    ooc = fitted is None and plan_out_of_core(data, basis, k, raw, allocation, memory)
+    if scheduler is not None and (fitted is not None or basis == "auto"):
+        raise SrbfError("a Dask scheduler fits the dataset itself: not with fitted= or basis='auto'", param="scheduler")
+    ooc = fitted is None and plan_out_of_core(data, basis, k, raw, allocation, memory, force=scheduler is not None)
     if ooc:
         res = fit_out_of_core(data, basis, k, method, spread_scale, ooc, scratch if scratch is not None else os.path.dirname(os.path.abspath(path)),
-                               progress)
+                              progress, scheduler=scheduler)
     else:
         res = fitted or fit_representation(data, basis, k, method, spread_scale=spread_scale, epochs=epochs, progress=progress, hdr=hdr)
     t1 = time.perf_counter()

@@ -46,23 +46,25 @@ def half_the_machine() -> int:
         return 8 << 30
 
 
-def plan_out_of_core(data, basis, k, raw, allocation, memory) -> dict | None:
-    """None when the encode fits ``memory`` (default: half the machine's) in memory, else
-    the out-of-core plan ``{"memory", "strip_bytes", "threads"}``; a representation that
-    cannot be coded out of core is refused here with the numbers."""
+def plan_out_of_core(data, basis, k, raw, allocation, memory, force: bool = False) -> dict | None:
+    """None when the encode fits ``memory`` (default: half the machine's) in memory (and
+    ``force`` is off: a Dask fit is out of core whatever the size), else the out-of-core
+    plan ``{"memory", "strip_bytes", "threads", "in_memory_bytes"}``; a representation
+    that cannot be coded out of core is refused here with the numbers."""
     if memory is not None and not (np.isfinite(memory) and memory >= 64 << 20):
         raise SrbfError(f"memory must be at least 64 MiB (64M), got {memory:g} bytes", param="memory")
     budget = int(memory) if memory is not None else half_the_machine()
     H, W = data.height, data.width
     kk = k if k is not None else basis_spec(basis).default_k if basis in linear_names() or basis in ("pca", "neural") else 25
     need = in_memory_bytes(kk, H, W)
-    if need <= budget:
+    if need <= budget and not force:
         return None
     gib = lambda b: f"{b / 2**30:.1f} GiB" if b >= 1 << 30 else f"{b / 2**20:.0f} MiB"  # noqa: E731
     if basis not in linear_names() or basis == "pca" or raw or allocation != "rd":
         what = "raw maps" if raw else f"bitstream 1 (--allocation {allocation})" if allocation != "rd" else f"--basis {basis}"
         raise SrbfError(f"{H}x{W} at k = {kk} needs about {gib(need)} in memory, beyond the {gib(budget)} allowed; "
-                        f"out of core only the linear bases are coded, with bitstream 2 — not {what}", param="memory")
+                        f"out of core only the linear bases are coded, with bitstream 2 — not {what}", param="memory") if not force else \
+            SrbfError(f"--scheduler fits the linear bases out of core, with bitstream 2 — not {what}", param="scheduler")
     plane = 4 * H * W
     per_thread = 5 * plane  # a plane, its quantized copy and the walk's temporaries
     threads = max(1, min(plane_threads(3 * kk, 3 * kk * H * W), (budget // 2) // per_thread))
@@ -72,11 +74,11 @@ def plan_out_of_core(data, basis, k, raw, allocation, memory) -> dict | None:
     return {"memory": budget, "strip_bytes": int(max(8 << 20, min(budget // 8, 512 << 20))), "threads": int(threads), "in_memory_bytes": need}
 
 
-def fit_out_of_core(data, basis, k, method, spread_scale, plan, scratch, progress) -> FitResult:
+def fit_out_of_core(data, basis, k, method, spread_scale, plan, scratch, progress, scheduler=None) -> FitResult:
     k, method = _defaults(data, basis, k, method)
     b, search = _resolve_basis(data, basis, k, data.directions, data.frame, method, 1e-3, "newton", spread_scale)
     n, H = data.n_lights, data.height
-    maps, info = fit_to_file(data, b, method, scratch=scratch, strip_bytes=plan["strip_bytes"],
+    maps, info = fit_to_file(data, b, method, scratch=scratch, strip_bytes=plan["strip_bytes"], scheduler=scheduler,
                              progress=(lambda rows: progress(n * rows / H)) if progress else None)
     maps.consumable = True  # only encode_maps reads them: each strip's disk back once it is coded
     info["spread_search"] = search

@@ -38,7 +38,7 @@ from ..model.quadrature import dataset_weights
 from .frame import forward_planes, n_planes
 from .transform import fwd97
 
-__all__ = ["MapFile", "PlaneFile", "fit_to_file", "strip_rows", "encode_planes_v2", "decode_bytes", "DEFAULT_STRIP_BYTES"]
+__all__ = ["MapFile", "PlaneFile", "fit_to_file", "fit_strip", "strip_rows", "encode_planes_v2", "decode_bytes", "DEFAULT_STRIP_BYTES"]
 
 #: bytes of images read per strip while fitting (all lights' lines of the strip)
 DEFAULT_STRIP_BYTES = 256 << 20
@@ -273,12 +273,57 @@ def strip_rows(width: int, per_line_bytes: int, budget: int = DEFAULT_STRIP_BYTE
     return r if r < 16 else r // 16 * 16
 
 
+def fit_strip(paths, y0: int, y1: int, W: int, prob, wq32, b: int, method: str, tol: float, solver: str, ridge, tile: int,
+              where: str = "") -> tuple:
+    """One strip of :func:`fit_to_file`: lines ``y0..y1`` of every image in ``paths`` read,
+    projected and solved.  Returns ``(y0, maps (k, y1 - y0, W, 3) float32, pixels
+    constrained)``; the same numbers wherever it runs."""
+    M, k = len(paths), prob.A.shape[1]
+    X = np.empty((M, y1 - y0, W, 3), np.float32)
+    for j, p in enumerate(paths):
+        X[j] = read_rows(p, y0, y1)
+    amax = max_abs(X.reshape(M, -1))
+    if not np.isfinite(amax):
+        raise SrbfError(f"{where}: images contain NaN or Inf (lines {y0}..{y1})")
+    if not amax <= MAX_VALUE:
+        raise SrbfError(f"{where}: values reach {amax:.3g}; the fit takes |value| <= {MAX_VALUE:g}")
+    with threadpool_limits(1, user_api="blas"):
+        z, energy = project_array(X.reshape(M, -1), prob.A, wq32, b)
+    del X
+    maps, lam, _ = _solve_tiles(prob, z, energy, method, tol, solver, ridge, tile)
+    return y0, maps.reshape(k, y1 - y0, W, 3), int(np.count_nonzero(lam > 0)) if method == "constrained" else 0
+
+
+def _fit_strip_task(paths, y0, y1, W, basis, directions, weights, method, tol, solver, ridge, tile, b, where):
+    """A Dask task: :func:`fit_strip` with the problem built on the worker (G and its
+    eigendecomposition: k × k, the same arithmetic as the client's)."""
+    prob = _Problem(basis, directions, weights)
+    return fit_strip(paths, y0, y1, W, prob, weights.astype(np.float32), b, method, tol, solver, ridge, tile, where)
+
+
+def _dask_client(address):
+    try:
+        from distributed import Client
+    except ImportError:  # pragma: no cover - distributed is a core dependency
+        raise SrbfError("--scheduler needs dask.distributed (pip install 'dask[distributed]')") from None
+    try:
+        return Client(address, timeout=20)
+    except Exception as e:
+        raise SrbfError(f"--scheduler {address}: cannot connect ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
+
+
 def fit_to_file(ds, basis, method: str = "constrained", *, weights=None, tol: float = 1e-3, solver: str = "newton",
                 ridge: float | None = None, batch: int = 64, tile: int = 1 << 14, scratch=None, strip_bytes: int | None = None,
-                progress=None):
+                progress=None, scheduler: str | None = None):
     """:func:`srbf.model.fitting.fit` of the linear ``basis`` to dataset ``ds`` strip by
     strip into a :class:`MapFile`.  Returns ``(MapFile, info)`` (``info`` as fit's, without
-    the per-pixel λ and N_o; ``fraction_constrained`` over all pixels)."""
+    the per-pixel λ and N_o; ``fraction_constrained`` over all pixels).
+
+    ``scheduler``: the address of a Dask scheduler; the strips are then fitted by its
+    workers (each reads its lines of the images itself: the dataset's path must be the same
+    on every worker, e.g. a shared file system) and written here as they come back, at most
+    two per worker in flight.  The strips and their arithmetic are the local run's, so on
+    machines with the same numerics the maps — and the file — are the same bytes."""
     t0 = time.perf_counter()
     M, H, W, k = ds.n_lights, ds.height, ds.width, basis.k
     weights = dataset_weights(ds) if weights is None else np.asarray(weights, np.float64)
@@ -288,33 +333,50 @@ def fit_to_file(ds, basis, method: str = "constrained", *, weights=None, tol: fl
     wq32 = weights.astype(np.float32)
     b = batch_size(batch, M, H * W * 3)  # the whole image's light batches: the in-memory fit's sums
     rows = strip_rows(W, M * W * 3 * 4, strip_bytes or DEFAULT_STRIP_BYTES)
+    paths = [os.path.abspath(ds.image_path(j)) for j in range(M)]
+    strips = [(y0, min(H, y0 + rows)) for y0 in range(0, H, rows)]
+    where = str(ds.path)
     out = MapFile(k, H, W, scratch, rows=rows)
-    n_constrained = 0
+    n_constrained, workers = 0, None
+
+    def keep(res):
+        nonlocal n_constrained
+        y0, maps, nc = res
+        out.write_rows(y0, maps)
+        n_constrained += nc
+        if progress:
+            progress(maps.shape[1])
+
     try:
-        for y0 in range(0, H, rows):
-            y1 = min(H, y0 + rows)
-            X = np.empty((M, y1 - y0, W, 3), np.float32)
-            for j in range(M):
-                X[j] = read_rows(ds.image_path(j), y0, y1)
-            amax = max_abs(X.reshape(M, -1))
-            if not np.isfinite(amax):
-                raise SrbfError(f"{ds.path}: images contain NaN or Inf (lines {y0}..{y1})")
-            if not amax <= MAX_VALUE:
-                raise SrbfError(f"{ds.path}: values reach {amax:.3g}; the fit takes |value| <= {MAX_VALUE:g}")
-            with threadpool_limits(1, user_api="blas"):
-                z, energy = project_array(X.reshape(M, -1), prob.A, wq32, b)
-            del X
-            maps, lam, _ = _solve_tiles(prob, z, energy, method, tol, solver, ridge, tile)
-            n_constrained += int(np.count_nonzero(lam > 0)) if method == "constrained" else 0
-            out.write_rows(y0, maps.reshape(k, y1 - y0, W, 3))
-            if progress:
-                progress(y1 - y0)
+        if scheduler is None:
+            for y0, y1 in strips:
+                keep(fit_strip(paths, y0, y1, W, prob, wq32, b, method, tol, solver, ridge, tile, where))
+        else:
+            from distributed import as_completed
+
+            client = _dask_client(scheduler)
+            try:
+                workers = len(client.scheduler_info().get("workers", {})) or 1
+                dirs = np.asarray(ds.directions, np.float64)
+                submit = lambda y0, y1: client.submit(_fit_strip_task, paths, y0, y1, W, basis, dirs, weights, method, tol,  # noqa: E731
+                                                      solver, ridge, tile, b, where, pure=False)
+                todo = iter(strips)
+                ac = as_completed([submit(*s) for s, _ in zip(todo, range(2 * workers))])
+                for fut in ac:
+                    keep(fut.result())
+                    nxt = next(todo, None)
+                    if nxt is not None:
+                        ac.add(submit(*nxt))
+            finally:
+                client.close()
     except BaseException:
         out.close()
         raise
     info = {"method": method, "solver": solver if method == "constrained" else None, "tol": tol, "rho": prob.rho, "ridge": ridge,
             "eigenvalues": prob.s.tolist(), "fraction_constrained": n_constrained / (H * W * 3) if method == "constrained" else 0.0,
             "seconds": time.perf_counter() - t0, "strip_rows": rows, "out_of_core": True}
+    if scheduler is not None:
+        info["dask_workers"] = workers
     return out, info
 
 
