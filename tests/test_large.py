@@ -43,6 +43,30 @@ def test_strips_write_and_read_the_image_whole_writes(tmp_path):
         read_rows(tmp_path / "s.exr", 60, 80)
 
 
+def test_line_ranges_read_only_their_chunks_and_match_openexr(tmp_path, monkeypatch):
+    from srbf.io import _exrzip
+
+    rng = np.random.default_rng(1)
+    smooth = np.linspace(0, 3, 61 * 37 * 3, dtype=np.float32).reshape(61, 37, 3)  # ZIP helps
+    noise = rng.standard_normal((61, 37, 3)).astype(np.float32)  # chunks stored raw
+    for name, a in (("smooth", smooth), ("noise", noise)):
+        with StripWriter(tmp_path / f"{name}.exr", 37, 61) as w:
+            w.write(a)
+        for y0, y1 in ((0, 61), (0, 16), (16, 48), (5, 6), (17, 40), (48, 61), (60, 61)):
+            fast = _exrzip.read_rows_fast(str(tmp_path / f"{name}.exr"), y0, y1)
+            assert fast is not None
+            np.testing.assert_array_equal(fast[0], a[y0:y1])
+            assert fast[1] == np.abs(a[y0:y1]).max()  # the range's own maximum
+    with monkeypatch.context() as m:  # OpenEXR's reader (no libdeflate) gives the same lines
+        m.setattr(_exrzip, "_deflate", None)
+        np.testing.assert_array_equal(read_rows(tmp_path / "noise.exr", 17, 40), noise[17:40])
+    bad = tmp_path / "cut.exr"  # a file cut short: the fast path declines, OpenEXR reports it
+    bad.write_bytes((tmp_path / "smooth.exr").read_bytes()[:-200])
+    assert _exrzip.read_rows_fast(str(bad), 48, 61) is None
+    with pytest.raises(SrbfError, match="not a readable EXR"):
+        read_rows(bad, 48, 61)
+
+
 def test_windowed_render_matches_the_whole_one_and_resumes_per_window(tmp_path, test_scene, monkeypatch):
     from pipeline import render_dataset
     from pipeline.scene import LoadedScene

@@ -280,8 +280,11 @@ def fit_strip(paths, y0: int, y1: int, W: int, prob, wq32, b: int, method: str, 
     constrained)``; the same numbers wherever it runs."""
     M, k = len(paths), prob.A.shape[1]
     X = np.empty((M, y1 - y0, W, 3), np.float32)
-    for j, p in enumerate(paths):
-        X[j] = read_rows(p, y0, y1)
+
+    def read(j):
+        X[j] = read_rows(paths[j], y0, y1)
+
+    map_threads(read, M, plane_threads(M, X.size))  # the chunk decoders hold no GIL
     amax = max_abs(X.reshape(M, -1))
     if not np.isfinite(amax):
         raise SrbfError(f"{where}: images contain NaN or Inf (lines {y0}..{y1})")

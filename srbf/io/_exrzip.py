@@ -30,7 +30,7 @@ except ImportError:  # pragma: no cover - deflate is a core dependency
 if sys.byteorder != "little":  # pragma: no cover - the words below are EXR's little-endian ones
     _deflate = None
 
-__all__ = ["read_channels_fast", "read_rgb_fast", "read_planar_fast", "max_abs"]
+__all__ = ["read_channels_fast", "read_rgb_fast", "read_planar_fast", "read_rows_fast", "max_abs"]
 
 _MAGIC = 20000630
 _CHUNK = struct.Struct("<ii")  # a scanline chunk's first line and data size
@@ -411,3 +411,87 @@ def read_planar_fast(path, out=None):
     channels are exactly B, G, R in FLOAT, decoded with no reordering at all; else
     ``None``.  For consumers to whom the order of pixel-channels does not matter."""
     return _decode(path, "planar", out)
+
+
+def read_rows_fast(path, y0: int, y1: int):
+    """``(lines y0 <= y < y1 as (y1 - y0, W, 3) float32, max |value|)`` of an EXR this
+    module decodes whose channels are all FLOAT and include R, G, B, reading from disk only
+    the header, the offset table and the chunks that hold those lines; else ``None`` (the
+    caller then goes through OpenEXR, which also reports the errors)."""
+    if _deflate is None:
+        return None
+    try:
+        with open(path, "rb") as f:
+            size = f.seek(0, 2)
+            f.seek(0)
+            head = f.read(1 << 16)
+            hdr = _parse_header(head)
+            if hdr is None and len(head) < size:  # a long header (many attributes)
+                head += f.read(min(size, 1 << 24) - len(head))
+                hdr = _parse_header(head)
+            if hdr is None:
+                return None
+            comp, (x0, ya, x1, yb), channels, p = hdr
+            if comp not in _LINES:
+                return None
+            W, H = x1 - x0 + 1, yb - ya + 1
+            if W <= 0 or H <= 0 or W * H > 1 << 31 or not 0 <= y0 < y1 <= H:
+                return None
+            lpc = _LINES[comp]
+            nchunks = (H + lpc - 1) // lpc
+            f.seek(p)
+            table = f.read(8 * nchunks)
+            if len(table) != 8 * nchunks:
+                return None
+            offsets = np.frombuffer(table, "<u8").astype(np.int64)
+            pos, b = {}, 0
+            for name, ptype in channels:
+                pos[name] = b
+                b += W * _SIZE[ptype]
+            line = b
+            if any(t != 2 for _, t in channels) or not all(c in pos for c in "RGB"):
+                return None
+            offs = np.array([pos[c] for c in "RGB"], np.int64)
+            c0, c1 = y0 // lpc, (y1 - 1) // lpc + 1  # chunks c0 .. c1 - 1
+            want = offsets[c0:c1]
+            if want.min() < p + 8 * nchunks or want.max() + 8 > size:
+                return None
+            later = offsets[offsets > want.max()]
+            lo, hi = int(want.min()), int(later.min()) if later.size else size  # chunks never overlap
+            f.seek(lo)
+            buf = f.read(hi - lo)
+    except OSError:
+        return None
+    if len(buf) != hi - lo:
+        return None
+    base = c0 * lpc
+    img = np.empty((min(H, c1 * lpc) - base, W, 3), np.float32)
+    out32 = img.view(np.uint32)
+    view = memoryview(buf)
+    top = 0
+    for c, off in zip(range(c0, c1), (want - lo).tolist()):
+        if off + 8 > len(buf):
+            return None
+        y, n = _CHUNK.unpack_from(buf, off)
+        lines = min(lpc, H - c * lpc)
+        expect = lines * line
+        if y - ya != c * lpc or n < 0 or off + 8 + n > len(buf):
+            return None
+        data = view[off + 8 : off + 8 + n]
+        if comp == 0 or n == expect:
+            if n != expect:
+                return None
+            chunk = np.frombuffer(data, np.uint8).copy()
+            top = max(top, int(_gather_rgb(chunk.view(np.uint32), out32, c * lpc - base, line, offs)))
+            continue
+        try:
+            t = _deflate.zlib_decompress(data, expect)
+        except Exception:
+            return None
+        if len(t) != expect:
+            return None
+        top = max(top, int(_unzip_rgb(np.frombuffer(t, np.uint8), out32, c * lpc - base, line, offs)))
+    if y0 != base or y1 != base + img.shape[0]:
+        img = img[y0 - base : y1 - base].copy()
+        top = _max_mag(img.reshape(-1).view(np.uint32))  # only the lines asked for
+    return img, _bits_float(top)

@@ -347,6 +347,10 @@ def read_rows(path, y0: int, y1: int, channels=None) -> np.ndarray:
     one-channel file gives its channel three times)."""
     import Imath
 
+    if channels is None or tuple(channels) == ("R", "G", "B"):
+        fast = _exrzip.read_rows_fast(path, y0, y1) if os.path.isfile(path) else None
+        if fast is not None:  # srbf's own files: only those chunks read, decoded without the GIL
+            return fast[0]
     path, f = _input(path)
     try:
         h = f.header()
