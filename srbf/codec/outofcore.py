@@ -281,7 +281,7 @@ def fit_strip(paths, y0: int, y1: int, W: int, prob, wq32, b: int, method: str, 
     M, k = len(paths), prob.A.shape[1]
     X = np.empty((M, y1 - y0, W, 3), np.float32)
 
-    def read(j):
+    def read(j, X=X):
         X[j] = read_rows(paths[j], y0, y1)
 
     map_threads(read, M, plane_threads(M, X.size))  # the chunk decoders hold no GIL
