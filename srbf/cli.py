@@ -1,7 +1,6 @@
 """``srbf`` command line (docs/design.md §4): a thin layer over the library."""
 from __future__ import annotations
 
-import argparse
 import os
 import signal
 import sys
@@ -12,7 +11,8 @@ import numpy as np
 
 from . import bench, registry
 from ._checks import check_output, ordinal, parse_area, parse_intensity, parse_spot, parse_vec3, unit_vector
-from ._cliutil import bytes_arg, float_in, int_in, positive_float, print_json, progress_bar, run_cli
+from ._cliparser import build_parser
+from ._cliutil import print_json, progress_bar, run_cli
 from ._errors import SrbfError
 from ._staging import check_replaceable, holds_dataset, staged_dir
 from ._version import __version__
@@ -21,131 +21,15 @@ from .codec.container import CODEC_NAMES
 from .codec.header import check_header
 from .codec.large import decode_out_of_core, half_the_machine
 from .codec.outofcore import decode_bytes
-from .codec.select import CANDIDATES, DEFAULT_BUDGET_S
+from .codec.select import CANDIDATES
 from .evaluation import evaluate_file, write_dataset_images, write_reconstructions
 from .io.colour import srgb_to_linear, write_png_srgb
 from .io.dataset import DatasetWriter, read_dataset
 from .io.exr import write_rgb
 from .io.openlime import export_relight, import_relight
-from .relight import FALLOFFS, Relighter
+from .relight import Relighter
 from .relight.envmaps import load_envmap
-from .web import MAPS, build_bundle, export_web_files, serve
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="srbf", description="SRBF compression and relighting of light-stack datasets.")
-    p.add_argument("-v", "--verbose", action="store_true")
-    p.add_argument("--version", action="version", version=f"srbf {__version__}")
-    k = int_in("--k", 1, 1024)
-    sub = p.add_subparsers(dest="cmd", required=True)
-
-    e = sub.add_parser("encode", help="fit a dataset and write a .srbf file")
-    e.add_argument("dataset")
-    e.add_argument("-o", "--output", required=True)
-    e.add_argument("--basis", default="srbf", choices=[*registry.names(), "auto"],
-                   help="; ".join(f"{b.name}: {b.title}" + (f" (needs the [{b.needs}] extra)" if b.needs else "")
-                                  for b in registry.BASES.values())
-                        + "; auto: the one that scores best at a further hold-out of the lights at --bpp (see --budget)")
-    e.add_argument("--budget", type=float_in("--budget", 1, 1e6), default=DEFAULT_BUDGET_S,
-                   help=f"--basis auto: seconds after which no further candidate is tried (default {DEFAULT_BUDGET_S:g})")
-    e.add_argument("--k", type=k, default=None,
-                   help="number of maps (default " + ", ".join(f"{b.name} {b.default_k}" for b in registry.BASES.values()) + ")")
-    fits = ["constrained", "unconstrained", "ridge"]
-    e.add_argument("--fit", default=None, choices=fits,
-                   help="default: " + "; ".join(f"{m} ({', '.join(b.name for b in registry.BASES.values() if b.default_method == m)})"
-                                                 for m in fits if any(b.default_method == m for b in registry.BASES.values()))
-                        + "; the ridge's λ is 1e-6 of GᵀG's largest eigenvalue")
-    e.add_argument("--hold-out", type=int_in("--hold-out", 2, 1 << 20), default=None, metavar="N",
-                   help="fit and code without every N-th light (0, N, 2N, ...); srbf eval then scores those held-out lights")
-    e.add_argument("--epochs", type=int_in("--epochs", 1, 100000), default=None,
-                   help="neural: training epochs (default: about 61,000 steps of 16 pixels, 60 epochs of 128x128)")
-    e.add_argument("--hdr", action="store_true", help="neural: train on the linear values (highlights above 1 kept; loss "
-                                                       "linear to 1, logarithmic above) instead of clamped to [0, 1]")
-    e.add_argument("--memory", type=bytes_arg, default=None, metavar="BYTES",
-                   help="memory the encoder may hold, e.g. 4G or 512M (default: half the machine's); beyond it a linear basis "
-                        "is fitted and coded out of core (strips of the images, planes on disk) into the same bitstream")
-    e.add_argument("--scratch", metavar="DIR", help="out of core: folder for the maps and planes on disk (default: -o's)")
-    e.add_argument("--scheduler", help="tcp://HOST:PORT of a Dask scheduler: its workers fit the strips (out of core; same bytes)")
-    e.add_argument("--spread-scale", default="1",
-                   help="SRBF spread as a multiple of the paper's (mean nearest-centre distance), 0.1..4, "
-                        "or 'auto' (chosen by hold-out on a pixel sample; default 1)")
-    g = e.add_mutually_exclusive_group()
-    g.add_argument("--bpp", type=positive_float, default=None, help="target overall bit rate (default 0.05)")
-    g.add_argument("--raw", action="store_true", help="store float32 maps: the first level only")
-    e.add_argument("--half", action="store_true", help="with --raw: float16 maps")
-    e.add_argument("--allocation", default="rd", choices=["rd", "equal", "variance"],
-                   help="rd (default): bitstream v2, the maps coded in the orthonormal frame of their basis with one quantizer step "
-                        "(rate-distortion optimal for the relit images); equal (the paper) or variance: bitstream v1, bytes per "
-                        "map and a Y:U:V = 2:1:1 split, each map decodable alone")
-    e.add_argument("--chroma", default="luma-direction", choices=["luma-direction", "planes"],
-                   help="bitstream v2: predict each pixel's chroma from its luma (one base plane per chroma channel plus "
-                        "residuals; default) or code every chroma plane")
-    e.add_argument("--strict-split", action="store_true", help="bitstream v1: keep the Y:U:V = 2:1:1 byte split even where chroma ends up finer than luma")
-    e.add_argument("--json", action="store_true")
-
-    d = sub.add_parser("decode", help="reconstruct the reference images as EXR (a dataset directory)")
-    d.add_argument("file")
-    d.add_argument("-o", "--output", required=True)
-    d.add_argument("--memory", type=bytes_arg, metavar="BYTES", help="memory the decoder may hold (default: half the machine's); "
-                   "beyond it a bitstream-2 file is decoded out of core (planes and maps on disk, images written strip by strip)")
-    d.add_argument("--out-of-core", action="store_true", help="decode out of core whatever the size (bitstream 2)")
-    d.add_argument("--scratch", metavar="DIR", help="out of core: folder for the planes and maps on disk (default: -o's)")
-
-    v = sub.add_parser("eval", help="quality and size of a .srbf file against a dataset")
-    v.add_argument("file")
-    v.add_argument("dataset")
-    v.add_argument("--json", action="store_true")
-
-    r = sub.add_parser("relight", help="relight from a .srbf file under a directional, point or spot light")
-    r.add_argument("file")
-    lg = r.add_mutually_exclusive_group(required=True)
-    lg.add_argument("--direction", help="X,Y,Z vector towards the light (normalized to unit length)")
-    lg.add_argument("--point", help="X,Y,Z position of a point light")
-    lg.add_argument("--spot", help="PX,PY,PZ:TX,TY,TZ:CUTOFF_DEG[:BEAM_DEG] (Mitsuba spot)")
-    lg.add_argument("--envmap", help="lat-long HDR map (EXR, Mitsuba's envmap orientation, radiance) or a built-in: sky, studio")
-    lg.add_argument("--area", help="CENTRE:EDGE_U:EDGE_V (X,Y,Z each): a rectangle emitting on the side EDGE_U x EDGE_V points to")
-    r.add_argument("--rotate", type=float_in("--rotate", -1e6, 1e6), default=0.0, help="envmap: degrees about the pole")
-    r.add_argument("--scale", type=float_in("--scale", 0.0, 1e30), default=1.0, help="envmap: radiance scale")
-    r.add_argument("--radiance", default="1", help="area: radiance R (W/(m^2 sr)) or R,G,B")
-    r.add_argument("--samples", type=int_in("--samples", 1, 4096), default=64, help="area: stratified points on the rectangle (a square)")
-    r.add_argument("--intensity", default="1", help="radiant intensity I (W/sr), or R,G,B (point and spot)")
-    r.add_argument("--falloff", default="inverse_square", choices=list(FALLOFFS))
-    r.add_argument("--positions", help="dataset whose aov.exr gives per-pixel positions and coverage, or 'plane' (a flat "
-                                       "object in z = 0, one unit wide: captures without geometry)")
-    r.add_argument("--backend", default="auto", choices=["auto", "llvm", "cuda"])
-    r.add_argument("--exposure", type=float_in("--exposure", -64, 64), default=0.0, help="PNG only: exposure in stops before the sRGB curve")
-    r.add_argument("-o", "--output", required=True, help="OUT.exr (linear float) or OUT.png (tone-mapped sRGB)")
-
-    x = sub.add_parser("export-web", help="write the browser viewer for a .srbf file: a static folder (index.html + data)")
-    x.add_argument("file")
-    x.add_argument("-o", "--output", required=True, help="the folder to write (any static file server can serve it)")
-    x.add_argument("--positions", help="dataset whose aov.exr gives per-pixel positions and coverage (point and spot lights), or plane")
-    x.add_argument("--maps", default="f16", choices=list(MAPS), help="f16: the decoded maps exactly as float16 (default); u8: 8-bit PNG planes")
-
-    w = sub.add_parser("view", help="serve the browser viewer on 127.0.0.1 and open it")
-    w.add_argument("file")
-    w.add_argument("--positions", help="dataset whose aov.exr gives per-pixel positions and coverage (point and spot lights), or plane")
-    w.add_argument("--maps", default="f16", choices=list(MAPS))
-    w.add_argument("--port", type=int_in("--port", 0, 65535), default=0, help="port on 127.0.0.1 (default: a free one)")
-    w.add_argument("--no-browser", action="store_true", help="print the URL only")
-
-    ir = sub.add_parser("import-relight", help="read a relight/OpenLIME folder (info.json + planes: ptm, hsh) into a .srbf file")
-    ir.add_argument("folder")
-    ir.add_argument("-o", "--output", required=True, help="FILE.srbf")
-    ir.add_argument("--bpp", type=positive_float, default=None, help="code the maps (bitstream v2) at this rate; default: float16 maps")
-    ir.add_argument("--float32", action="store_true", help="without --bpp: float32 maps")
-    er = sub.add_parser("export-relight", help="write a PTM or HSH .srbf file as a relight/OpenLIME folder")
-    er.add_argument("file")
-    er.add_argument("-o", "--output", required=True, help="the folder to write (info.json + plane_N.jpg)")
-    er.add_argument("--tiles", choices=["deepzoom"], default=None, help="Deep Zoom pyramids (OpenLIME's layout 'deepzoom')")
-    er.add_argument("--quality", type=int_in("--quality", 1, 100), default=95, help="JPEG quality of the planes (4:4:4)")
-
-    i = sub.add_parser("info", help="print the header and chunk table")
-    i.add_argument("file")
-    i.add_argument("--json", action="store_true")
-
-    bench.add_parser(sub)
-    return p
+from .web import build_bundle, export_web_files, serve
 
 
 def _spread_arg(v: str) -> float:
@@ -171,6 +55,8 @@ def _cmd_encode(a):
         raise SrbfError("--strict-split applies to --allocation equal or variance (bitstream v1), not rd")
     if a.chroma != "luma-direction" and a.allocation != "rd":
         raise SrbfError("--chroma applies to --allocation rd (bitstream v2)")
+    if a.tiled is not None and (a.allocation != "rd" or a.raw):
+        raise SrbfError("--tiled applies to --allocation rd (bitstream v3 tiles bitstream v2's planes), not to --raw or v1")
     n_fit = ds.held_out_split(a.hold_out)[0] if a.hold_out is not None else range(ds.n_lights)
     k = a.k if a.k is not None else min(spec.default_k, len(n_fit)) if a.basis == "pca" else spec.default_k
     try:
@@ -181,7 +67,7 @@ def _cmd_encode(a):
     try:
         r = encode(ds, a.output, basis=a.basis, k=k, method=a.fit, hold_out=a.hold_out, epochs=a.epochs, bpp=a.bpp if a.bpp is not None else 0.05,
                    raw=a.raw, raw_dtype="float16" if a.half else "float32", allocation=a.allocation, progress=bar.update,
-                   chroma_floor=not a.strict_split, chroma=a.chroma, hdr=a.hdr, memory=a.memory, scratch=a.scratch, scheduler=a.scheduler,
+                   chroma_floor=not a.strict_split, chroma=a.chroma, hdr=a.hdr, memory=a.memory, scratch=a.scratch, scheduler=a.scheduler, tile=a.tiled,
                    spread_scale=a.spread_scale if a.spread_scale == "auto" else _spread_arg(a.spread_scale))
     finally:
         bar.close()
@@ -216,7 +102,7 @@ def _cmd_decode(a):
     check_output(a.output, [a.file])
     h = read_header(a.file).header  # out of core beyond --memory (bitstream 2), or when asked
     size = [h.get(x) if isinstance(h.get(x), int) else 0 for x in ("k", "height", "width")]
-    ooc = a.out_of_core or ((h.get("codec") or {}).get("version") == 2 and decode_bytes(*size) > (a.memory or half_the_machine()))
+    ooc = a.out_of_core or ((h.get("codec") or {}).get("version") in (2, 3) and decode_bytes(*size) > (a.memory or half_the_machine()))
     dec = decode_out_of_core(a.file, scratch=a.scratch or os.path.dirname(os.path.abspath(a.output))) if ooc else decode(a.file)
     try:
         return _write_decoded(a, dec, ooc)
@@ -358,9 +244,15 @@ def _cmd_relight(a):
     else:
         ar = parse_area(a.area)
         rad = parse_intensity(a.radiance, "--radiance")
-    dec = decode(a.file)
-    H, W = dec.maps.shape[1:3]
+    region = _region_arg(a.region)
+    dec = decode(a.file, region=region, level=a.level)
+    H, W = dec.header["height"], dec.header["width"]
     pos, cov = _positions(a.positions, W, H)
+    if region is not None or a.level:  # the positions of the region's pixels at the level (pixel i sits on i·2^level)
+        f, (x0, y0, w, h) = 1 << a.level, region or (0, 0, W, H)
+        ys, xs = np.arange(y0 // f, -(-(y0 + h) // f)) * f, np.arange(x0 // f, -(-(x0 + w) // f)) * f
+        pos, cov = (None if pos is None else pos[np.ix_(ys, xs)]), (None if cov is None else cov[np.ix_(ys, xs)])
+    H, W = dec.maps.shape[1:3]
     if (a.point or a.spot or a.area) and pos is None:
         raise SrbfError("point, spot and area lights need --positions DATASET (a dataset with aov.exr)")
     rl = Relighter.from_decoded(dec, positions=pos, coverage=cov, backend=a.backend)
@@ -385,6 +277,18 @@ def _cmd_relight(a):
         write_png_srgb(out, img, exposure=a.exposure, values=dec.values)
     print(f"{out}: {W}x{H} relit in {rl.last_seconds * 1000:.1f} ms ({rl.backend}){note}", file=sys.stderr)
     return 0
+
+
+def _region_arg(v):
+    if v is None:
+        return None
+    try:
+        r = [int(t) for t in v.split(",")]
+    except ValueError:
+        r = []
+    if len(r) != 4:
+        raise SrbfError(f"--region must be X,Y,W,H (four integers), got {v!r}")
+    return tuple(r)
 
 
 def _not_finite_cause(a, dec, pos) -> str:
@@ -439,7 +343,8 @@ def _cmd_info(a):
         v = codec.get("version", 1)
         fr = codec.get("frame") or {}
         how = (f"allocation {codec.get('allocation')}, frame {fr.get('kind')}" + (f" (ridge {fr.get('ridge'):g})" if "ridge" in fr else "")
-               + f", chroma {codec.get('chroma')}" if v == 2 else
+               + f", chroma {codec.get('chroma')}" + (f", tiles of {codec.get('tile')} coefficients per band side at every level "
+                                                      f"({len(info.chunks)} chunks)" if v == 3 else "") if v in (2, 3) else
                f"allocation {codec.get('allocation')}, Y:U:V split {codec.get('split')}, chroma floor {codec.get('chroma_floor')}")
         print(f"  codec {codec['name']} bitstream version {v}: {how}; {codec.get('levels')} levels, target {codec.get('target_bpp')} bpp")
         print(f"  colour {h.get('colour', {}).get('space')} {np.round(np.asarray(h.get('colour', {}).get('matrix', [])), 4).tolist()}")
@@ -447,7 +352,7 @@ def _cmd_info(a):
         print(f"  colour {h.get('colour', {}).get('space')}  codec {codec}")
     print(f"  lights {h.get('lights', {}).get('n')} (pole {h.get('frame', {}).get('pole')})  irradiance {h.get('irradiance')}")
     print(f"  fit {h.get('fit')}")
-    print("  map ch codec        offset     length  crc32")
+    print("  tile lvl codec       offset     length  crc32" if codec.get("version") == 3 else "  map ch codec        offset     length  crc32")
     for c in info.chunks:
         print(f"  {c.map:3d} {c.channel:2d} {CODEC_NAMES[c.codec]:<10s} {c.offset:9d} {c.length:9d}  {c.crc32:08x}")
     return 0

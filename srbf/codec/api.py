@@ -33,6 +33,7 @@ from .large import fit_out_of_core, plan_out_of_core
 from .outofcore import MapFile
 from .results import Decoded, EncodeResult
 from .select import DEFAULT_BUDGET_S, choose
+from .tiles import tile_grid
 
 __all__ = ["encode", "encode_maps", "fit_representation", "decode", "Decoded", "EncodeResult"]
 
@@ -50,7 +51,7 @@ def encode_maps(maps, basis: Basis, directions=None, path=None, *, bpp: float | 
                 source: str | None = None, allocation: str = "rd", split=(2, 1, 1), levels: int | None = None,
                 chroma_floor: bool = True, workers: int | None = None,
                 held_out: dict | None = None, chroma: str = "luma-direction", options=None, lights=None,
-                values: str = "linear", selection: dict | None = None) -> EncodeResult:
+                values: str = "linear", selection: dict | None = None, tile: int | None = None) -> EncodeResult:
     """Write relighting maps as a ``.srbf`` file (atomically).
 
     Parameters
@@ -107,6 +108,10 @@ def encode_maps(maps, basis: Basis, directions=None, path=None, *, bpp: float | 
         the sRGB curve (PNG, viewer) or undo it (EXR, ``decode``, ``eval``).
     selection : dict, optional
         ``basis='auto'``'s record (:func:`srbf.codec.select.choose`), kept in the header.
+    tile : int, optional
+        Write bitstream 3: version 2's planes in tiles of ``tile`` coefficients per band
+        side at every resolution level (docs/bitstream.md §4b), so that
+        ``decode(region=, level=)`` reads only the tiles it needs (``srbf encode --tiled``).
 
     Returns
     -------
@@ -151,7 +156,7 @@ def encode_maps(maps, basis: Basis, directions=None, path=None, *, bpp: float | 
             opt = dataclasses.replace(opt, chroma=chroma)
         linear = getattr(basis, "linear", True)
         header["codec"] = wavelet.codec_header_v2(H, W, bpp=bpp, levels=levels, chroma=opt.chroma, linear=linear, ridge=opt.ridge,
-                                                  frame=opt.frame)
+                                                  frame=opt.frame, tile=tile)
         # the frame exactly as a decoder computes it: from the header's basis and lights
         hb = basis_from_header(header["basis"])
         fr = header["codec"]["frame"]
@@ -164,7 +169,9 @@ def encode_maps(maps, basis: Basis, directions=None, path=None, *, bpp: float | 
         if crc is not None:
             header["codec"]["frame"]["crc32"] = crc
         predict = header["codec"]["chroma"] == "luma-direction"
-        overhead = file_size(header, [0] * n_planes(k, predict))
+        grid = tile_grid(H, W, header["codec"]["levels"], tile) if tile is not None else None
+        # bitstream 3: a chunk per tile, each with its planes' lengths (about a byte each)
+        overhead = file_size(header, [0] * len(grid)) + len(grid) * n_planes(k, predict) if grid else file_size(header, [0] * n_planes(k, predict))
         target = bpp * M * W * H / 8.0
         if target - overhead < n_planes(k, predict) * 8:
             raise SrbfError(f"bpp {bpp} is too low for this file: its header and chunk table alone take {overhead} bytes "
@@ -174,7 +181,8 @@ def encode_maps(maps, basis: Basis, directions=None, path=None, *, bpp: float | 
         payloads, rc = wavelet.encode_maps_v2(maps, header["codec"], R, C, target_bytes=target, overhead=overhead,
                                               workers=workers, order=order,
                                               chroma_maps=opt.chroma_maps)
-        chunks = [(m, c, 2, p) for (m, c), p in zip(plane_ids(k, predict), payloads)]
+        ids = [(t.index, t.j) for t in grid] if grid else plane_ids(k, predict)
+        chunks = [(m, c, 2, p) for (m, c), p in zip(ids, payloads)]
         rc["seconds"] = time.perf_counter() - t0
     elif allocation in ("equal", "variance"):
         header["colour"] = {"space": "yuv", "matrix": wavelet.YUV_MATRIX.tolist(), "split": list(split)}
@@ -253,7 +261,7 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
            fitted: FitResult | None = None, progress=None, chroma_floor: bool = True, spread_scale: float = 1.0,
            hold_out: int | None = None, epochs: int | None = None, chroma: str = "luma-direction", options=None,
            fit_method: str | None = None, yuv_split=None, budget: float = DEFAULT_BUDGET_S, hdr: bool = False,
-           memory: float | None = None, scratch=None, scheduler: str | None = None) -> EncodeResult:
+           memory: float | None = None, scratch=None, scheduler: str | None = None, tile: int | None = None) -> EncodeResult:
     """Fit a dataset (:func:`srbf.fit`) and write it as a ``.srbf`` file (:func:`encode_maps`).
 
     Parameters
@@ -271,7 +279,7 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
         The fit's method, as in :func:`srbf.fit` (default: the registry's — 'ridge' for
         PTM and HSH, as RTI tools fit them, else 'constrained').  ``fit_method`` is its old
         name (deprecated).
-    bpp, raw, raw_dtype, allocation, split, levels, chroma_floor, chroma, options
+    bpp, raw, raw_dtype, allocation, split, levels, chroma_floor, chroma, options, tile
         As in :func:`encode_maps` (``yuv_split`` is the old name of ``split``, deprecated).
     fitted : FitResult, optional
         Reuse a fit instead of fitting again.  It must be a fit of this dataset's images
@@ -350,7 +358,8 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
                           frame=data.frame, irradiance=data.irradiance, fit_info=res.info,
                           # the dataset's name, not its path: the same data coded anywhere gives the same bytes
                           source=name, held_out=held, selection=selection, workers=ooc.get("threads") if ooc else None,
-                          allocation=allocation, split=split, levels=levels, chroma_floor=chroma_floor, chroma=chroma, options=options)
+                          allocation=allocation, split=split, levels=levels, chroma_floor=chroma_floor, chroma=chroma, options=options,
+                          tile=tile)
     finally:
         if ooc:
             res.maps.close()
@@ -360,7 +369,7 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
     return out
 
 
-def decode(path, indices=None) -> Decoded:
+def decode(path, indices=None, region=None, level: int = 0) -> Decoded:
     """Read the relighting maps (all, or only those at ``indices``) and the basis from a ``.srbf`` file.
 
     Parameters
@@ -368,11 +377,18 @@ def decode(path, indices=None) -> Decoded:
     path : path of a ``.srbf`` file
     indices : iterable of int, optional
         Maps to decode (default: all k); only their chunks are read.
+    region : (x, y, width, height), optional
+        Only these pixels (full-resolution coordinates; bitstreams 2 and 3).
+    level : int
+        Resolution level: the maps at 1/2^level of the full size (0 … the file's wavelet
+        levels; bitstreams 2 and 3) — the region's pixels at that level,
+        ``[⌊y/2^l⌋, ⌈(y+h)/2^l⌉)`` by ``[⌊x/2^l⌋, ⌈(x+w)/2^l⌉)``.  A bitstream-3 file
+        (``--tiled``) reads only the tiles they need; version 2 decodes its planes whole.
 
     Returns
     -------
     Decoded
-        ``maps`` of shape ``(len(indices), H, W, 3)`` float32.
+        ``maps`` of shape ``(len(indices), H, W, 3)`` float32 (the region's, at the level).
 
     Raises
     ------
@@ -387,7 +403,10 @@ def decode(path, indices=None) -> Decoded:
     for i in idx:
         if not (0 <= i < k):
             raise SrbfError(f"map index {i} out of range 0..{k - 1}")
-    data = read_chunks(info, wavelet.chunks_needed(h, k, idx) if codec_name == "wavelet-v1" else [(i, c) for i in idx for c in range(3)])
+    if (region is not None or level) and codec_name != "wavelet-v1":
+        raise SrbfError(f"{info.path}: a region or level needs a wavelet file (bitstream 2 or 3), not {codec_name}")
+    data = read_chunks(info, wavelet.chunks_needed(h, k, idx, region, level) if codec_name == "wavelet-v1"
+                       else [(i, c) for i in idx for c in range(3)])
     if codec_name in ("raw-f32", "raw-f16"):
         dt = "<f4" if codec_name == "raw-f32" else "<f2"
         n = H * W * np.dtype(dt).itemsize
@@ -396,7 +415,7 @@ def decode(path, indices=None) -> Decoded:
             for c in range(3):
                 out[j, :, :, c] = np.frombuffer(data[(i, c)], dtype=dt, count=n // np.dtype(dt).itemsize).reshape(H, W)
     else:
-        out = wavelet.decode_maps(data, idx, h, info.path, basis=basis, directions=header_directions(h))
+        out = wavelet.decode_maps(data, idx, h, info.path, basis=basis, directions=header_directions(h), region=region, level=level)
     if not np.all(np.isfinite(out)):
         raise FormatError(f"{info.path}: decoded maps contain NaN or Inf (corrupt file)")
     return Decoded(out, idx, basis, h, info.file_bytes, time.perf_counter() - t0)

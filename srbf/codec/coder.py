@@ -79,10 +79,34 @@ def _class_tables():
 _CLS_LO, _THR_IN = _class_tables()
 
 
-def _walk_one(mode, plane, step, levels, contexts=True, version=1):
+@lru_cache(maxsize=256)
+def tile_tables(shape, j: int, levels: int, H: int, W: int):
+    """Band table, parents, siblings and gains of a bitstream-3 tile's mini-pyramid
+    (docs/bitstream.md §4b): the one-level layout of ``shape``, with the gains of the
+    whole ``H × W`` image's level-``j`` bands (``LL``: level ``levels``'s; below it the
+    tile's LL is zero and its gain 1)."""
+    tab, par, sib, _ = _tables(int(shape[0]), int(shape[1]), 1, 2)
+    gains = subband_gains(H, W, levels, full=True)
+    names = {v: k for k, v in _KIND.items()}
+    g = np.array([(gains[("LL", levels)] if j == levels else 1.0) if names[int(b[0])] == "LL" else gains[(names[int(b[0])], j)]
+                  for b in tab], np.float64)
+    g.setflags(write=False)
+    return tab, par, sib, g
+
+
+def tile_payload(mini, step: float, tables) -> bytes:
+    """The §6 payload of one plane's tile (its mini-pyramid ``mini``) at base step ``step``."""
+    r = _walk_one(ENCODE, mini, step, 1, True, 2, tables)
+    if r is None:
+        return bytes([1])
+    _, words, llm = r
+    return PAYLOAD_HEADER.pack(0, float(step), llm) + words.astype("<u4").tobytes()
+
+
+def _walk_one(mode, plane, step, levels, contexts=True, version=1, tables=None):
     """Quantize and walk one plane: ``(bits, words, llm)``, or ``None`` for an all-zero plane."""
     H, W = plane.shape
-    tab, par, sib, g = _tables(H, W, levels, version)
+    tab, par, sib, g = _tables(H, W, levels, version) if tables is None else tables
     inv = (g / float(step)).astype(np.float32)
     q = np.empty((H, W), np.int32)
     nnz, llsum, _ = quantize_plane(np.ascontiguousarray(plane, np.float32), q, tab, inv)
@@ -146,14 +170,15 @@ def _parse(p):
     return float(st), max(float(m), 1e-3), np.frombuffer(p, "<u4", offset=PAYLOAD_HEADER.size).astype(np.uint32)
 
 
-def decode_plane(payload, H, W, levels, out, version: int = 1) -> None:
-    """Decode one chunk payload into ``out (H, W)`` float32 (zeroed first)."""
+def decode_plane(payload, H, W, levels, out, version: int = 1, tables=None) -> None:
+    """Decode one chunk payload into ``out (H, W)`` float32 (zeroed first); ``tables``: a
+    tile's (:func:`tile_tables`) instead of the plane's."""
     parsed = _parse(payload)
     out[...] = 0.0
     if parsed is None:
         return
     step, llm, words = parsed
-    tab, par, sib, g = _tables(H, W, levels, version)
+    tab, par, sib, g = _tables(H, W, levels, version) if tables is None else tables
     deq = (np.float32(step) / g.astype(np.float32)).astype(np.float32)
     q = np.zeros((H, W), np.int32)
     _, _, err = walk_plane(DECODE, q, out, words, tab, par, sib, geo_cat_probs(model_key(llm)), class_priors(), _CLS_LO, _THR_IN, deq,

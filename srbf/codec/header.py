@@ -12,6 +12,7 @@ from .._checks import get_int, get_irradiance, get_number, get_vec3, memory_budg
 from .._errors import FormatError, SrbfError
 from .._version import GENERATOR
 from ..model.sphere import Frame, grid_directions, hammersley
+from .tiles import tile_counts, tile_grid
 
 __all__ = ["lights_header", "header_directions", "basis_header", "basis_from_header", "build_header", "check_header"]
 
@@ -136,7 +137,7 @@ def build_header(k: int, height: int, width: int, basis, lights: dict, frame: Fr
 _RAW_ITEM = {"raw-f32": (0, 4), "raw-f16": (1, 2)}
 _CODEC_IDS = {"raw-f32": 0, "raw-f16": 1, "wavelet-v1": 2}
 #: the versions of the wavelet bitstream this reader decodes (docs/bitstream.md)
-WAVELET_VERSIONS = (1, 2)
+WAVELET_VERSIONS = (1, 2, 3)
 #: what the maps reconstruct: linear radiance, or display (sRGB-encoded) values
 VALUES = ("linear", "display")
 MAX_K = 4096
@@ -283,12 +284,18 @@ def check_header(info, out_of_core: bool = False) -> tuple:
     if name == "wavelet-v1" and (isinstance(version, bool) or version not in WAVELET_VERSIONS):
         raise FormatError(f"{path}: wavelet codec version {version!r} is not supported "
                           f"(this decoder reads version {', '.join(map(str, WAVELET_VERSIONS))} of wavelet-v1)")
-    want_space = {None: "rgb", 1: "yuv", 2: "orthonormal"}[version]
+    want_space = {None: "rgb", 1: "yuv", 2: "orthonormal", 3: "orthonormal"}[version]
     if not isinstance(space, str) or space != want_space:
         raise FormatError(f"{where}: colour space {space!r} does not go with the codec {name!r}"
                           + (f" version {version}" if version else ""))
     predict = False
-    if version == 2:
+    if version == 3:
+        tile, levels = codec.get("tile"), codec.get("levels")
+        if isinstance(tile, bool) or not isinstance(tile, int) or not 8 <= tile <= 4096:
+            raise FormatError(f"{where}: codec version 3 needs 'tile', an integer in 8..4096, got {tile!r}")
+        if isinstance(levels, bool) or not isinstance(levels, int) or not 1 <= levels <= 12:
+            raise FormatError(f"{where}: codec levels must be an integer in 1..12, got {levels!r}")
+    if version in (2, 3):
         chroma = codec.get("chroma")
         if chroma not in ("luma-direction", "planes"):
             raise FormatError(f"{where}: codec chroma must be 'luma-direction' or 'planes', got {chroma!r}")
@@ -310,12 +317,20 @@ def check_header(info, out_of_core: bool = False) -> tuple:
     if basis.k != k:
         raise FormatError(f"{where}: the basis has {basis.k} functions, not k = {k}")
     ids = sorted((c.map, c.channel) for c in info.chunks)
-    want = [(m, c) for m in range(k) for c in range(3)] + ([(k, 1), (k, 2)] if predict else [])
-    if ids != want:
-        raise FormatError(f"{path}: the chunk table does not hold exactly the {len(want)} chunks of {k} maps (header altered?)")
-    if version == 2 and not getattr(basis, "linear", True) and codec["frame"].get("kind") != "identity":
+    if version == 3:
+        if max(tile_counts(H, W, codec["levels"], codec["tile"])) > 0xFFFF or len(ids) > sum(tile_counts(H, W, codec["levels"], codec["tile"])):
+            raise FormatError(f"{path}: the chunk table does not hold the tiles of {W}x{H} in tiles of {codec['tile']} (header altered?)")
+        want = sorted((t.index, t.j) for t in tile_grid(H, W, codec["levels"], codec["tile"]))
+        if ids != want:
+            raise FormatError(f"{path}: the chunk table does not hold exactly the {len(want)} tiles of {W}x{H} in tiles of "
+                              f"{codec['tile']} (header altered?)")
+    else:
+        want = [(m, c) for m in range(k) for c in range(3)] + ([(k, 1), (k, 2)] if predict else [])
+        if ids != want:
+            raise FormatError(f"{path}: the chunk table does not hold exactly the {len(want)} chunks of {k} maps (header altered?)")
+    if version in (2, 3) and not getattr(basis, "linear", True) and codec["frame"].get("kind") != "identity":
         raise FormatError(f"{where}: a neural basis needs the identity frame")
-    if version == 2 and codec["frame"].get("kind") == "cholesky" and n * k * k > MAX_FRAME_WORK:
+    if version in (2, 3) and codec["frame"].get("kind") == "cholesky" and n * k * k > MAX_FRAME_WORK:
         raise FormatError(f"{path}: the frame of {k} maps over {n} reference lights is too costly to compute ({n}x{k}^2 > 2^35)")
     for c in info.chunks:
         if c.codec != _CODEC_IDS[name]:

@@ -27,6 +27,7 @@ from .frame import frame_matrices, inverse_maps, plane_ids
 from .header import check_header, header_directions
 from .outofcore import DEFAULT_STRIP_BYTES, MapFile, PlaneFile, fit_to_file, strip_rows
 from .results import Decoded
+from .tiles import decode_plane_v3, tile_grid, unpack_all
 from .transform import inv97
 
 __all__ = ["in_memory_bytes", "half_the_machine", "plan_out_of_core", "fit_out_of_core", "decode_out_of_core"]
@@ -90,14 +91,14 @@ def decode_out_of_core(path, indices=None, scratch=None, workers=None, strip_byt
     """:func:`srbf.decode` into a :class:`MapFile` (the caller closes ``.maps``): each
     plane decoded and inverse-transformed alone into a :class:`PlaneFile`, then the frame
     and colour undone strip by strip — the in-memory decoder's arithmetic, plane for plane
-    and pixel for pixel, so the same maps.  Bitstream 2 only (version 1 decodes a few maps
+    and pixel for pixel, so the same maps.  Bitstreams 2 and 3 (version 1 decodes a few maps
     at a time already)."""
     t0 = time.perf_counter()
     info = read_header(path)
     h = info.header
     k, H, W, basis, codec_name = check_header(info, out_of_core=True)
-    if codec_name != "wavelet-v1" or int(h["codec"].get("version", 1)) != 2:
-        raise SrbfError(f"{info.path}: decoding out of core reads bitstream 2 (this file is {codec_name} "
+    if codec_name != "wavelet-v1" or int(h["codec"].get("version", 1)) not in (2, 3):
+        raise SrbfError(f"{info.path}: decoding out of core reads bitstreams 2 and 3 (this file is {codec_name} "
                         f"version {h['codec'].get('version', 1)}); decode it in memory")
     idx = list(range(k)) if indices is None else [int(i) for i in indices]
     for i in idx:
@@ -108,14 +109,23 @@ def decode_out_of_core(path, indices=None, scratch=None, workers=None, strip_byt
     predict = codec.get("chroma") == "luma-direction"
     _, T, order, _ = frame_matrices(codec, basis, header_directions(h))
     ids = plane_ids(k, predict)
-    data = read_chunks(info, ids)
     N = len(ids)
+    tiled = codec.get("version") == 3
+    if tiled:
+        grid = tile_grid(H, W, L, int(codec["tile"]))
+        data = unpack_all(read_chunks(info, [(g.index, g.j) for g in grid]), grid, N)
+    else:
+        data = read_chunks(info, ids)
     t = plane_threads(N, N * H * W) if workers is None else max(1, int(workers))
     pf = PlaneFile(N, H, W, scratch)
     out = None
     try:
         def one(i):
-            c = decode_planes([data[ids[i]]], H, W, L, threads=1, version=2)
+            if tiled:
+                c = np.empty((1, H, W), np.float32)
+                decode_plane_v3(data, i, H, W, L, int(codec["tile"]), c[0])
+            else:
+                c = decode_planes([data[ids[i]]], H, W, L, threads=1, version=2)
             inv97(c, L, inplace=True, threads=1)
             pf.write_plane(i, c[0])
 

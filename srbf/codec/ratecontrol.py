@@ -401,7 +401,7 @@ def code_to_rate(coef, levels, share, payload, *, chroma_floor: bool = True, wor
 
 
 def code_one_step(coef, levels, payload, *, workers: int | None = None, tol: float = 0.005, max_walks: int = 10,
-                  version: int = 2):
+                  version: int = 2, encode=None):
     """Chunk payloads for the planes ``coef (N, H, W)`` all coded with **one** base step Δ,
     the one whose payloads total ``payload`` bytes (within ``tol``): the rate–distortion
     rule of bitstream version 2.
@@ -418,6 +418,8 @@ def code_one_step(coef, levels, payload, *, workers: int | None = None, tol: flo
     plane's model and takes the model's root inside the bracket walked so far (or the
     secant of the real totals when the model misses to one side).  Returns
     ``(payloads, step, rounds, walks per plane)``; the bytes do not depend on ``workers``.
+    ``encode``: the coder (steps → per plane its payload, or a list of payloads: bitstream
+    3's tiles), default the whole-plane coder.
     """
     N = coef.shape[0]
     est = Estimator(coef, levels, workers=workers, version=version)
@@ -445,8 +447,8 @@ def code_one_step(coef, levels, payload, *, workers: int | None = None, tol: flo
     x = model_root(lo, hi)
     tried, rounds = [], []  # tried: (log step, total bytes, payloads)
     for r in range(max_walks):
-        chunks = est.encode(np.full(N, np.exp(x)))
-        b = np.array([len(c) for c in chunks], np.float64)
+        chunks = (encode or est.encode)(np.full(N, np.exp(x)))
+        b = np.array([len(c) if isinstance(c, (bytes, bytearray)) else sum(map(len, c)) for c in chunks], np.float64)
         total = float(b.sum())
         tried.append((x, total, chunks))
         rounds.append({"round": r, "step": float(np.exp(x)), "payload_bytes": int(total), "target_payload_bytes": float(payload)})

@@ -28,6 +28,7 @@ from .lifting import planes_to_pixels
 from .outofcore import MapFile, encode_planes_v2
 from .quantize import RECON
 from .ratecontrol import allocation_shares, code_one_step, code_to_rate
+from .tiles import Windows, decode_plane_v3, decode_tiles, encode_tiles, level_scale, pack_chunk, region_at_level, tile_counts, tile_grid, unpack_all
 from .transform import default_levels, fwd97, inv97
 
 log = logging.getLogger("srbf")
@@ -39,8 +40,8 @@ NAME = "wavelet-v1"
 #: the bitstream version this encoder writes by default (``codec.version`` in the header);
 #: it moves whenever what a payload means changes
 VERSION = 2
-#: the versions this decoder reads
-VERSIONS_READ = (1, 2)
+#: the versions this decoder reads (3: version 2 in tiles of every resolution level)
+VERSIONS_READ = (1, 2, 3)
 #: rate allocations: 'rd' writes version 2; 'equal' and 'variance' (the paper's rules) version 1
 ALLOCATIONS = ("rd", "equal", "variance")
 #: version 2's chroma coding: one plane per map and channel, or predicted from luma
@@ -122,9 +123,15 @@ class V2Options:
 
 
 def codec_header_v2(height: int, width: int, *, bpp: float, levels: int | None = None, chroma: str = "luma-direction",
-                    linear: bool = True, ridge: float = FRAME_RIDGE, frame: str = "cholesky") -> dict:
-    """The header's ``codec`` object of version 2 (the frame's CRC is added once known).
+                    linear: bool = True, ridge: float = FRAME_RIDGE, frame: str = "cholesky", tile: int | None = None) -> dict:
+    """The header's ``codec`` object of version 2 (the frame's CRC is added once known),
+    or of version 3 with ``tile`` (coefficients per band side of a tile, 8…4096).
     A neural basis (``linear=False``) gets the identity frame and per-channel chroma."""
+    if tile is not None and (isinstance(tile, bool) or not isinstance(tile, (int, np.integer)) or not 8 <= tile <= 4096):
+        raise SrbfError(f"tile must be an integer in 8..4096 (coefficients per band side), got {tile!r}", param="tile")
+    L = default_levels(height, width) if levels is None else int(levels)
+    if tile is not None and max(tile_counts(height, width, L, int(tile))) > 0xFFFF:
+        raise SrbfError(f"tile {tile} makes more than 65535 tiles of one level at {width}x{height}: take a larger tile", param="tile")
     L = default_levels(height, width) if levels is None else int(levels)
     if not (1 <= L <= 12):
         raise SrbfError(f"wavelet levels must be in 1..12, got {levels}")
@@ -133,7 +140,13 @@ def codec_header_v2(height: int, width: int, *, bpp: float, levels: int | None =
     frame = {"kind": "cholesky", "ridge": float(ridge)} if linear and frame == "cholesky" else {"kind": "identity"}
     return {"name": NAME, "version": 2, "wavelet": "cdf97-lifting-symmetric", "levels": L, "gains": "all-levels",
             "quantizer": "deadzone", "recon_offset": RECON, "entropy": "range-coder (constriction), backward-adaptive context classes",
-            "allocation": "rd", "target_bpp": bpp, "frame": frame, "chroma": chroma if linear else "planes"}
+            "allocation": "rd", "target_bpp": bpp, "frame": frame, "chroma": chroma if linear else "planes",
+            **({"version": 3, "tile": int(tile)} if tile is not None else {})}
+
+
+def n_tiles(codec: dict, H: int, W: int) -> int:
+    """Chunks of a version-3 file: its tiles at every level."""
+    return len(tile_grid(H, W, int(codec["levels"]), int(codec["tile"])))
 
 
 def encode_maps_v2(maps, codec: dict, R, C, *, target_bytes: float, overhead: int, workers: int | None = None, tol: float = 0.01,
@@ -165,18 +178,28 @@ def encode_maps_v2(maps, codec: dict, R, C, *, target_bytes: float, overhead: in
             raise SrbfError(f"the maps hold values whose wavelet coefficients reach {amax:.3g}, beyond what {NAME} can code "
                             f"(|c| <= {MAX_COEFFICIENT:g}): rescale the reference images, or store the maps with --raw")
         payload = target_bytes - overhead
-        chunks, step, rounds, walks = code_one_step(coef, L, payload, workers=workers, tol=tol, version=2)
+        tiled = codec.get("version") == 3
+        enc = (lambda st: encode_tiles(coef, st, L, int(codec["tile"]), threads=t)) if tiled else None  # noqa: E731
+        chunks, step, rounds, walks = code_one_step(coef, L, payload, workers=workers, tol=tol, version=2, encode=enc)
     finally:
         if isinstance(maps, MapFile):
             coef.close()
-    nz = [len(c) > 1 for c in chunks]
-    info = {"levels": L, "version": 2, "allocation": "rd", "step": step, "rounds": rounds, "overhead_bytes": overhead,
+    if tiled:  # per plane its tiles' payloads: a chunk per tile holds every plane's
+        per_plane = chunks
+        chunks = [bytes(pack_chunk([per_plane[i][ti] for i in range(N)])) for ti in range(len(per_plane[0]))]
+        sizes = [sum(map(len, p)) for p in per_plane]
+        nz = [any(len(c) > 1 for c in p) for p in per_plane]
+    else:
+        sizes = [len(c) for c in chunks]
+        nz = [len(c) > 1 for c in chunks]
+    info = {"levels": L, "version": codec.get("version", 2), "allocation": "rd", "step": step, "rounds": rounds, "overhead_bytes": overhead,
             "target_bytes": target_bytes, "walks_per_plane": walks, "planes": N,
             "nonzero_planes": {"luma": int(sum(nz[0 : 3 * k : 3])), "chroma": int(sum(nz[1 : 3 * k : 3]) + sum(nz[2 : 3 * k : 3])),
                                "chroma_bases": int(sum(nz[3 * k :]))},
-            "bytes": {"luma": int(sum(len(c) for c in chunks[0 : 3 * k : 3])),
-                      "chroma": int(sum(len(c) for c in chunks[1 : 3 * k : 3]) + sum(len(c) for c in chunks[2 : 3 * k : 3])),
-                      "chroma_bases": int(sum(len(c) for c in chunks[3 * k :]))}}
+            "bytes": {"luma": int(sum(sizes[0 : 3 * k : 3])), "chroma": int(sum(sizes[1 : 3 * k : 3]) + sum(sizes[2 : 3 * k : 3])),
+                      "chroma_bases": int(sum(sizes[3 * k :]))}}
+    if tiled:
+        info["tiles"] = len(chunks)
     return chunks, info
 
 
@@ -243,26 +266,37 @@ def _check_params(header, path):
     return L, matrix, version
 
 
-def chunks_needed(header, k: int, idx) -> list:
+def chunks_needed(header, k: int, idx, region=None, level: int = 0) -> list:
     """The chunks ``(map, channel)`` that decoding maps ``idx`` reads: their own three in
     version 1; in version 2 every plane (a map mixes the frame's planes, and chroma
-    prediction needs all of luma)."""
-    if header["codec"].get("version", 1) == 1:
+    prediction needs all of luma); in version 3 the tiles ``(index, level)`` that the
+    region at that resolution level needs."""
+    v = header["codec"].get("version", 1)
+    if v == 1:
         return [(i, c) for i in idx for c in range(3)]
+    if v == 3:
+        H, W, L = int(header["height"]), int(header["width"]), int(header["codec"]["levels"])
+        win = Windows(H, W, L, level, *region_at_level(region, H, W, L, level))
+        return [(t.index, t.j) for t in win.tiles(tile_grid(H, W, L, int(header["codec"]["tile"])))]
     return plane_ids(k, header["codec"].get("chroma") == "luma-direction")
 
 
-def decode_maps(data: dict, idx, header, path, workers: int | None = None, basis=None, directions=None) -> np.ndarray:
+def decode_maps(data: dict, idx, header, path, workers: int | None = None, basis=None, directions=None, region=None,
+                level: int = 0) -> np.ndarray:
     """RGB maps ``(len(idx), H, W, 3)`` float32 from wavelet chunks ``{(map, channel): bytes}``.
 
     Version 1: maps are decoded a few at a time (their planes by threads), so memory holds
     the output and the coefficients of those few maps.  Version 2 needs ``basis`` and the
     reference ``directions`` (the frame) and decodes every plane, then each pixel.
+    ``region`` ``(x, y, w, h)`` and ``level`` (versions 2 and 3): the maps of that region at
+    1/2^level resolution (docs/bitstream.md §4b); version 3 reads only its tiles.
     """
     H, W = int(header["height"]), int(header["width"])
     L, matrix, version = _check_params(header, path)
-    if version == 2:
-        return _decode_v2(data, idx, header, path, L, matrix, workers, basis, directions)
+    if version == 1 and (region is not None or level):
+        raise SrbfError(f"{path}: a region or level needs bitstream 2 or 3 (this file is version 1)")
+    if version >= 2:
+        return _decode_v2(data, idx, header, path, L, matrix, workers, basis, directions, region, level)
     n = len(idx)
     out = np.empty((n, H, W, 3), np.float32)
     t = plane_threads(3 * n, 3 * n * H * W) if workers is None else workers
@@ -283,7 +317,23 @@ def decode_maps(data: dict, idx, header, path, workers: int | None = None, basis
     return out
 
 
-def _decode_v2(data, idx, header, path, L, matrix, workers, basis, directions):
+def _planes_v3(data, header, N, L, t, win, full):
+    """Version 3's coefficients: every plane whole (``full``), else the windows ``win`` needs."""
+    H, W = int(header["height"]), int(header["width"])
+    B = int(header["codec"]["tile"])
+    grid = tile_grid(H, W, L, B)
+    tiles = list(grid) if full else win.tiles(grid)
+    parts = unpack_all(data, tiles, N)
+    if full:
+        out = np.empty((N, H, W), np.float32)
+        map_threads(lambda i: decode_plane_v3(parts, i, H, W, L, B, out[i]), N, t)
+        return out
+    out = win.blocks(N)
+    map_threads(lambda i: decode_tiles(parts, i, tiles, H, W, L, lambda mini, tl: win.put(out, i, mini, tl)), N, t)
+    return out
+
+
+def _decode_v2(data, idx, header, path, L, matrix, workers, basis, directions, region=None, level=0):
     H, W = int(header["height"]), int(header["width"])
     codec = header["codec"]
     k = basis.k
@@ -297,9 +347,25 @@ def _decode_v2(data, idx, header, path, L, matrix, workers, basis, directions):
     ids = plane_ids(k, predict)
     N = len(ids)
     t = plane_threads(N, N * H * W) if workers is None else workers
+    box = region_at_level(region, H, W, L, level)
+    full = region is None and level == 0
+    win = None if full else Windows(H, W, L, level, *box)
     try:
-        coef = decode_planes([data[i] for i in ids], H, W, L, threads=t, version=2)
-        inv97(coef, L, inplace=True, threads=t)
+        if codec.get("version") == 3:
+            coef = _planes_v3(data, header, N, L, t, win, full)
+        else:
+            coef = decode_planes([data[i] for i in ids], H, W, L, threads=t, version=2)
+            if not full:
+                blocks = win.blocks(N)
+                for i in range(N):
+                    win.from_plane(blocks, i, coef[i])
+                coef = blocks
+        if full:
+            inv97(coef, L, inplace=True, threads=t)
+        else:
+            coef = win.synthesize(coef)
+            if level:
+                coef *= level_scale(level)
         return inverse_maps(coef, T, matrix, predict, idx, threads=t, order=order)
     except FormatError as e:
         raise FormatError(f"{path}: {e}") from None
