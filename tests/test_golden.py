@@ -29,6 +29,7 @@ from srbf.codec.coder import encode_planes
 from srbf.codec.container import read_chunks, read_header
 from srbf.codec.frame import forward_planes, frame_matrices, plane_ids
 from srbf.codec.header import basis_from_header, header_directions
+from srbf.codec.tiles import encode_tiles, pack_chunk, tile_grid
 from srbf.codec.transform import fwd97
 from srbf.codec.wavelet import YUV_MATRIX, to_yuv
 from srbf.model.bases import SHBasis, SRBFBasis
@@ -49,7 +50,7 @@ def _write(entry, maps, path):
     srbf.encode_maps(maps, SRBFBasis.hammersley(9) if kind == "srbf" else SHBasis(2), grid_directions(g["n_theta"], g["n_phi"])[0], path,
                      bpp=entry.get("bpp"), raw=raw is not None, raw_dtype="float16" if raw == "f16" else "float32",
                      sampling={"grid": g}, irradiance=np.pi, fit_info=entry["fit"], source="golden", workers=1,
-                     allocation=entry.get("allocation", "equal"), chroma=entry.get("chroma", "luma-direction"))
+                     allocation=entry.get("allocation", "equal"), chroma=entry.get("chroma", "luma-direction"), tile=entry.get("tile"))
 
 
 def _want(entry, maps, decoded_key):
@@ -90,7 +91,13 @@ def test_coder_at_the_reference_steps_writes_the_reference_payloads(entry):
         predict = h["codec"]["chroma"] == "luma-direction"
         coef = fwd97(forward_planes(maps, R, np.array(h["colour"]["matrix"]), predict, order=order), L)
         ids = plane_ids(k, predict)
-    payloads = encode_planes(coef, np.array(entry["steps"]), L, version=entry.get("version", 1))
+    if entry.get("version") == 3:  # a chunk per tile: every plane's payload of it (docs/bitstream.md §4b)
+        per_plane = encode_tiles(coef, np.array(entry["steps"]), L, h["codec"]["tile"])
+        grid = tile_grid(H, W, L, h["codec"]["tile"])
+        ids = [(t.index, t.j) for t in grid]
+        payloads = [pack_chunk([p[n] for p in per_plane]) for n in range(len(grid))]
+    else:
+        payloads = encode_planes(coef, np.array(entry["steps"]), L, version=entry.get("version", 1))
     chunks = read_chunks(info, ids)
     for i, p in enumerate(payloads):
         assert p == chunks[ids[i]], f"{entry['file']}: plane {i} differs from the reference payload"
@@ -147,3 +154,19 @@ def test_v2_reference_files_are_version_2():
         h = read_header(os.path.join(HERE, e["file"])).header
         assert h["codec"]["version"] == 2 and h["codec"]["chroma"] == e["chroma"] and h["colour"]["space"] == "orthonormal"
         assert h["codec"]["frame"]["kind"] == "cholesky" and len(set(e["steps"])) == 1
+
+
+def test_v3_reference_files_are_tiled_version_2_and_pin_their_levels():
+    """The v3 fixtures: version 2's planes (one step, the frame and chroma they name) in
+    tiles, and their coarse level and a region decode to the pinned maps."""
+    v3 = [e for e in SPEC["fixtures"] if e.get("version") == 3]
+    assert {e["chroma"] for e in v3} == {"luma-direction", "planes"}
+    for e in v3:
+        path = os.path.join(HERE, e["file"])
+        info = read_header(path)
+        h = info.header
+        assert h["codec"]["version"] == 3 and h["codec"]["tile"] == e["tile"] and h["codec"]["chroma"] == e["chroma"]
+        assert len(set(e["steps"])) == 1 and len(info.chunks) == len(tile_grid(h["height"], h["width"], h["codec"]["levels"], e["tile"])) > 3
+        assert np.array_equal(srbf.decode(path, level=1).maps, np.load(os.path.join(HERE, e["level1"])))
+        x, y, w, hh = e["region"]
+        assert np.array_equal(srbf.decode(path, region=(x, y, w, hh)).maps, np.load(os.path.join(HERE, e["decoded"]))[:, y : y + hh, x : x + w])

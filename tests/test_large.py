@@ -187,7 +187,10 @@ def test_out_of_core_coding_writes_the_in_memory_file_byte_for_byte(tmp_path, sm
         kw = dict(bpp=1.0, frame=ds.frame, irradiance=ds.irradiance, fit_info=r.info)
         srbf.encode_maps(r.maps, r.basis, ds.directions, tmp_path / "mem.srbf", **kw)
         srbf.encode_maps(mf, r.basis, ds.directions, tmp_path / "ooc.srbf", **kw)
+        srbf.encode_maps(r.maps, r.basis, ds.directions, tmp_path / "mem3.srbf", tile=8, **kw)  # bitstream 3 too
+        srbf.encode_maps(mf, r.basis, ds.directions, tmp_path / "ooc3.srbf", tile=8, **kw)
     assert filecmp.cmp(tmp_path / "mem.srbf", tmp_path / "ooc.srbf", shallow=False)
+    assert filecmp.cmp(tmp_path / "mem3.srbf", tmp_path / "ooc3.srbf", shallow=False)
     mf, info = fit_to_file(ds, r.basis, r.info["method"], scratch=tmp_path, strip_bytes=64 << 10)  # strips of a few lines
     assert info["strip_rows"] < ds.height
     with mf:
@@ -232,11 +235,13 @@ def test_decode_out_of_core_gives_the_in_memory_maps_and_images(tmp_path, small_
     ds = read_dataset(small_dataset)
     f = tmp_path / "a.srbf"
     srbf.encode(ds, f, k=16, bpp=1.0)
-    a = srbf.decode(f)
-    b = decode_to_file(f, scratch=tmp_path, strip_bytes=32 << 10)
-    with b.maps:
-        for i in range(16):  # plane by plane and strip by strip: the same arithmetic
-            np.testing.assert_array_equal(b.maps[i], a.maps[i])
+    srbf.encode(ds, tmp_path / "t.srbf", k=16, bpp=1.0, tile=8)
+    for g in (f, tmp_path / "t.srbf"):  # bitstreams 2 and 3
+        a = srbf.decode(g)
+        b = decode_to_file(g, scratch=tmp_path, strip_bytes=32 << 10)
+        with b.maps:
+            for i in range(16):  # plane by plane and strip by strip: the same arithmetic
+                np.testing.assert_array_equal(b.maps[i], a.maps[i])
     for args in ((), ("--out-of-core", "--scratch", tmp_path)):
         p = run_module("srbf", "decode", f, "-o", tmp_path / f"d{len(args)}", *args)
         assert p.returncode == 0, p.stderr

@@ -98,7 +98,7 @@ def decode_out_of_core(path, indices=None, scratch=None, workers=None, strip_byt
     h = info.header
     k, H, W, basis, codec_name = check_header(info, out_of_core=True)
     if codec_name != "wavelet-v1" or int(h["codec"].get("version", 1)) not in (2, 3):
-        raise SrbfError(f"{info.path}: decoding out of core reads bitstreams 2 and 3 (this file is {codec_name} "
+        raise SrbfError(f"{info.path}: decoding out of core reads bitstream 2 or 3 (this file is {codec_name} "
                         f"version {h['codec'].get('version', 1)}); decode it in memory")
     idx = list(range(k)) if indices is None else [int(i) for i in indices]
     for i in idx:
