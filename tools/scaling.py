@@ -9,7 +9,11 @@ dataset is there already: its time is then the first run's, read from the record
 export lp`` + ``pipeline import lp`` (the same capture as 8-bit JPEGs + .lp), ``srbf encode``
 at each ``--k`` with ``--memory``, ``srbf decode`` of the k = 25 file with ``--memory``.
 ``--quality`` also encodes the first size forced out of core (``--memory 1G``) and records
-both files' PSNR over all lights (``srbf eval``).  Scratch and outputs go under ``--data``; nothing is estimated.
+both files' PSNR over all lights (``srbf eval``).  ``--tiled`` encodes bitstream 3 instead
+and times ``srbf relight`` of a 1920×1080 viewport (``--region``) and of the whole image
+at the level that fits 2048 px (``--level``), with the bytes of the chunks each reads;
+``--only STEP…`` runs some steps and keeps the record's others.  Scratch and outputs go
+under ``--data``; nothing is estimated.
 """
 from __future__ import annotations
 
@@ -38,6 +42,16 @@ def timed(cmd, log=None) -> dict:
     return {"seconds": round(secs, 2), "peak_rss_bytes": rss, "stderr_tail": p.stderr.split("\tCommand being timed")[0][-400:]}
 
 
+def _bytes_needed(path, region, level) -> int:
+    """Bytes of the chunks that decoding ``region`` (``"x,y,w,h"`` or None) at ``level`` reads."""
+    code = ("import sys, srbf.codec.wavelet as w; from srbf.codec.container import read_header; i = read_header(sys.argv[1]); "
+            "r = None if sys.argv[2] == '-' else tuple(map(int, sys.argv[2].split(','))); "
+            "ids = set(w.chunks_needed(i.header, i.header['k'], range(i.header['k']), r, int(sys.argv[3]))); "
+            "print(sum(c.length for c in i.chunks if (c.map, c.channel) in ids))")
+    p = subprocess.run([sys.executable, "-c", code, path, region or "-", str(level)], capture_output=True, text=True, cwd=ROOT, check=True)
+    return int(p.stdout)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", nargs="+", default=["2048x2048", "4096x3072", "5792x4344", "8192x6144"])
@@ -49,6 +63,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scene", default=os.path.join(ROOT, "scenes", "ding.xml"))
     ap.add_argument("--quality", action="store_true", help="also encode the first size in memory and compare PSNR")
     ap.add_argument("--keep", action="store_true", help="keep the imported capture, decoded images and files")
+    ap.add_argument("--tiled", action="store_true", help="encode bitstream 3 (--tiled) and time relighting a 1920x1080 viewport "
+                                                         "(--region) and the whole image at the level that fits 2048 px (--level)")
+    ap.add_argument("--only", nargs="+", default=None, help="steps to run (render export encode decode viewport); default all")
     ap.add_argument("--json", help="write the record here")
     a = ap.parse_args(argv)
     py = sys.executable
@@ -61,27 +78,46 @@ def main(argv=None) -> int:
         W, H = map(int, size.split("x"))
         d = os.path.join(a.data, f"ding_{size}")
         print(f"{size} ({W * H / 1e6:.1f} Mpx):", file=sys.stderr, flush=True)
-        row = {"size": size, "megapixels": round(W * H / 1e6, 2), "grid": a.grid}
-        if os.path.isfile(os.path.join(d, "manifest.json")):  # there already: its render time is the record's, if any
+        row = dict(old.get(size) or {}) if a.only else {}
+        row.update({"size": size, "megapixels": round(W * H / 1e6, 2), "grid": a.grid})
+        run = (lambda step: a.only is None or step in a.only)  # noqa: E731
+        if a.only and "render" not in a.only and os.path.isfile(os.path.join(d, "manifest.json")):
+            pass  # the dataset as it is, its render time the record's
+        elif os.path.isfile(os.path.join(d, "manifest.json")):  # there already: its render time is the record's, if any
             row["render"] = (old.get(size) or {}).get("render") or {"note": "the dataset was there already: its render was not timed"}
             timed([py, "-m", "pipeline", "render", a.scene, "-o", d, "--grid", a.grid, "--size", size, "--spp", "1"])  # finishes it
         else:
             row["render"] = timed([py, "-m", "pipeline", "render", a.scene, "-o", d, "--grid", a.grid, "--size", size, "--spp", "1"], log=True)
         cap, imp = d + "_lp", d + "_imported"
-        row["export_lp"] = timed([py, "-m", "pipeline", "export", "lp", d, "-o", cap], log=True)
-        row["import_lp"] = timed([py, "-m", "pipeline", "import", "lp", os.path.join(cap, "dirs.lp"), "-o", imp], log=True)
+        if run("export"):
+            row["export_lp"] = timed([py, "-m", "pipeline", "export", "lp", d, "-o", cap], log=True)
+            row["import_lp"] = timed([py, "-m", "pipeline", "import", "lp", os.path.join(cap, "dirs.lp"), "-o", imp], log=True)
         if not a.keep:
             shutil.rmtree(cap, ignore_errors=True)
             shutil.rmtree(imp, ignore_errors=True)
-        for k in a.ks:
-            f = os.path.join(a.data, f"ding_{size}_k{k}.srbf")
-            r = timed([py, "-m", "srbf", "encode", d, "-o", f, "--k", k, "--bpp", a.bpp, "--memory", a.memory], log=True)
+        tag = "_tiled" if a.tiled else ""
+        for k in a.ks if run("encode") else []:
+            f = os.path.join(a.data, f"ding_{size}_k{k}{tag}.srbf")
+            r = timed([py, "-m", "srbf", "encode", d, "-o", f, "--k", k, "--bpp", a.bpp, "--memory", a.memory, *(["--tiled"] if a.tiled else [])],
+                      log=True)
             r["file_bytes"] = os.path.getsize(f)
-            row[f"encode_k{k}"] = r
-        f = os.path.join(a.data, f"ding_{size}_k{a.ks[0]}.srbf")
+            row[f"encode_k{k}{tag}"] = r
+        f = os.path.join(a.data, f"ding_{size}_k{a.ks[0]}{tag}.srbf")
         out = os.path.join(a.data, f"ding_{size}_decoded")
-        row["decode"] = timed([py, "-m", "srbf", "decode", f, "-o", out, "--memory", a.memory], log=True)
+        if run("decode"):
+            row[f"decode{tag}"] = timed([py, "-m", "srbf", "decode", f, "-o", out, "--memory", a.memory], log=True)
         shutil.rmtree(out, ignore_errors=True)
+        if a.tiled and run("viewport"):  # a 1920x1080 view at the centre, and the whole image at the level that fits 2048 px
+            vw, vh = min(1920, W), min(1080, H)
+            view = f"{(W - vw) // 2},{(H - vh) // 2},{vw},{vh}"
+            lev = next(lv for lv in range(13) if -(-W // (1 << lv)) <= 2048)
+            for name, extra in (("viewport", ["--region", view]), ("overview", ["--level", lev])):
+                o = os.path.join(a.data, f"{name}.exr")
+                r = timed([py, "-m", "srbf", "relight", f, "--direction", "0.3,0.2,0.93", "-o", o, *extra], log=True)
+                r["chunk_bytes_read"] = _bytes_needed(f, view if name == "viewport" else None, lev if name == "overview" else 0)
+                r["args"] = [str(x) for x in extra]
+                row[name] = r
+                os.remove(o)
         if a.quality and size == a.sizes[0]:  # the same encode forced out of core (--memory 1G): its time and its PSNR
             fo = os.path.join(a.data, f"ding_{size}_k{a.ks[0]}_outofcore.srbf")
             row["encode_out_of_core"] = timed([py, "-m", "srbf", "encode", d, "-o", fo, "--k", a.ks[0], "--bpp", a.bpp, "--memory", "1G"], log=True)
@@ -98,10 +134,12 @@ def main(argv=None) -> int:
             os.replace(a.json + ".tmp", a.json)
     print("| size | Mpx | render | export lp | import lp | " + " | ".join(f"encode k={k} (file)" for k in a.ks) + " | decode |")
     print("|---|---|---|---|---|" + "---|" * len(a.ks) + "---|")
-    g = lambda r: f"{r['seconds']:.0f} s, {r['peak_rss_bytes'] / 2**30:.2f} GiB" if "seconds" in r else "–"  # noqa: E731
+    g = lambda r: f"{r['seconds']:.0f} s, {r['peak_rss_bytes'] / 2**30:.2f} GiB" if r and "seconds" in r else "–"  # noqa: E731
+    tag = "_tiled" if a.tiled else ""
     for r in rows:
-        enc = " | ".join(f"{g(r[f'encode_k{k}'])} ({r[f'encode_k{k}']['file_bytes']:,} B)" for k in a.ks)
-        print(f"| {r['size']} | {r['megapixels']} | {g(r['render'])} | {g(r['export_lp'])} | {g(r['import_lp'])} | {enc} | {g(r['decode'])} |")
+        enc = " | ".join(f"{g(r.get(f'encode_k{k}{tag}'))} ({r.get(f'encode_k{k}{tag}', {}).get('file_bytes', 0):,} B)" for k in a.ks)
+        print(f"| {r['size']} | {r['megapixels']} | {g(r.get('render'))} | {g(r.get('export_lp'))} | {g(r.get('import_lp'))} | {enc} "
+              f"| {g(r.get('decode' + tag))} |")
     return 0
 
 
