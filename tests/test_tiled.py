@@ -1,7 +1,6 @@
 """Bitstream version 3: version 2's planes in tiles of every resolution level — a region at
 a level decodes to exactly the whole decode's pixels there, reading only its own tiles."""
 import json
-import os
 import struct
 import zlib
 
