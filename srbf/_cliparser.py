@@ -9,7 +9,7 @@ from ._cliutil import bytes_arg, float_in, int_in, positive_float
 from ._version import __version__
 from .codec.select import DEFAULT_BUDGET_S
 from .relight import FALLOFFS
-from .web import MAPS
+from .web import MAPS, TILE
 
 __all__ = ["build_parser"]
 
@@ -110,11 +110,16 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("-o", "--output", required=True, help="the folder to write (any static file server can serve it)")
     x.add_argument("--positions", help="dataset whose aov.exr gives per-pixel positions and coverage (point and spot lights), or plane")
     x.add_argument("--maps", default="f16", choices=list(MAPS), help="f16: the decoded maps exactly as float16 (default); u8: 8-bit PNG planes")
+    x.add_argument("--tiles", nargs="?", const=TILE, default=None, type=int_in("--tiles", 16, 2048), metavar="N",
+                   help=f"a tile pyramid (default {TILE} pixels a side) that the page fetches as its view needs: for large "
+                        "captures (bitstream 3 files, srbf encode --tiled, make each tile from its own chunks)")
 
     w = sub.add_parser("view", help="serve the browser viewer on 127.0.0.1 and open it")
     w.add_argument("file")
     w.add_argument("--positions", help="dataset whose aov.exr gives per-pixel positions and coverage (point and spot lights), or plane")
     w.add_argument("--maps", default="f16", choices=list(MAPS))
+    w.add_argument("--tiles", nargs="?", const=TILE, default=None, type=int_in("--tiles", 16, 2048), metavar="N",
+                   help=f"serve a tile pyramid (default {TILE} pixels a side), each tile decoded when the page first asks for it")
     w.add_argument("--port", type=int_in("--port", 0, 65535), default=0, help="port on 127.0.0.1 (default: a free one)")
     w.add_argument("--no-browser", action="store_true", help="print the URL only")
 

@@ -29,7 +29,7 @@ from .io.exr import write_rgb
 from .io.openlime import export_relight, import_relight
 from .relight import Relighter
 from .relight.envmaps import load_envmap
-from .web import build_bundle, export_web_files, serve
+from .web import TiledFiles, TileSource, build_bundle, export_web_files, export_web_tiles, serve
 
 
 def _spread_arg(v: str) -> float:
@@ -180,6 +180,10 @@ def _positions(dataset, W, H):
 
 
 def _bundle(a):
+    if a.tiles is not None:  # tiles made as the page asks (view) or all written (export-web)
+        h = read_header(a.file).header
+        pos, cov = _positions(a.positions, int(h["width"]), int(h["height"]))
+        return TiledFiles(TileSource(a.file, pos, cov, maps=a.maps, size=a.tiles, title=os.path.basename(a.file)))
     dec = decode(a.file)
     pos, cov = _positions(a.positions, dec.maps.shape[2], dec.maps.shape[1])
     return build_bundle(dec, pos, cov, maps=a.maps, title=os.path.basename(a.file))
@@ -188,6 +192,17 @@ def _bundle(a):
 def _cmd_export_web(a):
     check_output(a.output, [a.file, a.positions])
     files = _bundle(a)
+    if isinstance(files, TiledFiles):
+        src = files.source
+        bar = progress_bar(sum(c * r for _, _, c, r in src.levels), "tiles", unit="tile")
+        try:
+            r = export_web_tiles(src, a.output, progress=bar)
+        finally:
+            bar.close()
+        print(f"{a.output}: tiled viewer bundle, {len(src.levels)} levels of {src.size}-pixel tiles, {r['files']} files, "
+              f"{r['bytes']} bytes ({r['tile_bytes']} of tiles); serve it with 'python -m http.server -d {a.output}' "
+              f"and open index.html", file=sys.stderr)
+        return 0
     sizes = export_web_files(files, a.output)
     data = sum(n for f, n in sizes.items() if f not in ("index.html", "viewer.js"))
     print(f"{a.output}: viewer bundle, {sum(sizes.values())} bytes ({data} of data); serve it with "

@@ -16,7 +16,7 @@ import warnings
 
 import numpy as np
 
-from .._checks import ordinal
+from .._checks import memory_budget, ordinal
 from .._errors import FormatError, SrbfError
 from ..io.dataset import Dataset
 from ..metrics import bits_per_pixel
@@ -33,7 +33,7 @@ from .large import fit_out_of_core, plan_out_of_core
 from .outofcore import MapFile
 from .results import Decoded, EncodeResult
 from .select import DEFAULT_BUDGET_S, choose
-from .tiles import tile_grid
+from .tiles import region_at_level, tile_grid
 
 __all__ = ["encode", "encode_maps", "fit_representation", "decode", "Decoded", "EncodeResult"]
 
@@ -398,13 +398,21 @@ def decode(path, indices=None, region=None, level: int = 0) -> Decoded:
     t0 = time.perf_counter()
     info = read_header(path)
     h = info.header
-    k, H, W, basis, codec_name = check_header(info)
+    partial = (region is not None or bool(level)) and isinstance(info.header.get("codec"), dict) and info.header["codec"].get("version") == 3
+    k, H, W, basis, codec_name = check_header(info, out_of_core=partial)  # a region's own size is checked below
     idx = list(range(k)) if indices is None else [int(i) for i in indices]
     for i in idx:
         if not (0 <= i < k):
             raise SrbfError(f"map index {i} out of range 0..{k - 1}")
     if (region is not None or level) and codec_name != "wavelet-v1":
         raise SrbfError(f"{info.path}: a region or level needs a wavelet file (bitstream 2 or 3), not {codec_name}")
+    if partial and codec_name == "wavelet-v1":
+        y0, y1, x0, x1 = region_at_level(region, H, W, int(h["codec"]["levels"]), level)
+        need = 2 * k * (y1 - y0) * (x1 - x0) * 3 * 4
+        if need > memory_budget():
+            raise FormatError(f"{info.path}: decoding {k} maps of that region ({x1 - x0}x{y1 - y0} at level {level}) needs about "
+                              f"{need / 2**30:.1f} GiB, more than the budget of {memory_budget() / 2**30:.1f} GiB (a smaller region, "
+                              f"or set SRBF_MAX_DECODE_BYTES)")
     data = read_chunks(info, wavelet.chunks_needed(h, k, idx, region, level) if codec_name == "wavelet-v1"
                        else [(i, c) for i in idx for c in range(3)])
     if codec_name in ("raw-f32", "raw-f16"):

@@ -32,14 +32,14 @@ from .._errors import SrbfError
 from .._staging import check_replaceable, staged_dir
 from ..codec import Decoded
 from ..io.colour import png_bytes
-from ..relight.poly import fit_lobe_polynomial
+from ._meta import basis_meta, geometry_meta, u8_planes
+from .tiles import TILE, TILE_NAME, TileSource
 
-__all__ = ["build_bundle", "export_web", "export_web_files", "serve", "u8_round_trip", "BUNDLE_VERSION", "MAPS"]
+__all__ = ["build_bundle", "export_web", "export_web_files", "export_web_tiles", "serve", "u8_round_trip", "BUNDLE_VERSION", "MAPS",
+           "TILE", "TileSource", "TiledFiles"]
 
 log = logging.getLogger("srbf")
 BUNDLE_VERSION = 1
-#: the fragment shader's decoder: at most this many layers, units per layer and weights
-MLP_MAX_LAYERS, MLP_MAX_WIDTH, MLP_MAX_WEIGHTS = 8, 64, 4096
 MAPS = ("f16", "u8")
 _STATIC = ("index.html", "viewer.js")
 
@@ -48,30 +48,10 @@ def _static(name: str) -> bytes:
     return resources.files(__name__).joinpath("static", name).read_bytes()
 
 
-def _u8_planes(maps: np.ndarray):
-    """8-bit planes: per (map, channel) offset and scale with value = offset + scale · q/255."""
-    lo = maps.min(axis=(1, 2))  # (k, 3)
-    hi = maps.max(axis=(1, 2))
-    scale = np.where(hi > lo, hi - lo, 1.0)
-    q = np.round((maps - lo[:, None, None, :]) / scale[:, None, None, :] * 255.0)
-    return np.clip(q, 0, 255).astype(np.uint8), lo, scale
-
-
 def u8_round_trip(maps) -> np.ndarray:
     """What the page sees of ``maps (k, H, W, 3)`` in a ``u8`` bundle (float32), to measure its cost."""
-    q, lo, scale = _u8_planes(np.asarray(maps, np.float64))
+    q, lo, scale = u8_planes(np.asarray(maps, np.float64))
     return (lo[:, None, None, :] + scale[:, None, None, :] * (q / 255.0)).astype(np.float32)
-
-
-def _viewer_lobe(spread: float):
-    """The shader's lobe polynomial: within 4e-6 where a low degree reaches it, else the
-    tightest of 1e-4 and 1e-3 (wide lobes reach c = −1, where acos is singular)."""
-    for tol in (4e-6, 1e-4, 1e-3):
-        try:
-            return fit_lobe_polynomial(spread, tol, max_degree=23)  # the shader holds 24 coefficients
-        except SrbfError:
-            continue
-    raise SrbfError(f"the viewer's lobe polynomial cannot follow an SRBF spread of {spread:.3g} rad (within 1e-3); relight this file with srbf relight")
 
 
 def build_bundle(dec: Decoded, positions=None, coverage=None, maps: str = "f16", title: str = "srbf viewer") -> dict:
@@ -90,38 +70,14 @@ def build_bundle(dec: Decoded, positions=None, coverage=None, maps: str = "f16",
         raise SrbfError("the viewer needs all maps of a decoded file")
     if maps not in MAPS:
         raise SrbfError(f"maps must be f16 or u8, not {maps!r}", param="maps")
-    kind = dec.basis.kind
-    if kind not in ("srbf", "sh", "hsh", "ptm", "neural"):
-        raise SrbfError(f"the viewer relights SRBF, SH, HSH, PTM and neural files, not {kind!r}")
     k, H, W, _ = dec.maps.shape
-    if k > 256:
-        raise SrbfError(f"the viewer takes at most 256 maps (a WebGL2 texture array), the file has {k}")
-    fr = dec.basis.frame
-    basis = {"kind": kind, "k": k, "frame": {"pole": fr.pole.tolist(), "azimuth_axis": fr.azimuth_axis.tolist(), "b": fr.b.tolist()}}
-    if kind == "srbf":
-        p = _viewer_lobe(dec.basis.spread)
-        basis.update(centres=dec.basis.centres.tolist(), spread=dec.basis.spread,
-                     poly={"coef": p.coef.tolist(), "power": p.power, "c_min": p.c_min, "scale": p.scale})
-    elif kind == "neural":
-        shapes = dec.basis.shapes
-        n = sum(a * b + b for a, b in shapes)
-        if len(shapes) > MLP_MAX_LAYERS or max(max(s) for s in shapes) > MLP_MAX_WIDTH or n > MLP_MAX_WEIGHTS:
-            raise SrbfError(f"the viewer's decoder takes at most {MLP_MAX_LAYERS} layers of {MLP_MAX_WIDTH} units and "
-                            f"{MLP_MAX_WEIGHTS} weights (a 16 KiB uniform block), this file's has {shapes} ({n} weights)")
-        basis.update(code=dec.basis.code, scale=float(dec.basis.scale), shapes=shapes, mlp="mlp.f32")
-    elif kind in ("sh", "hsh"):
-        basis["lmax"] = dec.basis.lmax
-        if getattr(dec.basis, "min_cos", 0.0):
-            basis["min_cos"] = dec.basis.min_cos
-    files = {name: _static(name) for name in _STATIC}
-    meta = {"format": "srbf-web", "version": BUNDLE_VERSION, "title": title, "width": W, "height": H, "basis": basis,
-            "irradiance": [float(x) for x in dec.irradiance], "lights": np.round(dec.directions, 5).tolist(),
-            "frame": dec.header.get("frame", basis["frame"]), "values": dec.values}
+    meta, files = basis_meta(dec.basis, dec.header, W, H, dec.directions, dec.irradiance, dec.values, title)
+    files.update({name: _static(name) for name in _STATIC})
     if maps == "f16":
         files["maps.f16"] = np.ascontiguousarray(dec.maps, "<f2").tobytes()
         meta["maps"] = {"encoding": "f16", "file": "maps.f16"}
     else:
-        q, lo, scale = _u8_planes(dec.maps.astype(np.float64))
+        q, lo, scale = u8_planes(dec.maps.astype(np.float64))
         names = [f"map{i:03d}.png" for i in range(k)]
         for i, n in enumerate(names):
             files[n] = png_bytes(q[i])
@@ -133,18 +89,12 @@ def build_bundle(dec: Decoded, positions=None, coverage=None, maps: str = "f16",
         cov = np.ones((H, W), np.float32) if coverage is None else np.asarray(coverage, np.float32)
         g = np.concatenate([P, cov[..., None]], axis=-1)
         files["geometry.f32"] = np.ascontiguousarray(g, "<f4").tobytes()
-        ok = cov > 0
-        c = P[ok].mean(axis=0) if ok.any() else np.zeros(3)
-        r = float(np.linalg.norm(P[ok] - c, axis=1).max()) if ok.any() else 1.0
-        meta["geometry"] = {"file": "geometry.f32", "centre": c.tolist(), "radius": max(r, 1e-3)}
+        meta["geometry"] = {"file": "geometry.f32", **geometry_meta(P, cov)}
     elif coverage is not None:
         g = np.zeros((H, W, 4), np.float32)
         g[..., 3] = coverage
         files["geometry.f32"] = np.ascontiguousarray(g, "<f4").tobytes()
         meta["geometry"] = {"file": "geometry.f32", "positions": False}
-    if kind == "neural":  # every layer's W (row-major, n_in × n_out) then b, as in the header, in float32
-        files["mlp.f32"] = np.concatenate([np.concatenate([np.asarray(W, "<f4").ravel(), np.asarray(b, "<f4").ravel()])
-                                           for W, b in dec.basis.layers]).tobytes()
     files["bundle.json"] = json.dumps(meta).encode()
     return files
 
@@ -160,7 +110,7 @@ def _previous_bundle(out_dir: str) -> bool:
         return False
     known = {"index.html", "viewer.js", "bundle.json", "maps.f16", "geometry.f32", "mlp.f32"}
     return isinstance(meta, dict) and meta.get("format") == "srbf-web" and all(
-        n in known or (n.startswith("map") and n.endswith(".png")) for n in names)
+        n in known or (n.startswith("map") and n.endswith(".png")) or TILE_NAME.match(n) for n in names)
 
 
 def export_web_files(files: dict, out_dir) -> dict:
@@ -178,13 +128,57 @@ def export_web_files(files: dict, out_dir) -> dict:
     return {n: len(b) for n, b in files.items()}
 
 
+class TiledFiles:
+    """A tiled bundle's files for :func:`serve`: the page and the :class:`~.tiles.TileSource`'s
+    tiles, each made when first asked for."""
+
+    def __init__(self, source: TileSource):
+        self.source = source
+        self.static = {name: _static(name) for name in _STATIC}
+
+    def get(self, name: str):
+        return self.static.get(name) or self.source.get(name)
+
+
+def export_web_tiles(source: TileSource, out_dir, threads: int = 2, progress=None) -> dict:
+    """Write a tiled bundle (every tile of every level, coarse first) into ``out_dir``, all or
+    nothing as :func:`export_web_files`; tiles are made ``threads`` at a time, so memory
+    holds that many tiles.  ``progress``: a tqdm-like bar to advance per tile.  Returns
+    ``{"files": n, "bytes": total, "tile_bytes": tiles' bytes}``."""
+    out_dir = os.path.abspath(os.fspath(out_dir))
+    check_replaceable(out_dir, _previous_bundle, "earlier viewer export")
+    names = list(source.names())
+    total = tiles = 0
+    with staged_dir(out_dir) as tmp:
+        os.makedirs(tmp)
+        for name, data in {**TiledFiles(source).static, **source.extra, "bundle.json": source.get("bundle.json")}.items():
+            with open(os.path.join(tmp, name), "wb") as f:
+                f.write(data)
+            total += len(data)
+
+        def one(name):
+            lv, x, y = map(int, TILE_NAME.match(name).groups())
+            data = source.make(lv, x, y)
+            with open(os.path.join(tmp, name), "wb") as f:
+                f.write(data)
+            return len(data)
+
+        with ThreadPoolExecutor(max(1, int(threads))) as pool:
+            for n in pool.map(one, names):
+                tiles += n
+                if progress is not None:
+                    progress.update(1)
+    return {"files": len(names) + len(_STATIC) + 1 + len(source.extra), "bytes": total + tiles, "tile_bytes": tiles}
+
+
 def export_web(dec: Decoded, out_dir, positions=None, coverage=None, maps: str = "f16", title: str = "srbf viewer") -> dict:
     """Build a bundle (:func:`build_bundle`) and write it into ``out_dir``; returns ``{name: bytes}``."""
     return export_web_files(build_bundle(dec, positions, coverage, maps, title), out_dir)
 
 
 _TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8", ".json": "application/json",
-          ".png": "image/png", ".f16": "application/octet-stream", ".f32": "application/octet-stream"}
+          ".png": "image/png", ".f16": "application/octet-stream", ".f32": "application/octet-stream",
+          ".z": "application/octet-stream"}
 
 
 def _handler(files: dict):
@@ -203,7 +197,12 @@ def _handler(files: dict):
                 return
             path = urllib.parse.urlsplit(self.path).path
             name = "index.html" if path in ("", "/") else path[1:] if path.startswith("/") else None
-            data = files.get(name) if name and "/" not in name and "%" not in name else None
+            try:
+                data = files.get(name) if name and "/" not in name and "%" not in name else None
+            except Exception as e:  # a tile that cannot be made (a corrupt chunk): say so, keep serving
+                log.warning("view: %s: %s", name, e)
+                self.send_error(500, f"{name}: {e}"[:200])
+                return
             if data is None:  # only the bundle's own files, by exact name: no '..', no absolute or encoded paths
                 self.send_error(404, "not in this bundle")
                 return

@@ -121,12 +121,15 @@ uniform sampler2D img;
 uniform float gain, zoom, canvasH;
 uniform int display;  // 1: the maps reconstruct sRGB-encoded values (a file from relight/OpenLIME)
 uniform vec2 offset;
-uniform ivec2 imgSize;
+uniform ivec2 imgSize, tileOrigin, tileSize;  // a tile of level l: its first pixel and size in level pixels (whole: 0, W×H)
+uniform float lscale;                         // 2^l: full-resolution pixels per level pixel
 out vec4 outColor;
 void main() {
   vec2 ip = (vec2(gl_FragCoord.x, canvasH - gl_FragCoord.y) - offset) / zoom;  // image pixel, y down
-  ivec2 q = ivec2(floor(ip));
-  if (ip.x < 0.0 || ip.y < 0.0 || q.x >= imgSize.x || q.y >= imgSize.y) { outColor = vec4(0.106, 0.110, 0.122, 1.0); return; }
+  ivec2 q0 = ivec2(floor(ip));
+  if (ip.x < 0.0 || ip.y < 0.0 || q0.x >= imgSize.x || q0.y >= imgSize.y) { outColor = vec4(0.106, 0.110, 0.122, 1.0); return; }
+  ivec2 q = ivec2(floor(ip / lscale)) - tileOrigin;
+  if (q.x < 0 || q.y < 0 || q.x >= tileSize.x || q.y >= tileSize.y) discard;
   vec3 t = texelFetch(img, q, 0).rgb;
   if (display == 1) {
     if (gain == 1.0) { outColor = vec4(clamp(t, 0.0, 1.0), 1.0); return; }
@@ -141,6 +144,7 @@ void main() {
 const st = { type: "directional", dir: null, pos: null, target: null, cutoff: 25, beam: 18, intensity: [1, 1, 1], falloff: "inverse_square",
              exposure: 0, ui: true, height: 1.5 };
 let meta, gl, canvas, progRelight, progDisplay, fbo, linTex, paramsTex, mlpBuf, Klm, W, H, dirty = true, view = { zoom: 1, ox: 0, oy: 0 };
+let tiled = false, lightGen = 0;
 const frameTimes = [];
 const sync = new Uint8Array(4);
 
@@ -235,8 +239,8 @@ async function fetchBytes(name) {
 
 async function load() {
   meta = await (await fetch("bundle.json")).json();
-  if (meta.format !== "srbf-web" || meta.version !== 1) fail("not an srbf-web bundle of version 1");
-  W = meta.width; H = meta.height;
+  if (meta.format !== "srbf-web" || !(meta.version === 1 || (meta.version === 2 && meta.tiles))) fail("not an srbf-web bundle of version 1 or 2");
+  W = meta.width; H = meta.height; tiled = !!meta.tiles;
   canvas = $("canvas");
   gl = canvas.getContext("webgl2", { antialias: false, preserveDrawingBuffer: true, premultipliedAlpha: false, alpha: false });
   if (!gl) fail("this browser has no WebGL2");
@@ -246,6 +250,15 @@ async function load() {
   gl.pixelStorei(gl.UNPACK_PREMULTIPLY_ALPHA_WEBGL, false);
   gl.pixelStorei(gl.UNPACK_FLIP_Y_WEBGL, false);
   const k = meta.basis.k;
+  if (!tiled) await loadWhole(k);
+  else {
+    if (typeof DecompressionStream === "undefined") fail("this browser cannot read tiles (no DecompressionStream)");
+    dummyGeom = texture2D(gl.TEXTURE1, gl.RGBA32F, 1, 1, gl.RGBA, gl.FLOAT, new Float32Array([0, 0, 0, 1]));
+  }
+  await loadCommon(k);
+}
+
+async function loadWhole(k) {
   // maps
   const mapsTex = gl.createTexture();
   gl.activeTexture(gl.TEXTURE0);
@@ -261,20 +274,30 @@ async function load() {
     bitmaps.forEach((b, i) => gl.texSubImage3D(gl.TEXTURE_2D_ARRAY, 0, 0, 0, i, W, H, 1, gl.RGB, gl.UNSIGNED_BYTE, b));
   }
   for (const t of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER]) gl.texParameteri(gl.TEXTURE_2D_ARRAY, t, gl.NEAREST);
+  // geometry (positions and coverage)
+  const geom = meta.geometry ? new Float32Array(await fetchBytes(meta.geometry.file)) : new Float32Array(W * H * 4).fill(1);
+  texture2D(gl.TEXTURE1, gl.RGBA32F, W, H, gl.RGBA, gl.FLOAT, geom);
+  // the linear framebuffer
+  linTex = texture2D(gl.TEXTURE3, gl.RGBA32F, W, H, gl.RGBA, gl.FLOAT, null);
+  fbo = gl.createFramebuffer();
+  gl.bindFramebuffer(gl.FRAMEBUFFER, fbo);
+  gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, linTex, 0);
+  if (gl.checkFramebufferStatus(gl.FRAMEBUFFER) !== gl.FRAMEBUFFER_COMPLETE) fail("float framebuffer incomplete");
+  gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+}
+
+async function loadCommon(k) {
   // the neural decoder's weights: a 16 KiB uniform block (zeros for the other bases)
   const wpad = new Float32Array(4096);
   if (meta.basis.kind === "neural") wpad.set(new Float32Array(await fetchBytes(meta.basis.mlp)));
   mlpBuf = gl.createBuffer();
   gl.bindBuffer(gl.UNIFORM_BUFFER, mlpBuf);
   gl.bufferData(gl.UNIFORM_BUFFER, wpad, gl.STATIC_DRAW);
-  // geometry (positions and coverage)
-  const geom = meta.geometry ? new Float32Array(await fetchBytes(meta.geometry.file)) : new Float32Array(W * H * 4).fill(1);
-  texture2D(gl.TEXTURE1, gl.RGBA32F, W, H, gl.RGBA, gl.FLOAT, geom);
   // per-map parameters
   const P = new Float32Array(k * 5 * 4);
   const put = (row, i, v) => P.set(v, (row * k + i) * 4);
   if (meta.basis.kind === "srbf") meta.basis.centres.forEach((c, i) => put(0, i, c));
-  if (meta.maps.encoding === "u8") for (let i = 0; i < k; ++i) { put(1, i, meta.maps.offset[i]); put(2, i, meta.maps.scale[i]); }
+  if (meta.maps.encoding === "u8" && !tiled) for (let i = 0; i < k; ++i) { put(1, i, meta.maps.offset[i]); put(2, i, meta.maps.scale[i]); }
   if (meta.basis.kind === "sh" || meta.basis.kind === "hsh") {
     const lg = (n) => { let s = 0; for (let j = 2; j <= n; ++j) s += Math.log(j); return s; };  // log n!
     const area = meta.basis.kind === "hsh" ? 2 * Math.PI : 4 * Math.PI;  // HSH: orthonormal over the hemisphere
@@ -284,13 +307,6 @@ async function load() {
   paramsTex = texture2D(gl.TEXTURE2, gl.RGBA32F, k, 5, gl.RGBA, gl.FLOAT, P);
   Klm = new Float64Array(k);
   for (let i = 0; i < k; ++i) Klm[i] = P[(3 * k + i) * 4];
-  // the linear framebuffer
-  linTex = texture2D(gl.TEXTURE3, gl.RGBA32F, W, H, gl.RGBA, gl.FLOAT, null);
-  fbo = gl.createFramebuffer();
-  gl.bindFramebuffer(gl.FRAMEBUFFER, fbo);
-  gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, linTex, 0);
-  if (gl.checkFramebufferStatus(gl.FRAMEBUFFER) !== gl.FRAMEBUFFER_COMPLETE) fail("float framebuffer incomplete");
-  gl.bindFramebuffer(gl.FRAMEBUFFER, null);
   // a full-screen triangle pair
   gl.bindBuffer(gl.ARRAY_BUFFER, gl.createBuffer());
   gl.bufferData(gl.ARRAY_BUFFER, new Float32Array([-1, -1, 1, -1, -1, 1, -1, 1, 1, -1, 1, 1]), gl.STATIC_DRAW);
@@ -325,7 +341,7 @@ function staticUniforms() {
     gl.uniform1f(p.u("nscale"), b.scale);
   }
   gl.uniform1i(p.u("hasGeom"), meta.geometry ? 1 : 0);
-  gl.uniform1i(p.u("u8"), meta.maps.encoding === "u8" ? 1 : 0);
+  gl.uniform1i(p.u("u8"), meta.maps.encoding === "u8" && !tiled ? 1 : 0);  // tiles arrive as floats
   gl.uniform3fv(p.u("frameA"), b.frame.azimuth_axis); gl.uniform3fv(p.u("frameB"), b.frame.b); gl.uniform3fv(p.u("frameP"), b.frame.pole);
   if (b.kind === "srbf") {
     const c = new Float32Array(24);
@@ -340,11 +356,40 @@ function staticUniforms() {
   gl.uniform1i(progDisplay.u("display"), meta.values === "display" ? 1 : 0);
   gl.uniform1i(progDisplay.u("img"), 3);
   gl.uniform2i(progDisplay.u("imgSize"), W, H);
+  gl.uniform2i(progDisplay.u("tileOrigin"), 0, 0); gl.uniform2i(progDisplay.u("tileSize"), W, H); gl.uniform1f(progDisplay.u("lscale"), 1);
 }
 
 // ---------------------------------------------------------------------------------------
 function render() {
   const t0 = performance.now();
+  dirty = false;  // (a tiled frame that waits for tiles asks for the next)
+  lightUniforms();
+  if (tiled) renderTiled();
+  else {
+    gl.bindFramebuffer(gl.FRAMEBUFFER, fbo);
+    gl.viewport(0, 0, W, H);
+    gl.drawArrays(gl.TRIANGLES, 0, 6);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    displayUniforms();
+    gl.drawArrays(gl.TRIANGLES, 0, 6);
+  }
+  gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, sync);  // waits for the frame (gl.finish does not, in Chromium)
+  return performance.now() - t0;
+}
+
+function displayUniforms() {
+  gl.useProgram(progDisplay);
+  gl.viewport(0, 0, canvas.width, canvas.height);
+  gl.uniform1f(progDisplay.u("gain"), Math.pow(2, st.exposure));
+  gl.uniform1f(progDisplay.u("zoom"), view.zoom);
+  gl.uniform2f(progDisplay.u("offset"), view.ox, view.oy);
+  gl.uniform1f(progDisplay.u("canvasH"), canvas.height);
+}
+
+let lastLight = "";
+function lightUniforms() {  // this frame's light; a new light makes every relit tile stale
+  const key = JSON.stringify([st.type, st.dir, st.pos, st.target, st.cutoff, st.beam, st.intensity, st.falloff]);
+  if (key !== lastLight) { lastLight = key; lightGen++; }
   const p = progRelight;
   gl.useProgram(p);
   const types = { directional: 0, point: 1, spot: 2 };
@@ -368,20 +413,6 @@ function render() {
       gl.uniform1f(p.u("invWidth"), 1 / Math.max(cut - beam, 1e-9));
     }
   }
-  gl.bindFramebuffer(gl.FRAMEBUFFER, fbo);
-  gl.viewport(0, 0, W, H);
-  gl.drawArrays(gl.TRIANGLES, 0, 6);
-  gl.bindFramebuffer(gl.FRAMEBUFFER, null);
-  gl.useProgram(progDisplay);
-  gl.viewport(0, 0, canvas.width, canvas.height);
-  gl.uniform1f(progDisplay.u("gain"), Math.pow(2, st.exposure));
-  gl.uniform1f(progDisplay.u("zoom"), view.zoom);
-  gl.uniform2f(progDisplay.u("offset"), view.ox, view.oy);
-  gl.uniform1f(progDisplay.u("canvasH"), canvas.height);
-  gl.drawArrays(gl.TRIANGLES, 0, 6);
-  gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, sync);  // waits for the frame (gl.finish does not, in Chromium)
-  dirty = false;
-  return performance.now() - t0;
 }
 
 function basisValues(L) {  // G_i(L): SRBF exp(-acos(L·C_i)²/2Δ²), or real SH as srbf.SHBasis
@@ -411,6 +442,7 @@ function basisValues(L) {  // G_i(L): SRBF exp(-acos(L·C_i)²/2Δ²), or real S
 }
 
 function readPixels() {
+  if (tiled) throw new Error("a tiled bundle: read a tile with srbfViewer.tilePixels(level, x, y)");
   gl.bindFramebuffer(gl.FRAMEBUFFER, fbo);
   const rgba = new Float32Array(W * H * 4);
   gl.readPixels(0, 0, W, H, gl.RGBA, gl.FLOAT, rgba);
@@ -418,6 +450,12 @@ function readPixels() {
   const rgb = new Float32Array(W * H * 3);
   for (let i = 0; i < W * H; ++i) { rgb[3 * i] = rgba[4 * i]; rgb[3 * i + 1] = rgba[4 * i + 1]; rgb[3 * i + 2] = rgba[4 * i + 2]; }
   return { width: W, height: H, data: rgb };  // linear RGB, image rows top first
+}
+
+function base64(b) {
+  let s = "";
+  for (let i = 0; i < b.length; i += 0x8000) s += String.fromCharCode.apply(null, b.subarray(i, i + 0x8000));
+  return btoa(s);
 }
 
 function readPixelsBase64() {  // the same as little-endian float32 bytes in base64 (for tests driving the page)
@@ -442,6 +480,170 @@ function benchmark(frames = 60) {  // frames per second along a moving light (ea
   Object.assign(st, JSON.parse(save));
   render();
   return fps;
+}
+
+// ---------------------------------------------------------------------------------------
+// tiled bundles (version 2): the maps as a pyramid of tiles, fetched as the view needs them,
+// coarse levels first (srbf/web/tiles.py: level l is the image at 1/2^l, tile t{l}_{x}_{y}.z)
+const tiles = new Map();  // name → {name, lv, x, y, x0, y0, w, h, state, maps, geom, lin, fbo, lit, used, ready}
+const queue = [];
+const MAX_INFLIGHT = 6, MAX_TILES = 192;
+let dummyGeom = null, inflight = 0, lastFrame = { level: 0, want: 0, ready: 0 };
+const tileStats = { requested: [], bytes: 0, firstFrameMs: null, firstFrameBytes: null };
+
+const tileName = (lv, x, y) => `t${lv}_${x}_${y}.z`;
+const topLevel = () => meta.tiles.levels.length - 1;
+
+function levelFor(zoom) {  // the finest level needed: one level pixel at most one screen pixel
+  return Math.max(0, Math.min(topLevel(), Math.floor(Math.log2(1 / zoom) + 1e-6)));
+}
+
+function visibleTiles(lv) {  // [lv, x, y] of the tiles of level lv that the canvas shows
+  const [w, h, cols, rows] = meta.tiles.levels[lv], T = meta.tiles.size, s = view.zoom * 2 ** lv;
+  const x0 = Math.max(0, -view.ox / s), x1 = Math.min(w, (canvas.width - view.ox) / s);
+  const y0 = Math.max(0, -view.oy / s), y1 = Math.min(h, (canvas.height - view.oy) / s);
+  const out = [];
+  for (let ty = Math.floor(y0 / T); ty < Math.min(rows, Math.ceil(y1 / T)); ++ty)
+    for (let tx = Math.floor(x0 / T); tx < Math.min(cols, Math.ceil(x1 / T)); ++tx) out.push([lv, tx, ty]);
+  return out;
+}
+
+function request(lv, x, y) {
+  const name = tileName(lv, x, y);
+  let t = tiles.get(name);
+  if (!t) {
+    const [w, h] = meta.tiles.levels[lv], T = meta.tiles.size;
+    t = { name, lv, x, y, x0: x * T, y0: y * T, w: Math.min(T, w - x * T), h: Math.min(T, h - y * T), state: "queued", lit: -1 };
+    t.ready = new Promise((ok, ko) => { t.ok = ok; t.ko = ko; });
+    t.ready.catch(() => {});
+    tiles.set(name, t);
+    queue.push(t);
+  }
+  t.used = performance.now();
+  return t;
+}
+
+function pump() {
+  queue.sort((a, b) => b.lv - a.lv);  // coarse first
+  while (inflight < MAX_INFLIGHT && queue.length) {
+    const t = queue.shift();
+    inflight++; t.state = "loading";
+    loadTile(t).then(() => { t.state = "ready"; t.ok(t); dirty = true; },
+      (e) => { t.state = "failed"; t.ko(e); $("error").textContent = String(e); })
+      .finally(() => { inflight--; pump(); });
+  }
+}
+
+async function loadTile(t) {
+  const r = await fetch(t.name);
+  if (!r.ok) throw new Error(`${t.name}: HTTP ${r.status}`);
+  const z = await r.arrayBuffer();
+  tileStats.bytes += z.byteLength; tileStats.requested.push(t.name);
+  const buf = await new Response(new Blob([z]).stream().pipeThrough(new DecompressionStream("deflate"))).arrayBuffer();
+  const k = meta.basis.k, n = k * t.w * t.h * 3;
+  let off, maps;
+  t.maps = gl.createTexture();
+  gl.activeTexture(gl.TEXTURE0);
+  gl.bindTexture(gl.TEXTURE_2D_ARRAY, t.maps);
+  if (meta.maps.encoding === "f16") {
+    off = 2 * n;
+    if (buf.byteLength < off) throw new Error(`${t.name}: too short`);
+    gl.texImage3D(gl.TEXTURE_2D_ARRAY, 0, gl.RGB16F, t.w, t.h, k, 0, gl.RGB, gl.HALF_FLOAT, new Uint16Array(buf, 0, n));
+  } else {  // offsets, scales (k × 3 float32), then k × h × w × 3 bytes: value = offset + scale · q/255
+    off = 24 * k + n;
+    if (buf.byteLength < off) throw new Error(`${t.name}: too short`);
+    const lo = new Float32Array(buf, 0, 3 * k), sc = new Float32Array(buf, 12 * k, 3 * k), q = new Uint8Array(buf, 24 * k, n);
+    maps = new Float32Array(n);
+    const plane = t.w * t.h * 3;
+    for (let i = 0; i < k; ++i)
+      for (let j = i * plane, e = j + plane; j < e; j += 3)
+        for (let c = 0; c < 3; ++c) maps[j + c] = lo[3 * i + c] + sc[3 * i + c] * (q[j + c] / 255);
+    gl.texImage3D(gl.TEXTURE_2D_ARRAY, 0, gl.RGB16F, t.w, t.h, k, 0, gl.RGB, gl.FLOAT, maps);
+  }
+  for (const p of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER]) gl.texParameteri(gl.TEXTURE_2D_ARRAY, p, gl.NEAREST);
+  if (meta.tiles.geometry) {
+    if (buf.byteLength !== off + 16 * t.w * t.h) throw new Error(`${t.name}: wrong size`);
+    t.geom = texture2D(gl.TEXTURE1, gl.RGBA32F, t.w, t.h, gl.RGBA, gl.FLOAT, new Float32Array(buf.slice(off)));
+  } else if (buf.byteLength !== off) throw new Error(`${t.name}: wrong size`);
+  t.lin = texture2D(gl.TEXTURE3, gl.RGBA32F, t.w, t.h, gl.RGBA, gl.FLOAT, null);
+  t.fbo = gl.createFramebuffer();
+  gl.bindFramebuffer(gl.FRAMEBUFFER, t.fbo);
+  gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, t.lin, 0);
+  gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+}
+
+async function firstTiles() {  // the coarsest level's tiles in view: the first frame
+  layout();
+  const top = visibleTiles(topLevel()).map(([l, x, y]) => request(l, x, y));
+  pump();
+  await Promise.all(top.map((t) => t.ready));
+}
+
+function relightTile(t) {
+  gl.useProgram(progRelight);
+  gl.activeTexture(gl.TEXTURE0); gl.bindTexture(gl.TEXTURE_2D_ARRAY, t.maps);
+  gl.activeTexture(gl.TEXTURE1); gl.bindTexture(gl.TEXTURE_2D, t.geom || dummyGeom);
+  gl.bindFramebuffer(gl.FRAMEBUFFER, t.fbo);
+  gl.viewport(0, 0, t.w, t.h);
+  gl.drawArrays(gl.TRIANGLES, 0, 6);
+  gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+  t.lit = lightGen;
+}
+
+function renderTiled() {
+  const lv = levelFor(view.zoom), want = visibleTiles(lv).map(([l, x, y]) => request(l, x, y));
+  const wanted = new Set(want.map((t) => t.name));
+  for (let i = queue.length - 1; i >= 0; --i)  // tiles asked for earlier and out of view now: not fetched
+    if (!wanted.has(queue[i].name) && queue[i].lv !== topLevel()) { tiles.delete(queue[i].name); queue.splice(i, 1); }
+  const ready = want.filter((t) => t.state === "ready"), draw = [];
+  if (ready.length < want.length)  // coarser levels under the missing ones, coarsest first
+    for (let l = topLevel(); l > lv; --l)
+      for (const [a, b, c] of visibleTiles(l)) { const t = tiles.get(tileName(a, b, c)); if (t && t.state === "ready") { t.used = performance.now(); draw.push(t); } }
+  draw.push(...ready);
+  pump();
+  for (const t of draw) if (t.lit !== lightGen) relightTile(t);
+  displayUniforms();
+  gl.clearColor(0.106, 0.110, 0.122, 1); gl.clear(gl.COLOR_BUFFER_BIT);
+  gl.activeTexture(gl.TEXTURE3);
+  gl.enable(gl.SCISSOR_TEST);
+  for (const t of draw) {
+    const f = 2 ** t.lv, s = view.zoom * f;
+    const sx0 = Math.floor(view.ox + t.x0 * s), sx1 = Math.ceil(view.ox + (t.x0 + t.w) * s);
+    const sy0 = Math.floor(view.oy + t.y0 * s), sy1 = Math.ceil(view.oy + (t.y0 + t.h) * s);
+    gl.scissor(sx0, canvas.height - sy1, sx1 - sx0, sy1 - sy0);
+    gl.bindTexture(gl.TEXTURE_2D, t.lin);
+    gl.uniform2i(progDisplay.u("tileOrigin"), t.x0, t.y0); gl.uniform2i(progDisplay.u("tileSize"), t.w, t.h);
+    gl.uniform1f(progDisplay.u("lscale"), f);
+    gl.drawArrays(gl.TRIANGLES, 0, 6);
+  }
+  gl.disable(gl.SCISSOR_TEST);
+  lastFrame = { level: lv, want: want.length, ready: ready.length };
+  if (ready.length < want.length || inflight || queue.length) dirty = true;  // draw again as tiles arrive
+  evict(new Set(draw.map((t) => t.name)));
+}
+
+function evict(keep) {  // at most MAX_TILES tiles held: the least recently used ones go (never the coarsest level)
+  if (tiles.size <= MAX_TILES) return;
+  const old = [...tiles.values()].filter((t) => t.state === "ready" && !keep.has(t.name) && t.lv !== topLevel()).sort((a, b) => a.used - b.used);
+  for (const t of old.slice(0, tiles.size - MAX_TILES)) {
+    for (const x of [t.maps, t.geom, t.lin]) if (x) gl.deleteTexture(x);
+    gl.deleteFramebuffer(t.fbo);
+    tiles.delete(t.name);
+  }
+}
+
+async function tilePixels(lv, x, y) {  // a tile relit under the current light: linear RGB float32, base64 (tests)
+  const t = request(lv, x, y);
+  pump();
+  await t.ready;
+  lightUniforms();
+  relightTile(t);
+  gl.bindFramebuffer(gl.FRAMEBUFFER, t.fbo);
+  const rgba = new Float32Array(t.w * t.h * 4), rgb = new Float32Array(t.w * t.h * 3);
+  gl.readPixels(0, 0, t.w, t.h, gl.RGBA, gl.FLOAT, rgba);
+  gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+  for (let i = 0; i < t.w * t.h; ++i) { rgb[3 * i] = rgba[4 * i]; rgb[3 * i + 1] = rgba[4 * i + 1]; rgb[3 * i + 2] = rgba[4 * i + 2]; }
+  return { width: t.w, height: t.h, data: base64(new Uint8Array(rgb.buffer)) };
 }
 
 // ---------------------------------------------------------------------------------------
@@ -505,9 +707,9 @@ function changed() { dirty = true; writeHash(); syncControls(); }
 
 function layout() {
   document.body.classList.toggle("ui0", !st.ui);
-  if (!st.ui) { canvas.width = W; canvas.height = H; canvas.style.width = W + "px"; canvas.style.height = H + "px"; view = { zoom: 1, ox: 0, oy: 0 }; }
+  if (!st.ui && !tiled) { canvas.width = W; canvas.height = H; canvas.style.width = W + "px"; canvas.style.height = H + "px"; view = { zoom: 1, ox: 0, oy: 0 }; }
   else {
-    const v = $("view"), cw = Math.max(1, v.clientWidth), ch = Math.max(1, v.clientHeight);
+    const v = $("view"), cw = Math.max(1, st.ui ? v.clientWidth : window.innerWidth), ch = Math.max(1, st.ui ? v.clientHeight : window.innerHeight);
     canvas.width = cw; canvas.height = ch; canvas.style.width = cw + "px"; canvas.style.height = ch + "px";
     if (!view.user) fit();
   }
@@ -585,7 +787,8 @@ async function main() {
     applyHash(location.hash);
     if (!st.dir) defaults();
     $("name").textContent = meta.title;
-    $("status").textContent = `${W}×${H}, ${meta.basis.k} ${meta.basis.kind.toUpperCase()} maps (${meta.maps.encoding}), ${meta.lights.length} sampled lights` +
+    $("status").textContent = `${W}×${H}, ${meta.basis.k} ${meta.basis.kind.toUpperCase()} maps (${meta.maps.encoding}` +
+      (tiled ? `, ${meta.tiles.levels.length} levels of ${meta.tiles.size}-pixel tiles` : "") + `), ${meta.lights.length} sampled lights` +
       (meta.geometry && meta.geometry.centre ? "" : "; no positions: directional light only");
     if (!(meta.geometry && meta.geometry.centre)) for (const o of $("type").options) o.disabled = o.value !== "directional";
     bindControls();
@@ -595,8 +798,14 @@ async function main() {
       meta,
       setLight(spec) { applyHash(typeof spec === "string" ? spec : ""); if (typeof spec === "object") Object.assign(st, spec); layout(); syncControls(); return render(); },
       render, readPixels, readPixelsBase64, benchmark, state: st,
+      setView(zoom, ox, oy) { view = { zoom, ox, oy, user: true }; dirty = true; drawFrame(); },
+      tileStats: () => ({ ...tileStats, pending: inflight + queue.length, level: lastFrame.level, want: lastFrame.want, ready: lastFrame.ready }),
+      tilePixels,
     };
+    if (tiled) await firstTiles();
     drawFrame();
+    tileStats.firstFrameMs = performance.now();
+    tileStats.firstFrameBytes = tileStats.bytes;
     document.title = "ready";
     requestAnimationFrame(loop);
   } catch (err) {
