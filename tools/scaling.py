@@ -11,7 +11,9 @@ at each ``--k`` with ``--memory``, ``srbf decode`` of the k = 25 file with ``--m
 ``--quality`` also encodes the first size forced out of core (``--memory 1G``) and records
 both files' PSNR over all lights (``srbf eval``).  ``--tiled`` encodes bitstream 3 instead
 and times ``srbf relight`` of a 1920×1080 viewport (``--region``) and of the whole image
-at the level that fits 2048 px (``--level``), with the bytes of the chunks each reads;
+at the level that fits 2048 px (``--level``), with the bytes of the chunks each reads, and
+``srbf export-web --tiles`` (u8 and f16) with the viewer's first frame, first view, a 1:1
+view and a pan in headless Chromium (:func:`viewer_timings`);
 ``--only STEP…`` runs some steps and keeps the record's others.  Scratch and outputs go
 under ``--data``; nothing is estimated.
 """
@@ -52,6 +54,67 @@ def _bytes_needed(path, region, level) -> int:
     return int(p.stdout)
 
 
+def viewer_timings(folder, width=1280, height=800) -> dict:
+    """The tiled bundle in ``folder`` served from loopback (bytes counted by the server) in
+    headless Chromium at ``width × height``: the first frame (the coarsest level), the first
+    view in full detail, a 1:1 view at the centre, a pan by one window to unseen pixels,
+    and relighting frames per second at the 1:1 view."""
+    import functools
+    import http.server
+    import threading
+    import time
+
+    sys.path.insert(0, ROOT)
+    from playwright.sync_api import sync_playwright
+
+    from tests.test_viewer import ARGS, CHROMIUM
+
+    sent = []
+
+    class Counting(http.server.SimpleHTTPRequestHandler):
+        def log_message(self, *args):
+            pass
+
+        def copyfile(self, src, dst):
+            n = os.fstat(src.fileno()).st_size
+            super().copyfile(src, dst)
+            sent.append((self.path, n))
+
+    srv = http.server.ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(Counting, directory=folder))
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    idle = "(() => { const s = srbfViewer.tileStats(); return s.pending === 0 && s.ready === s.want; })()"
+    total = lambda: sum(n for _, n in sent)  # noqa: E731
+    out = {"window": f"{width}x{height}"}
+    try:
+        with sync_playwright() as p:
+            b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = b.new_page(viewport={"width": width, "height": height}, device_scale_factor=1)
+            t0 = time.perf_counter()
+            page.goto(f"http://127.0.0.1:{srv.server_address[1]}/index.html#light=directional:0.3,0.2,0.93")
+            page.wait_for_function("document.title === 'ready' || document.title.startsWith('error')", timeout=600000)
+            s = page.evaluate("srbfViewer.tileStats()")
+            out["first_frame_s"] = round(s["firstFrameMs"] / 1000, 3)  # from the navigation's start (performance.now)
+            out["first_frame_bytes"] = sum(n for path, n in sent if not path.endswith(".z")) + s["firstFrameBytes"]
+            out["first_frame_level"] = len(json.load(open(os.path.join(folder, "bundle.json")))["tiles"]["levels"]) - 1
+            page.wait_for_function(idle, timeout=600000, polling=100)
+            out["first_view_s"], out["first_view_bytes"] = round(time.perf_counter() - t0, 2), total()
+            out["first_view_level"], out["first_view_tiles"] = page.evaluate("[srbfViewer.tileStats().level, srbfViewer.tileStats().want]")
+            m = json.load(open(os.path.join(folder, "bundle.json")))
+            W, H = m["width"], m["height"]
+            vw, vh = page.evaluate("[document.getElementById('canvas').width, document.getElementById('canvas').height]")
+            for name, (x, y) in (("view_1to1", (W // 2 - vw // 2, H // 2 - vh // 2)), ("pan", (W // 2 + vw - vw // 2, H // 2 - vh // 2))):
+                n0, t1 = total(), time.perf_counter()
+                page.evaluate(f"srbfViewer.setView(1, {-x}, {-y})")
+                page.wait_for_function(idle, timeout=600000, polling=100)
+                st = page.evaluate("srbfViewer.tileStats()")
+                out[name] = {"s": round(time.perf_counter() - t1, 2), "bytes": total() - n0, "tiles": st["want"], "level": st["level"]}
+            out["fps_1to1"] = round(page.evaluate("srbfViewer.benchmark(10)"), 2)
+            b.close()
+    finally:
+        srv.shutdown()
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", nargs="+", default=["2048x2048", "4096x3072", "5792x4344", "8192x6144"])
@@ -65,7 +128,7 @@ def main(argv=None) -> int:
     ap.add_argument("--keep", action="store_true", help="keep the imported capture, decoded images and files")
     ap.add_argument("--tiled", action="store_true", help="encode bitstream 3 (--tiled) and time relighting a 1920x1080 viewport "
                                                          "(--region) and the whole image at the level that fits 2048 px (--level)")
-    ap.add_argument("--only", nargs="+", default=None, help="steps to run (render export encode decode viewport); default all")
+    ap.add_argument("--only", nargs="+", default=None, help="steps to run (render export encode decode viewport web); default all")
     ap.add_argument("--json", help="write the record here")
     a = ap.parse_args(argv)
     py = sys.executable
@@ -118,6 +181,18 @@ def main(argv=None) -> int:
                 r["args"] = [str(x) for x in extra]
                 row[name] = r
                 os.remove(o)
+        if a.tiled and run("web"):  # export-web --tiles (u8 and f16) and the page's first frame, first view, pan
+            for enc in ("u8", "f16"):
+                web = os.path.join(a.data, f"web_{enc}")
+                shutil.rmtree(web, ignore_errors=True)
+                r = timed([py, "-m", "srbf", "export-web", f, "-o", web, "--tiles", "--maps", enc], log=True)
+                r["bytes"] = sum(os.path.getsize(os.path.join(web, n)) for n in os.listdir(web))
+                r["files"] = len(os.listdir(web))
+                row[f"export_web_tiles_{enc}"] = r
+                if enc == "u8":
+                    row["viewer_u8"] = viewer_timings(web)
+                    print(f"  viewer: {row['viewer_u8']}", file=sys.stderr, flush=True)
+                shutil.rmtree(web, ignore_errors=True)
         if a.quality and size == a.sizes[0]:  # the same encode forced out of core (--memory 1G): its time and its PSNR
             fo = os.path.join(a.data, f"ding_{size}_k{a.ks[0]}_outofcore.srbf")
             row["encode_out_of_core"] = timed([py, "-m", "srbf", "encode", d, "-o", fo, "--k", a.ks[0], "--bpp", a.bpp, "--memory", "1G"], log=True)
