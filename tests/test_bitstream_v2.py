@@ -241,7 +241,8 @@ def _rewrite(src, dst, edit):
 
 
 @pytest.mark.parametrize("edit, needle", [
-    (lambda h: h["codec"].update(version=3), "version 3 is not supported"),
+    (lambda h: h["codec"].update(version=4), "version 4 is not supported"),
+    (lambda h: h["codec"].update(version=3), "version 3 needs .tile."),
     (lambda h: h["colour"].update(matrix=[[1, 0, 0], [0, 2, 0], [0, 0, 1]]), "orthonormal"),
     (lambda h: h["colour"].update(space="yuv"), "colour space"),
     (lambda h: h["codec"].update(chroma="ycc"), "chroma"),
