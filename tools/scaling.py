@@ -129,6 +129,7 @@ def main(argv=None) -> int:
     ap.add_argument("--tiled", action="store_true", help="encode bitstream 3 (--tiled) and time relighting a 1920x1080 viewport "
                                                          "(--region) and the whole image at the level that fits 2048 px (--level)")
     ap.add_argument("--only", nargs="+", default=None, help="steps to run (render export encode decode viewport web); default all")
+    ap.add_argument("--web-maps", nargs="+", default=["u8", "f16"], choices=["u8", "f16"], help="the web step's tile encodings")
     ap.add_argument("--json", help="write the record here")
     a = ap.parse_args(argv)
     py = sys.executable
@@ -182,7 +183,7 @@ def main(argv=None) -> int:
                 row[name] = r
                 os.remove(o)
         if a.tiled and run("web"):  # export-web --tiles (u8 and f16) and the page's first frame, first view, pan
-            for enc in ("u8", "f16"):
+            for enc in a.web_maps:
                 web = os.path.join(a.data, f"web_{enc}")
                 shutil.rmtree(web, ignore_errors=True)
                 r = timed([py, "-m", "srbf", "export-web", f, "-o", web, "--tiles", "--maps", enc], log=True)
