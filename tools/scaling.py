@@ -115,6 +115,36 @@ def viewer_timings(folder, width=1280, height=800) -> dict:
     return out
 
 
+def print_tables(rows) -> None:
+    """The README's two tables (markdown) from a record's rows, smallest first."""
+    rows = sorted(rows, key=lambda r: r["megapixels"])
+    g = lambda r: f"{r['seconds']:.0f} s, {r['peak_rss_bytes'] / 2**30:.2f} GiB" if r and "seconds" in r else "–"  # noqa: E731
+    mb = lambda n: f"{n / 1e6:.1f} MB" if n is not None else "–"  # noqa: E731
+    print("| size | Mpx | render | export lp | import lp | encode k = 25 | encode k = 49 | decode |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        enc = [f"{g(r.get(f'encode_k{k}'))} ({mb(r[f'encode_k{k}']['file_bytes'])})" if f"encode_k{k}" in r else "–" for k in (25, 49)]
+        print(f"| {r['size']} | {r['megapixels']} | {g(r.get('render'))} | {g(r.get('export_lp'))} | {g(r.get('import_lp'))} | "
+              f"{enc[0]} | {enc[1]} | {g(r.get('decode'))} |")
+    print()
+    print("| size | encode --tiled, k = 25 | relight 1920×1080 region | relight whole, level | export-web --tiles u8 | "
+          "first frame | first view | 1:1 view | pan | fps at 1:1 |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        if "encode_k25_tiled" not in r:
+            continue
+        v, e = r.get("viewer_u8") or {}, r.get("export_web_tiles_u8")
+        vp, ov = r.get("viewport"), r.get("overview")
+        cell = lambda x: f"{x['s']:.1f} s, {mb(x['bytes'])} ({x['tiles']} tiles, level {x['level']})" if x else "–"  # noqa: E731
+        print(f"| {r['size']} | {g(r['encode_k25_tiled'])} ({mb(r['encode_k25_tiled']['file_bytes'])}) | "
+              f"{g(vp)} ({mb(vp['chunk_bytes_read']) if vp else '–'} read) | "
+              f"{g(ov)} ({ov['args'][-1] if ov else '–'}; {mb(ov['chunk_bytes_read']) if ov else '–'} read) | "
+              f"{g(e)}, {mb(e['bytes']) if e else '–'} | "
+              f"{v.get('first_frame_s', '–')} s, {mb(v.get('first_frame_bytes'))} | "
+              f"{v.get('first_view_s', '–')} s, {mb(v.get('first_view_bytes'))} (level {v.get('first_view_level', '–')}) | "
+              f"{cell(v.get('view_1to1'))} | {cell(v.get('pan'))} | {v.get('fps_1to1', '–')} |")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", nargs="+", default=["2048x2048", "4096x3072", "5792x4344", "8192x6144"])
@@ -131,7 +161,12 @@ def main(argv=None) -> int:
     ap.add_argument("--only", nargs="+", default=None, help="steps to run (render export encode decode viewport web); default all")
     ap.add_argument("--web-maps", nargs="+", default=["u8", "f16"], choices=["u8", "f16"], help="the web step's tile encodings")
     ap.add_argument("--json", help="write the record here")
+    ap.add_argument("--table", action="store_true", help="print the tables of --json's record and stop")
     a = ap.parse_args(argv)
+    if a.table:
+        with open(a.json) as f:
+            print_tables(json.load(f)["rows"])
+        return 0
     py = sys.executable
     rows = []
     old = {}
@@ -208,14 +243,7 @@ def main(argv=None) -> int:
             with open(a.json + ".tmp", "w") as fh:
                 json.dump({"memory": a.memory, "bpp": a.bpp, "ks": a.ks, "rows": rows + [r for s, r in old.items() if s not in [x["size"] for x in rows]]}, fh, indent=1)
             os.replace(a.json + ".tmp", a.json)
-    print("| size | Mpx | render | export lp | import lp | " + " | ".join(f"encode k={k} (file)" for k in a.ks) + " | decode |")
-    print("|---|---|---|---|---|" + "---|" * len(a.ks) + "---|")
-    g = lambda r: f"{r['seconds']:.0f} s, {r['peak_rss_bytes'] / 2**30:.2f} GiB" if r and "seconds" in r else "–"  # noqa: E731
-    tag = "_tiled" if a.tiled else ""
-    for r in rows:
-        enc = " | ".join(f"{g(r.get(f'encode_k{k}{tag}'))} ({r.get(f'encode_k{k}{tag}', {}).get('file_bytes', 0):,} B)" for k in a.ks)
-        print(f"| {r['size']} | {r['megapixels']} | {g(r.get('render'))} | {g(r.get('export_lp'))} | {g(r.get('import_lp'))} | {enc} "
-              f"| {g(r.get('decode' + tag))} |")
+    print_tables(rows + [r for sz, r in old.items() if sz not in [x["size"] for x in rows]])
     return 0
 
 
