@@ -282,24 +282,33 @@ class Windows:
             blk[nlo:, :nclo] = plane[rh, cl]
             blk[nlo:, nclo:] = plane[rh, ch]
 
-    def synthesize(self, blocks) -> np.ndarray:
+    def synthesize(self, blocks, threads: int = 1) -> np.ndarray:
         """``LL_level`` over the region, ``(N, y1 - y0, x1 - x0)`` float32: levels L … level+1
-        inverted on the windows (columns, then rows, as the whole-plane inverse)."""
+        inverted on the windows (columns, then rows, as the whole-plane inverse), one plane
+        at a time (``threads`` of them at once), so that the lifting's temporaries are a
+        plane's, not all N planes' (a 1920×1080 region of 77 planes held 3.3 GB at once)."""
         y0, y1, x0, x1 = self.region
         if self.level == self.L:
             return np.ascontiguousarray(blocks[self.L])
-        ll = None
-        for j in range(self.L, self.level, -1):
-            s, elo, _ = self.rows[j]
-            cs, celo, _ = self.cols[j]
-            blk = blocks[j]
-            if ll is not None:
-                blk[:, : elo - s, : celo - cs] = ll
-            x = _synthesis(_synthesis(blk, -2), -1)
-            ra, rb = (self.rows[j - 1][0], self.rows[j - 1][1]) if j - 1 > self.level else (y0, y1)
-            ca, cb = (self.cols[j - 1][0], self.cols[j - 1][1]) if j - 1 > self.level else (x0, x1)
-            ll = x[:, ra - 2 * s : rb - 2 * s, ca - 2 * cs : cb - 2 * cs]
-        return np.ascontiguousarray(ll)
+        N = blocks[self.L].shape[0]
+        out = np.empty((N, y1 - y0, x1 - x0), np.float32)
+
+        def one(i):
+            ll = None
+            for j in range(self.L, self.level, -1):
+                s, elo, _ = self.rows[j]
+                cs, celo, _ = self.cols[j]
+                blk = blocks[j][i]
+                if ll is not None:
+                    blk[: elo - s, : celo - cs] = ll
+                x = _synthesis(_synthesis(blk, -2), -1)
+                ra, rb = (self.rows[j - 1][0], self.rows[j - 1][1]) if j - 1 > self.level else (y0, y1)
+                ca, cb = (self.cols[j - 1][0], self.cols[j - 1][1]) if j - 1 > self.level else (x0, x1)
+                ll = x[ra - 2 * s : rb - 2 * s, ca - 2 * cs : cb - 2 * cs]
+            out[i] = ll
+
+        map_threads(one, N, threads)
+        return out
 
 
 def region_at_level(region, H: int, W: int, L: int, level) -> tuple:

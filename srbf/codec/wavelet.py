@@ -363,7 +363,7 @@ def _decode_v2(data, idx, header, path, L, matrix, workers, basis, directions, r
         if full:
             inv97(coef, L, inplace=True, threads=t)
         else:
-            coef = win.synthesize(coef)
+            coef = win.synthesize(coef, threads=t)
             if level:
                 coef *= level_scale(level)
         return inverse_maps(coef, T, matrix, predict, idx, threads=t, order=order)
