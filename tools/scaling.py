@@ -41,7 +41,11 @@ def timed(cmd, log=None) -> dict:
     if log:
         print(f"  {os.path.basename(str(cmd[2])) if cmd[1] == '-m' else cmd[0]} {' '.join(map(str, cmd[3:5]))}: "
               f"{secs:.1f} s, {rss / 2**30:.2f} GiB", file=sys.stderr, flush=True)
-    return {"seconds": round(secs, 2), "peak_rss_bytes": rss, "stderr_tail": p.stderr.split("\tCommand being timed")[0][-400:]}
+    num = lambda key: float(re.search(key + r": ([\d.]+)", p.stderr).group(1))  # noqa: E731
+    return {"seconds": round(secs, 2), "peak_rss_bytes": rss, "stderr_tail": p.stderr.split("\tCommand being timed")[0][-400:],
+            "cpu_seconds": round(num("User time \\(seconds\\)") + num("System time \\(seconds\\)"), 2),
+            # GNU time's file-system blocks (512 bytes): reads that missed the page cache, bytes written to files
+            "disk_read_bytes": int(num("File system inputs")) * 512, "disk_written_bytes": int(num("File system outputs")) * 512}
 
 
 def _bytes_needed(path, region, level) -> int:
@@ -115,6 +119,12 @@ def viewer_timings(folder, width=1280, height=800) -> dict:
     return out
 
 
+def frame_ms(r) -> str:
+    """The relit frame's time that ``srbf relight`` prints ("relit in X ms"), from a step's stderr."""
+    m = re.search(r"relit in ([\d.]+) ms", (r or {}).get("stderr_tail", ""))
+    return f"{float(m.group(1)):.0f} ms" if m else "–"
+
+
 def print_tables(rows) -> None:
     """The README's two tables (markdown) from a record's rows, smallest first."""
     rows = sorted(rows, key=lambda r: r["megapixels"])
@@ -137,8 +147,8 @@ def print_tables(rows) -> None:
         vp, ov = r.get("viewport"), r.get("overview")
         cell = lambda x: f"{x['s']:.1f} s, {mb(x['bytes'])} ({x['tiles']} tiles, level {x['level']})" if x else "–"  # noqa: E731
         print(f"| {r['size']} | {g(r['encode_k25_tiled'])} ({mb(r['encode_k25_tiled']['file_bytes'])}) | "
-              f"{g(vp)} ({mb(vp['chunk_bytes_read']) if vp else '–'} read) | "
-              f"{g(ov)} ({ov['args'][-1] if ov else '–'}; {mb(ov['chunk_bytes_read']) if ov else '–'} read) | "
+              f"{frame_ms(vp)} a frame; {g(vp)} ({mb(vp['chunk_bytes_read']) if vp else '–'} read) | "
+              f"{frame_ms(ov)} a frame; {g(ov)} ({ov['args'][-1] if ov else '–'}; {mb(ov['chunk_bytes_read']) if ov else '–'} read) | "
               f"{g(e)}, {mb(e['bytes']) if e else '–'} | "
               f"{v.get('first_frame_s', '–')} s, {mb(v.get('first_frame_bytes'))} | "
               f"{v.get('first_view_s', '–')} s, {mb(v.get('first_view_bytes'))} (level {v.get('first_view_level', '–')}) | "
