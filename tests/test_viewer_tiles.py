@@ -19,12 +19,13 @@ from srbf.model.bases import SRBFBasis
 from srbf.model.sphere import grid_directions
 from srbf.web import TiledFiles, TileSource, serve, u8_round_trip
 
+from . import test_viewer
 from .conftest import ROOT, run_module
 from .test_bitstream_v2 import _maps
-from .test_viewer import ARGS, CHROMIUM, psnr_linear
+from .test_viewer import open_view, psnr_linear
 
 pytest.importorskip("playwright")
-from playwright.sync_api import sync_playwright  # noqa: E402
+browser = test_viewer.browser  # its headless Chromium fixture (module scope: one per module)
 
 H, W, T = 300, 420, 64
 
@@ -33,14 +34,6 @@ def plane(H, W):
     s = 1.0 / max(W, H)
     ys, xs = np.mgrid[0:H, 0:W].astype(np.float32)
     return np.stack([(xs + 0.5 - W / 2) * s, (H / 2 - ys - 0.5) * s, np.zeros_like(xs)], -1).astype(np.float32)
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        yield b
-        b.close()
 
 
 @pytest.fixture(scope="module")
@@ -67,14 +60,6 @@ class Counting(TiledFiles):
         return super().get(name)
 
 
-def open_page(browser, url, w, h):
-    page = browser.new_page(viewport={"width": w, "height": h}, device_scale_factor=1)
-    page.goto(url)
-    page.wait_for_function("document.title === 'ready' || document.title.startsWith('error')", timeout=60000)
-    assert page.title() == "ready", page.title()
-    return page
-
-
 def idle(page):
     page.wait_for_function("(() => { const s = srbfViewer.tileStats(); return s.pending === 0 && s.ready === s.want; })()", timeout=60000)
 
@@ -91,7 +76,7 @@ def test_tile_pixels_match_the_relighter_at_two_levels(browser, tiled_file, enc)
     srv, url = serve(TiledFiles(src))
     try:
         for frag in ("#light=directional:0.3,-0.2,0.9", "#light=point:0.2,-0.1,0.8&intensity=0.5"):
-            page = open_page(browser, url + frag, 640, 400)
+            page = open_view(browser, url + frag, 640, 400)
             st = page.evaluate("srbfViewer.state")
             for lv, x, y in ((0, 2, 1), (0, 6, 4), (1, 1, 1), (2, 1, 0)):
                 got = tile_pixels(page, lv, x, y)
@@ -118,7 +103,7 @@ def test_the_page_fetches_only_the_tiles_its_view_shows(browser, tiled_file):
     size = lambda names: sum(len(src.get(n)) for n in names)  # noqa: E731
     try:
         # 120 x 90 fits the image at zoom 0.29: level 1 (4 x 3 tiles); the first frame is level 3's one tile
-        page = open_page(browser, url + "#light=directional:0.3,-0.2,0.9&ui=0", 120, 90)
+        page = open_view(browser, url + "#light=directional:0.3,-0.2,0.9&ui=0", 120, 90)
         s = page.evaluate("srbfViewer.tileStats()")
         assert s["requested"][0] == "t3_0_0.z" and s["firstFrameBytes"] == size(["t3_0_0.z"])
         idle(page)
