@@ -320,7 +320,7 @@ def _not_finite_cause(a, dec, pos) -> str:
 
 def _cmd_info(a):
     info = read_header(a.file)
-    check_header(info)
+    check_header(info, out_of_core=True)  # info decodes nothing: a 50 Mpx file is read as its header
     h = dict(info.header)
     if a.json:
         out = {"file": info.path, "version": f"{info.major}.{info.minor}", "file_bytes": info.file_bytes, "header_bytes": info.header_bytes,

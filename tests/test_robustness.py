@@ -151,6 +151,12 @@ def test_sizes_are_checked_before_anything_is_allocated(files, tmp_path, edit, n
 def test_the_memory_budget_can_be_set(files, tmp_path):
     env = dict(os.environ, SRBF_MAX_DECODE_BYTES="1000")
     assert_refused(run("srbf", "decode", files["wav"], "-o", tmp_path / "o", env=env), "SRBF_MAX_DECODE_BYTES")
+    # info reads the header only: a budget too small to decode the maps (as a 50 Mpx file's is) does not stop it
+    h = read_header(files["wav"]).header
+    env["SRBF_MAX_DECODE_BYTES"] = str(5 * 4 * h["width"] * h["height"])
+    assert_refused(run("srbf", "decode", files["wav"], "-o", tmp_path / "o", env=env), "SRBF_MAX_DECODE_BYTES")
+    r = run("srbf", "info", files["wav"], env=env)
+    assert r.returncode == 0 and f"size {h['width']}x{h['height']}" in r.stdout, r.stderr
 
 
 def test_a_decompression_bomb_is_refused(tmp_path):

@@ -33,7 +33,7 @@ from .._threads import map_threads, plane_threads
 from ..io._exrzip import max_abs
 from ..io.exr import read_rows
 from ..model.fitting import RTI_BASES, RTI_RIDGE, _Problem, _solve_tiles
-from ..model.projection import MAX_VALUE, batch_size, project_array
+from ..model.projection import MAX_VALUE, project_array
 from ..model.quadrature import dataset_weights
 from .frame import forward_planes, n_planes
 from .transform import fwd97
@@ -334,7 +334,14 @@ def fit_to_file(ds, basis, method: str = "constrained", *, weights=None, tol: fl
     if method == "ridge" and ridge is None:
         ridge = (RTI_RIDGE if basis.kind in RTI_BASES else 1e-3) * float(prob.s.max())
     wq32 = weights.astype(np.float32)
-    b = batch_size(batch, M, H * W * 3)  # the whole image's light batches: the in-memory fit's sums
+    # lights per sgemm: ``batch`` whatever the image's size.  A strip holds every image's
+    # lines already, so the batch costs no memory (project_array copies ``b`` × 1536 values
+    # per thread); the in-memory fit's batch shrinks with the image (two batches of whole
+    # images in STREAM_BATCH_BYTES: one light per sgemm from 12 Mpx at 48 lights), and one
+    # light per sgemm projects 9x slower than 48 (2.79 against 0.31 s/Mpx, 2 cores), the
+    # fit's whole growth per pixel from 4 to 50 Mpx.  The weights then differ from the
+    # in-memory fit's by float rounding only (test_large).
+    b = max(1, min(int(batch), M))
     rows = strip_rows(W, M * W * 3 * 4, strip_bytes or DEFAULT_STRIP_BYTES)
     paths = [os.path.abspath(ds.image_path(j)) for j in range(M)]
     strips = [(y0, min(H, y0 + rows)) for y0 in range(0, H, rows)]
