@@ -241,25 +241,6 @@ def test_estimator_splits_any_subset_exactly():
     assert est.walks == 10
 
 
-def test_a_reversed_walk_gives_the_same_payloads_in_plane_order(monkeypatch):
-    """Out of core the rate search walks the planes last to first every other time (the
-    page cache holds the planes read last): the payloads must not depend on it."""
-    from srbf.codec.coder import encode_planes
-    from srbf.codec.tiles import encode_tiles
-
-    p = _smooth_planes(n=5, seed=4)
-    L = default_levels(64, 48)
-    c = fwd97(p, L)
-    steps = np.geomspace(0.2, 0.01, 5)
-    seen = []
-    monkeypatch.setattr(ratecontrol, "encode_planes", lambda coef, st, *a, reverse=False, **k: seen.append(reverse) or encode_planes(coef, st, *a, **k))
-    for threads in (1, 3):
-        assert encode_planes(c, steps, L, threads=threads, version=2, reverse=True) == encode_planes(c, steps, L, threads=threads, version=2)
-        assert encode_tiles(c, steps, L, 16, threads=threads, reverse=True) == encode_tiles(c, steps, L, 16, threads=threads)
-    chunks, _, rounds, walks = ratecontrol.code_one_step(c, L, 0.6 * sum(map(len, encode_planes(c, steps, L, version=2))), tol=1e-4)
-    assert seen == [r % 2 == 0 for r in range(walks)] and walks >= 2  # alternating, the first from the last plane
-
-
 def test_header_is_self_describing(coded):
     ds, fitted, raw, wav, info = coded
     h = read_header(wav).header

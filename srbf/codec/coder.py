@@ -143,10 +143,8 @@ def estimate_bytes(coef, steps, levels, contexts: bool = True, threads: int | No
     return np.array(map_threads(one, N, t), np.float64)
 
 
-def encode_planes(coef, steps, levels, threads: int | None = None, version: int = 1, reverse: bool = False) -> list:
-    """Chunk payloads (bytes) for coefficient planes ``(N, H, W)`` at base steps ``(N,)``;
-    ``reverse`` walks the planes last to first (the same payloads, in plane order: planes
-    on disk that the walk before read last are still in the page cache)."""
+def encode_planes(coef, steps, levels, threads: int | None = None, version: int = 1) -> list:
+    """Chunk payloads (bytes) for coefficient planes ``(N, H, W)`` at base steps ``(N,)``."""
     N, H, W = coef.shape
     steps = np.asarray(steps, np.float64).reshape(-1)
 
@@ -158,7 +156,7 @@ def encode_planes(coef, steps, levels, threads: int | None = None, version: int 
         return PAYLOAD_HEADER.pack(0, float(steps[i]), llm) + words.astype("<u4").tobytes()
 
     t = plane_threads(N, coef.size) if threads is None else threads
-    return map_threads(lambda j: one(N - 1 - j), N, t)[::-1] if reverse else map_threads(one, N, t)
+    return map_threads(one, N, t)
 
 
 def _parse(p):

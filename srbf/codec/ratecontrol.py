@@ -61,10 +61,9 @@ class Estimator:
         map_threads(one, idx.size, self.workers if idx.size * self.coef[0].size >= 1 << 16 else 1)
         return out
 
-    def encode(self, steps, reverse: bool = False) -> list:
+    def encode(self, steps) -> list:
         """The chunk payloads of all planes at ``steps`` (the real coder)."""
-        return encode_planes(self.coef, np.asarray(steps, np.float64).reshape(-1), self.levels, threads=self.workers, version=self.version,
-                             reverse=reverse)
+        return encode_planes(self.coef, np.asarray(steps, np.float64).reshape(-1), self.levels, threads=self.workers, version=self.version)
 
 
 def _log2_hist(coef, levels, workers, version=1, stride=1):
@@ -419,8 +418,8 @@ def code_one_step(coef, levels, payload, *, workers: int | None = None, tol: flo
     plane's model and takes the model's root inside the bracket walked so far (or the
     secant of the real totals when the model misses to one side).  Returns
     ``(payloads, step, rounds, walks per plane)``; the bytes do not depend on ``workers``.
-    ``encode``: the coder (steps, reverse → per plane its payload, or a list of payloads:
-    bitstream 3's tiles), default the whole-plane coder.
+    ``encode``: the coder (steps → per plane its payload, or a list of payloads: bitstream
+    3's tiles), default the whole-plane coder.
     """
     N = coef.shape[0]
     est = Estimator(coef, levels, workers=workers, version=version)
@@ -448,10 +447,7 @@ def code_one_step(coef, levels, payload, *, workers: int | None = None, tol: flo
     x = model_root(lo, hi)
     tried, rounds = [], []  # tried: (log step, total bytes, payloads)
     for r in range(max_walks):
-        # walks alternate their direction over the planes, the first from the last plane:
-        # out of core the planes are on disk (30 GB at 50 Mpx, k = 49: more than the page
-        # cache), and the planes the wavelet pass or the walk before read last are cached
-        chunks = (encode or est.encode)(np.full(N, np.exp(x)), r % 2 == 0)
+        chunks = (encode or est.encode)(np.full(N, np.exp(x)))
         b = np.array([len(c) if isinstance(c, (bytes, bytearray)) else sum(map(len, c)) for c in chunks], np.float64)
         total = float(b.sum())
         tried.append((x, total, chunks))

@@ -143,9 +143,9 @@ def unpack_chunk(data: bytes, N: int) -> list:
     return out
 
 
-def encode_tiles(coef, steps, L: int, B: int, threads: int | None = None, reverse: bool = False) -> list:
+def encode_tiles(coef, steps, L: int, B: int, threads: int | None = None) -> list:
     """Per plane of ``coef (N, H, W)`` (Mallat layout) at base steps ``(N,)``, the list of
-    its tile payloads in :func:`tile_grid` order; ``reverse`` as :func:`.coder.encode_planes`'s."""
+    its tile payloads in :func:`tile_grid` order."""
     N, H, W = coef.shape
     hs, ws = _sizes(H, L), _sizes(W, L)
     tiles = tile_grid(H, W, L, B)
@@ -154,8 +154,7 @@ def encode_tiles(coef, steps, L: int, B: int, threads: int | None = None, revers
     def one(i):
         return [tile_payload(gather_tile(coef[i], t, hs, ws), float(steps[i]), tile_tables(t.shape, t.j, L, H, W)) for t in tiles]
 
-    t = plane_threads(N, coef.size) if threads is None else threads
-    return map_threads(lambda j: one(N - 1 - j), N, t)[::-1] if reverse else map_threads(one, N, t)
+    return map_threads(one, N, plane_threads(N, coef.size) if threads is None else threads)
 
 
 def decode_tiles(parts, i: int, tiles, H: int, W: int, L: int, put) -> None:

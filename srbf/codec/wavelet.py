@@ -179,7 +179,7 @@ def encode_maps_v2(maps, codec: dict, R, C, *, target_bytes: float, overhead: in
                             f"(|c| <= {MAX_COEFFICIENT:g}): rescale the reference images, or store the maps with --raw")
         payload = target_bytes - overhead
         tiled = codec.get("version") == 3
-        enc = (lambda st, rev: encode_tiles(coef, st, L, int(codec["tile"]), threads=t, reverse=rev)) if tiled else None  # noqa: E731
+        enc = (lambda st: encode_tiles(coef, st, L, int(codec["tile"]), threads=t)) if tiled else None  # noqa: E731
         chunks, step, rounds, walks = code_one_step(coef, L, payload, workers=workers, tol=tol, version=2, encode=enc)
     finally:
         if isinstance(maps, MapFile):
