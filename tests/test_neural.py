@@ -218,3 +218,20 @@ def test_hdr_training_keeps_highlights_above_one():
         assert info["hdr"] is hdr
         got[hdr] = float(b.render(maps, D[top])[1, 2].mean())
     assert got[False] < 1.5 and got[True] > 2.0, got
+
+
+def test_hdr_error_counts_an_overshoot_in_full_and_the_excess_in_log():
+    """Below 1 the HDR loss is the default's, whatever the prediction: an overshoot of a
+    value of 0.5 to 1.5 costs 1.0² (a loss on min(pred, 1) would see 0.5² and let the
+    prediction drift above 1 with no push back, the glossy scene's 2 dB); above 1 only
+    the log of the excess is compared (log(1 + (e² - 1)) = 2), so highlights of 250 do not swamp the rest."""
+    from srbf.model.neural import HDR_WEIGHT, hdr_error
+
+    pred = np.array([1.5, 0.7, 0.5, 3.0, 250.0])
+    tgt = np.array([0.5, 0.7, 2.0, 3.0, np.e ** 2])
+    want = [1.0 + HDR_WEIGHT * np.log(1.5) ** 2, 0.0, 0.25 + HDR_WEIGHT * np.log(2.0) ** 2, 0.0,
+            HDR_WEIGHT * (np.log1p(249.0) - 2.0) ** 2]
+    np.testing.assert_allclose(hdr_error(pred, tgt), want, rtol=1e-12)
+    import jax.numpy as jnp
+
+    np.testing.assert_allclose(np.asarray(hdr_error(jnp.asarray(pred, jnp.float32), jnp.asarray(tgt, jnp.float32), jnp)), want, rtol=1e-5)

@@ -29,7 +29,7 @@ from .sphere import Frame
 
 log = logging.getLogger("srbf")
 
-__all__ = ["NeuralBasis", "train_neural", "DECODER_HIDDEN", "ENCODER_HIDDEN"]
+__all__ = ["NeuralBasis", "train_neural", "hdr_error", "DECODER_HIDDEN", "ENCODER_HIDDEN"]
 
 #: hidden widths of the decoder (three ELU layers, small enough to evaluate per pixel and light)
 DECODER_HIDDEN = (32, 32, 32)
@@ -192,6 +192,15 @@ HDR_WEIGHT = 0.1
 CHUNK = 256
 
 
+def hdr_error(pred, tgt, xp=np):
+    """The ``hdr=True`` training error per value (``xp``: numpy or jax.numpy): where the
+    reference is at most 1 the default's ``(pred - tgt)²`` — an overshoot above 1 counts in
+    full —, above 1 the prediction's shortfall below 1 squared; plus :data:`HDR_WEIGHT` ×
+    the squared error of ``log(1 + excess above 1)``."""
+    e = xp.where(tgt <= 1.0, (pred - tgt) ** 2, (xp.minimum(pred, 1.0) - 1.0) ** 2)
+    return e + HDR_WEIGHT * (xp.log1p(xp.maximum(pred - 1.0, 0.0)) - xp.log1p(xp.maximum(tgt - 1.0, 0.0))) ** 2
+
+
 def train_neural(data, directions=None, frame: Frame | None = None, code: int = 9, epochs: int | None = None, batch: int = 16,
                  lights_per_step: int = 128, lr: float = 3e-3, seed: int = 0, progress=None, max_seconds: float | None = None,
                  virtual: int | None = None, hdr: bool = False):
@@ -219,10 +228,15 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
         decoder otherwise memorizes them and invents light elsewhere (the UW cat, 9 lights:
         it lit the black background).  Default: 64 below :data:`FEW_LIGHTS` references, else 0.
     hdr : bool
-        Train on the linear values as they are: the squared error of the values clamped to
-        [0, 1] (the default's loss) plus :data:`HDR_WEIGHT` × that of ``log(1 + excess
-        above 1)``, so highlights above 1 are learned without dominating the loss.  The
-        default clamps the images to [0, 1], as NeuralRTI learns 8-bit photographs.
+        Train on the linear values as they are: where the reference is at most 1 the
+        default's squared error (an overshoot above 1 counts in full), where it is above 1
+        the prediction's shortfall below 1, plus :data:`HDR_WEIGHT` × the squared error of
+        ``log(1 + excess above 1)``; the encoder sees the observations the same way (as
+        they are to 1, the excess in log), so highlights of 15 or 250 neither dominate the
+        loss nor saturate the encoder.  The default clamps the images to [0, 1], as
+        NeuralRTI learns 8-bit photographs.  Held out at 0.05 bpp (docs/results.md): ding128
+        HDR PSNR 42.08 → 45.88 dB, clamped 31.20 → 31.24; glossy_ding 52.40 → 52.71 dB,
+        clamped 31.10 → 30.97.
 
     Returns
     -------
@@ -267,11 +281,11 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
     else:
         np.clip(imgs, 0.0, 1.0, out=imgs)
 
-    def err(pred, tgt):  # the display range as before, plus (hdr) the excess above 1 in log, weighted HDR_WEIGHT
-        e = (jnp.minimum(pred, 1.0) - jnp.minimum(tgt, 1.0)) ** 2 if hdr else (pred - tgt) ** 2
-        if hdr:
-            e = e + HDR_WEIGHT * (jnp.log1p(jnp.maximum(pred - 1.0, 0.0)) - jnp.log1p(jnp.maximum(tgt - 1.0, 0.0))) ** 2
-        return jnp.mean(e)
+    def err(pred, tgt):
+        return jnp.mean(hdr_error(pred, tgt, jnp) if hdr else (pred - tgt) ** 2)
+
+    def enc_in(x):  # what the encoder sees: (hdr) the display range as it is, the excess above 1 in log
+        return jnp.minimum(x, 1.0) + jnp.log1p(jnp.maximum(x - 1.0, 0.0)) if hdr else x
     obs = np.ascontiguousarray(imgs.reshape(M, P, 3).transpose(1, 0, 2))  # (P, M, 3): a pixel's observations together
     del imgs
     rng = np.random.default_rng(seed)
@@ -289,7 +303,7 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
         return x @ W_ + b_
 
     def loss_fn(p, x, sel, va, vb, vt):
-        c = mlp(p["enc"], x.reshape(x.shape[0], -1))  # (B, code)
+        c = mlp(p["enc"], enc_in(x).reshape(x.shape[0], -1))  # (B, code)
         tgt = x[:, sel]  # (B, ml, 3)
         inp = jnp.concatenate([jnp.broadcast_to(c[:, None, :], (x.shape[0], ml, code)), jnp.broadcast_to(Lj[sel][None], (x.shape[0], ml, 3))], -1)
         loss = err(mlp(p["dec"], inp), tgt)
@@ -342,7 +356,7 @@ def train_neural(data, directions=None, frame: Frame | None = None, code: int = 
     # the decoder as the file stores it (float16), and the codes of every pixel
     dec = [(np.asarray(W_, np.float32).astype(np.float16).astype(np.float32), np.asarray(b_, np.float32).astype(np.float16).astype(np.float32))
            for W_, b_ in params["dec"]]
-    enc = jax.jit(lambda x: mlp(params["enc"], x))
+    enc = jax.jit(lambda x: mlp(params["enc"], enc_in(x)))
     codes = np.empty((P, code), np.float32)
     for b0 in range(0, P, 4096):
         codes[b0 : b0 + 4096] = np.asarray(enc(jnp.asarray(obs[b0 : b0 + 4096].reshape(-1, 3 * M))))
