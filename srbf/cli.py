@@ -25,7 +25,7 @@ from .codec.select import CANDIDATES
 from .evaluation import evaluate_file, write_dataset_images, write_reconstructions
 from .io.colour import srgb_to_linear, write_png_srgb
 from .io.dataset import DatasetWriter, read_dataset
-from .io.exr import write_rgb
+from .io.exr import exr_shape, read_rows, write_rgb
 from .io.openlime import export_relight, import_relight
 from .relight import Relighter
 from .relight.envmaps import load_envmap
@@ -161,22 +161,35 @@ def _cmd_eval(a):
     return 0
 
 
-def _positions(dataset, W, H):
-    """``(positions or None, coverage or None)`` of ``--positions DATASET`` for maps of W×H;
-    ``plane`` (unless a dataset of that name exists): a flat object in z = 0, one unit
-    across its longer side, centred at the origin, x to the right and y up the image —
-    the frame of ``.lp`` and relight lights, for captures without geometry."""
+def _positions(dataset, W, H, rows=None):
+    """``(positions or None, coverage or None)`` of ``--positions DATASET`` for maps of W×H
+    (with ``rows = (y0, y1)`` only those lines, read alone: a region of a 50 Mpx capture
+    does not read its 1.4 GB of geometry); ``plane`` (unless a dataset of that name
+    exists): a flat object in z = 0, one unit across its longer side, centred at the
+    origin, x to the right and y up the image — the frame of ``.lp`` and relight lights,
+    for captures without geometry."""
     if not dataset:
         return None, None
+    y0, y1 = rows or (0, H)
     if dataset == "plane" and not os.path.exists(dataset):
         s = 1.0 / max(W, H)
-        ys, xs = np.mgrid[0:H, 0:W].astype(np.float32)
+        ys, xs = np.mgrid[y0:y1, 0:W].astype(np.float32)
         P = np.stack([(xs + 0.5 - W / 2) * s, (H / 2 - ys - 0.5) * s, np.zeros_like(xs)], axis=-1)
         return P.astype(np.float32), None
     ds = read_dataset(dataset)
     if (ds.width, ds.height) != (W, H):
         raise SrbfError(f"--positions {dataset} is {ds.width}x{ds.height}, the file is {W}x{H}")
-    return (ds.positions() if ds.has_geometry else None), ds.coverage()
+    if rows is None:
+        return (ds.positions() if ds.has_geometry else None), ds.coverage()
+    aov, mask = os.path.join(ds.path, "aov.exr"), os.path.join(ds.path, "mask.exr")
+    if ds.has_geometry:
+        if exr_shape(aov)[:2] != (H, W):
+            raise SrbfError(f"{aov}: not {W}x{H}, the dataset's size")
+        g = read_rows(aov, y0, y1, ["P.X", "P.Y", "P.Z", "A"])
+        return np.ascontiguousarray(g[..., :3]), np.ascontiguousarray(g[..., 3])
+    if os.path.isfile(mask):
+        return None, read_rows(mask, y0, y1)[..., 0]
+    return None, np.ones((y1 - y0, W), np.float32)
 
 
 def _bundle(a):
@@ -262,11 +275,14 @@ def _cmd_relight(a):
     region = _region_arg(a.region)
     dec = decode(a.file, region=region, level=a.level)
     H, W = dec.header["height"], dec.header["width"]
-    pos, cov = _positions(a.positions, W, H)
     if region is not None or a.level:  # the positions of the region's pixels at the level (pixel i sits on i·2^level)
         f, (x0, y0, w, h) = 1 << a.level, region or (0, 0, W, H)
         ys, xs = np.arange(y0 // f, -(-(y0 + h) // f)) * f, np.arange(x0 // f, -(-(x0 + w) // f)) * f
+        pos, cov = _positions(a.positions, W, H, rows=(int(ys[0]), int(ys[-1]) + 1))  # only the region's lines
+        ys = ys - ys[0]
         pos, cov = (None if pos is None else pos[np.ix_(ys, xs)]), (None if cov is None else cov[np.ix_(ys, xs)])
+    else:
+        pos, cov = _positions(a.positions, W, H)
     H, W = dec.maps.shape[1:3]
     if (a.point or a.spot or a.area) and pos is None:
         raise SrbfError("point, spot and area lights need --positions DATASET (a dataset with aov.exr)")

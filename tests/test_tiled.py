@@ -175,6 +175,23 @@ def test_bad_regions_levels_and_tiles_are_clear_errors(coded, tmp_path):
         decode(tmp_path / "bad.srbf")
 
 
+def test_a_regions_positions_are_read_alone(small_dataset, monkeypatch):
+    """``srbf relight --region`` reads only the region's lines of the positions (aov.exr)
+    and coverage: the same values as the whole images' lines there, without reading them whole."""
+    import srbf.cli as cli
+    import srbf.io.dataset as dsmod
+
+    ds = srbf.read_dataset(small_dataset)
+    W, H = ds.width, ds.height
+    P, A = cli._positions(str(small_dataset), W, H)
+    Q, B = cli._positions("plane", W, H)
+    monkeypatch.setattr(dsmod, "read_channels", lambda *a, **k: pytest.fail("the whole aov.exr was read"))
+    p, a = cli._positions(str(small_dataset), W, H, rows=(5, 17))
+    assert np.array_equal(p, P[5:17]) and np.array_equal(a, A[5:17])
+    q, b = cli._positions("plane", W, H, rows=(5, 17))
+    assert np.array_equal(q, Q[5:17]) and b is None and B is None
+
+
 def test_cli_tiled_encode_info_and_relight_of_a_region(small_dataset, tmp_path):
     test_dataset = small_dataset
     f = tmp_path / "t.srbf"
