@@ -25,7 +25,7 @@ from .codec.select import CANDIDATES
 from .evaluation import evaluate_file, write_dataset_images, write_reconstructions
 from .io.colour import srgb_to_linear, write_png_srgb
 from .io.dataset import DatasetWriter, read_dataset
-from .io.exr import exr_shape, read_rows, write_rgb
+from .io.exr import write_rgb
 from .io.openlime import export_relight, import_relight
 from .relight import Relighter
 from .relight.envmaps import load_envmap
@@ -179,17 +179,7 @@ def _positions(dataset, W, H, rows=None):
     ds = read_dataset(dataset)
     if (ds.width, ds.height) != (W, H):
         raise SrbfError(f"--positions {dataset} is {ds.width}x{ds.height}, the file is {W}x{H}")
-    if rows is None:
-        return (ds.positions() if ds.has_geometry else None), ds.coverage()
-    aov, mask = os.path.join(ds.path, "aov.exr"), os.path.join(ds.path, "mask.exr")
-    if ds.has_geometry:
-        if exr_shape(aov)[:2] != (H, W):
-            raise SrbfError(f"{aov}: not {W}x{H}, the dataset's size")
-        g = read_rows(aov, y0, y1, ["P.X", "P.Y", "P.Z", "A"])
-        return np.ascontiguousarray(g[..., :3]), np.ascontiguousarray(g[..., 3])
-    if os.path.isfile(mask):
-        return None, read_rows(mask, y0, y1)[..., 0]
-    return None, np.ones((y1 - y0, W), np.float32)
+    return (ds.positions(rows) if ds.has_geometry else None), ds.coverage(rows)
 
 
 def _bundle(a):

@@ -92,7 +92,7 @@ def test_shared_light_dicts_get_their_own_images(tmp_path):
 def test_geometry_is_read_once_and_handed_out_as_copies(tmp_path, monkeypatch):
     """positions(), normals() and coverage() read aov.exr once per Dataset, and what they
     return is the caller's to change."""
-    import srbf.io.dataset as dsmod
+    import srbf.io.geometry as geometry
 
     w = DatasetWriter(tmp_path / "d", {"width": 5, "height": 4, "pole": [0, 0, 1], "sampling": "list",
                                        "lights": [{"direction": [0, 0, 1]}, {"direction": [0.6, 0, 0.8]}]})
@@ -102,8 +102,8 @@ def test_geometry_is_read_once_and_handed_out_as_copies(tmp_path, monkeypatch):
     for i in range(2):
         w.write_image(i, rng.random((4, 5, 3)).astype(np.float32))
     reads = []
-    real = dsmod.read_channels
-    monkeypatch.setattr(dsmod, "read_channels", lambda p: reads.append(p) or real(p))
+    real = geometry.read_channels  # the geometry part of Dataset (srbf/io/geometry.py) reads aov.exr
+    monkeypatch.setattr(geometry, "read_channels", lambda p: reads.append(p) or real(p))
     ds = read_dataset(tmp_path / "d")
     np.testing.assert_array_equal(ds.positions(), P.astype(np.float32))
     np.testing.assert_array_equal(ds.normals(), N.astype(np.float32))

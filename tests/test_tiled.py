@@ -179,13 +179,13 @@ def test_a_regions_positions_are_read_alone(small_dataset, monkeypatch):
     """``srbf relight --region`` reads only the region's lines of the positions (aov.exr)
     and coverage: the same values as the whole images' lines there, without reading them whole."""
     import srbf.cli as cli
-    import srbf.io.dataset as dsmod
+    import srbf.io.geometry as geometry
 
     ds = srbf.read_dataset(small_dataset)
     W, H = ds.width, ds.height
     P, A = cli._positions(str(small_dataset), W, H)
     Q, B = cli._positions("plane", W, H)
-    monkeypatch.setattr(dsmod, "read_channels", lambda *a, **k: pytest.fail("the whole aov.exr was read"))
+    monkeypatch.setattr(geometry, "read_channels", lambda *a, **k: pytest.fail("the whole aov.exr was read"))
     p, a = cli._positions(str(small_dataset), W, H, rows=(5, 17))
     assert np.array_equal(p, P[5:17]) and np.array_equal(a, A[5:17])
     q, b = cli._positions("plane", W, H, rows=(5, 17))

@@ -337,7 +337,7 @@ def fit_to_file(ds, basis, method: str = "constrained", *, weights=None, tol: fl
     # lights per sgemm: ``batch`` whatever the image's size.  A strip holds every image's
     # lines already, so the batch costs no memory (project_array copies ``b`` × 1536 values
     # per thread); the in-memory fit's batch shrinks with the image (two batches of whole
-    # images in STREAM_BATCH_BYTES: one light per sgemm from 12 Mpx at 48 lights), and one
+    # images in STREAM_BATCH_BYTES: one light per sgemm above 5.6 Mpx at 48 lights), and one
     # light per sgemm projects 9x slower than 48 (2.79 against 0.31 s/Mpx, 2 cores), the
     # fit's whole growth per pixel from 4 to 50 Mpx.  The weights then differ from the
     # in-memory fit's by float rounding only (test_large).

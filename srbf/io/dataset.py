@@ -25,6 +25,7 @@ from .._frozen import freeze
 from .._threads import read_ahead as _read_ahead
 from ..model.sphere import Frame, check_unit, grid_directions, hammersley
 from .exr import LARGE_PIXELS, atomic_path, exr_is_finite, read_channels, read_planar_into, read_rgb, read_rgb_into, remove_stale_temporaries, write_channels, write_rgb
+from .geometry import Geometry
 
 __all__ = ["FORMAT", "VERSION", "Dataset", "read_dataset", "DatasetWriter", "write_json_atomic", "image_name"]
 
@@ -82,7 +83,7 @@ def _load_manifest(path: str) -> dict:
 
 
 @dataclass
-class Dataset:
+class Dataset(Geometry):
     """A light-stack dataset on disk; images are read on demand.
 
     Attributes
@@ -298,51 +299,6 @@ class Dataset:
             raise SrbfError(f"hold_out must be in 2..{self.n_lights} (every n-th light held out), got {every}", param="hold_out")
         held = list(range(0, self.n_lights, n))
         return [i for i in range(self.n_lights) if i % n], held
-
-    # -- geometry ----------------------------------------------------------------------
-    @property
-    def has_geometry(self) -> bool:
-        return os.path.isfile(os.path.join(self.path, "aov.exr"))
-
-    def _aov(self) -> dict:
-        """The channels of ``aov.exr``, read and checked once per Dataset (callers copy)."""
-        if self._geometry is None:
-            self._geometry = self._read_aov()
-        return self._geometry
-
-    def _read_aov(self) -> dict:
-        p = os.path.join(self.path, "aov.exr")
-        if not os.path.isfile(p):
-            raise DatasetError(f"{self.path}: dataset has no aov.exr (per-pixel positions); it was imported without geometry")
-        ch = read_channels(p)
-        need = ["P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z", "A"]
-        miss = [c for c in need if c not in ch]
-        if miss:
-            raise DatasetError(f"{p}: missing channels {', '.join(miss)}")
-        for c in need:
-            if ch[c].shape != (self.height, self.width):
-                raise DatasetError(f"{p}: channel {c} has shape {ch[c].shape}, expected {(self.height, self.width)}")
-        return ch
-
-    def positions(self) -> np.ndarray:
-        """World positions ``(H, W, 3)`` float32 (0 where coverage is 0)."""
-        ch = self._aov()
-        return np.stack([ch["P.X"], ch["P.Y"], ch["P.Z"]], axis=-1)
-
-    def normals(self) -> np.ndarray:
-        """Shading normals ``(H, W, 3)`` float32 (0 where coverage is 0)."""
-        ch = self._aov()
-        return np.stack([ch["N.X"], ch["N.Y"], ch["N.Z"]], axis=-1)
-
-    def coverage(self) -> np.ndarray:
-        """Fraction of each pixel covered by geometry, ``(H, W)`` float32 in [0, 1]."""
-        if self.has_geometry:
-            return self._aov()["A"].copy()
-        p = os.path.join(self.path, "mask.exr")
-        if os.path.isfile(p):
-            ch = read_channels(p)
-            return next(iter(ch.values()))
-        return np.ones((self.height, self.width), np.float32)
 
     def mask(self) -> np.ndarray:
         """``(H, W)`` bool: pixels with any geometry / inside the capture's mask."""
