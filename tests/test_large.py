@@ -199,6 +199,46 @@ def test_out_of_core_coding_writes_the_in_memory_file_byte_for_byte(tmp_path, sm
     assert not [p for p in tmp_path.iterdir() if p.name.startswith("srbf-")]  # scratch removed
 
 
+def test_out_of_core_coder_reads_the_maps_once_and_each_plane_once_a_walk(tmp_path, small_dataset, monkeypatch):
+    """The coder's passes over data on disk: the maps' max |value| comes from their
+    writes (NaN included), the frame pass reads them once, and the rate model's
+    histograms are taken in the wavelet pass — every plane is read once by the wavelet and
+    once by each walk of the rate search, no more (at k = 49 and 50 Mpx a pass is 30 GB)."""
+    import srbf
+    from srbf.codec import outofcore
+    from srbf.codec.outofcore import MapFile, PlaneFile
+
+    ds = read_dataset(small_dataset)
+    r = srbf.fit(ds, basis="srbf", k=16)
+    k, H, W, _ = r.maps.shape
+    with MapFile(k, H, W, directory=tmp_path, rows=16) as mf:
+        mf.write_rows(0, r.maps)
+        reads = {"maps": 0, "planes": 0}
+        real_read = outofcore._Scratch._read
+
+        def counted(self, offset, count):
+            reads["planes" if isinstance(self, PlaneFile) else "maps"] += count
+            return real_read(self, offset, count)
+
+        monkeypatch.setattr(outofcore._Scratch, "_read", counted)
+        assert mf.max_abs() == float(np.abs(r.maps).max()) and reads["maps"] == 0
+        res = srbf.encode_maps(mf, r.basis, ds.directions, tmp_path / "ooc.srbf", bpp=1.0, frame=ds.frame, fit_info=r.info)
+        walks = res.rate_control["rounds"]
+        n = outofcore.n_planes(k, True)
+        assert reads["planes"] == n * H * W * (1 + len(walks))
+        # the frame pass, and the energy order's and the colour KLT's subsamples (every line at this size)
+        assert reads["maps"] == 3 * r.maps.size
+        bad = r.maps[:, :16].copy()
+        bad[3, 5, 7, 1] = np.nan
+        mf.write_rows(0, bad)
+        assert np.isnan(mf.max_abs())
+        mf.write_rows(0, r.maps[:, :16])  # written again: the line maxima are the new lines'
+        assert mf.max_abs() == float(np.abs(r.maps).max())
+    with MapFile(k, H, W, directory=tmp_path) as part:  # lines never written: read
+        part.write_rows(0, r.maps[:, :8])
+        assert part.max_abs() == float(np.abs(r.maps[:, :8]).max())
+
+
 def test_encode_goes_out_of_core_beyond_its_memory_and_says_so(tmp_path, small_dataset, monkeypatch):
     import srbf
     from srbf.codec import wavelet

@@ -36,6 +36,7 @@ from ..model.fitting import RTI_BASES, RTI_RIDGE, _Problem, _solve_tiles
 from ..model.projection import MAX_VALUE, project_array
 from ..model.quadrature import dataset_weights
 from .frame import forward_planes, n_planes
+from .ratecontrol import _log2_hist
 from .transform import fwd97
 
 __all__ = ["MapFile", "PlaneFile", "fit_to_file", "fit_strip", "strip_rows", "encode_planes_v2", "decode_bytes", "DEFAULT_STRIP_BYTES"]
@@ -130,6 +131,7 @@ class MapFile:
         self.directory = directory
         self.consumable = False
         self._strips = {}
+        self._line_max = np.full(int(H), -1.0)  # max |value| of each line as written (-1: not written)
         try:
             for y0 in range(0, H, self.rows):
                 self._strips[y0] = _Scratch((k, min(self.rows, H - y0), W, 3), directory, "srbf-maps-")
@@ -152,6 +154,8 @@ class MapFile:
     def write_rows(self, y0: int, a) -> None:
         k, H, W, _ = self.shape
         a = np.asarray(a, np.float32)
+        for r in range(a.shape[1]):  # each line's max |value| (NaN if it holds one): max_abs without a read
+            self._line_max[y0 + r] = max_abs(a[:, r])
         for s0, st, r0, r1 in self._spans(y0, y0 + a.shape[1]):
             n = st.shape[1]
             for i in range(k):
@@ -193,8 +197,12 @@ class MapFile:
         return self.shape[0]
 
     def max_abs(self, rows: int = 64) -> float:
-        """max |value| over the maps, strip by strip (NaN if one is NaN)."""
+        """max |value| over the maps (NaN if one is NaN): from what :meth:`write_rows`
+        saw when every line was written through it, else read strip by strip."""
         k, H, W, _ = self.shape
+        lm = self._line_max
+        if lm.size and not (lm < 0).any():
+            return float("nan") if np.isnan(lm).any() else float(lm.max())
         m = 0.0
         for y0 in range(0, H, rows):
             v = max_abs(self.read_rows(y0, min(H, y0 + rows)).reshape(1, -1))
@@ -391,10 +399,13 @@ def fit_to_file(ds, basis, method: str = "constrained", *, weights=None, tol: fl
 
 
 def encode_planes_v2(maps: MapFile, R, C, predict: bool, L: int, order, chroma_maps, scratch=None, workers=None,
-                     strip_bytes: int | None = None):
+                     strip_bytes: int | None = None, hist_stride: int = 2):
     """The planes of :func:`srbf.codec.wavelet.encode_maps_v2` — frame and colour, then
     the wavelet — in a :class:`PlaneFile`, strip by strip and plane by plane.  Returns
-    ``(PlaneFile, max |coefficient|)``."""
+    ``(PlaneFile, max |coefficient|, hist)``: ``hist`` the rate model's histograms of the
+    planes (:func:`srbf.codec.ratecontrol._log2_hist` at ``hist_stride``), taken while each
+    plane is in memory for its wavelet — one read of every plane fewer (30 GB at k = 49
+    and 50 Mpx, more than the page cache keeps)."""
     k, H, W, _ = maps.shape
     N = n_planes(k, predict)
     pf = PlaneFile(N, H, W, scratch)
@@ -412,19 +423,21 @@ def encode_planes_v2(maps: MapFile, R, C, predict: bool, L: int, order, chroma_m
             del planes
             if maps.consumable:  # the encoder's own maps: their disk back as soon as coded
                 maps.release_above(y1)
-        amax = np.zeros(N)
+        amax, hist = np.zeros(N), [None] * N
 
         def one(i):
             p = pf._read(i * H * W, H * W).reshape(1, H, W)
             fwd97(p, L, inplace=True, threads=1)
-            amax[i] = max(-float(p.min()), float(p.max())) if p.size else 0.0
+            hist[i] = _log2_hist(p, L, 1, 2, hist_stride)
+            amax[i] = hist[i][1][0] if p.size else 0.0
             pf.write_plane(i, p[0])
 
         map_threads(one, N, t)
     except BaseException:
         pf.close()
         raise
-    return pf, float(amax.max()) if N else 0.0
+    counts = np.concatenate([h[0] for h in hist]) if N else np.zeros((0, 1))
+    return pf, float(amax.max()) if N else 0.0, (counts, amax)
 
 
 def decode_bytes(k: int, H: int, W: int) -> int:

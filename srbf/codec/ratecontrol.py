@@ -99,8 +99,11 @@ def _log2_hist(coef, levels, workers, version=1, stride=1):
 class RateModel:
     """Proxy rate ``P(log Δ)`` per plane from the coefficient histogram (see the module)."""
 
-    def __init__(self, coef, levels, workers, version: int = 1, stride: int = 1):
-        hist, self.amax = _log2_hist(coef, levels, workers, version, stride)
+    def __init__(self, coef, levels, workers, version: int = 1, stride: int = 1, hist=None):
+        """``hist``: ``(counts (N, nbins), max |c| (N,))`` of :func:`_log2_hist` computed
+        already (the out-of-core coder's wavelet pass, where each plane is in memory);
+        ``coef`` is then not read."""
+        hist, self.amax = _log2_hist(coef, levels, workers, version, stride) if hist is None else hist
         nb = hist.shape[1]
         centre = (np.arange(nb) + 0.5) / _BINS_PER_OCTAVE + _LOG2_LO  # log2 of each bin
         z = np.zeros((hist.shape[0], 1))
@@ -401,7 +404,7 @@ def code_to_rate(coef, levels, share, payload, *, chroma_floor: bool = True, wor
 
 
 def code_one_step(coef, levels, payload, *, workers: int | None = None, tol: float = 0.005, max_walks: int = 10,
-                  version: int = 2, encode=None):
+                  version: int = 2, encode=None, hist=None):
     """Chunk payloads for the planes ``coef (N, H, W)`` all coded with **one** base step Δ,
     the one whose payloads total ``payload`` bytes (within ``tol``): the rate–distortion
     rule of bitstream version 2.
@@ -419,11 +422,12 @@ def code_one_step(coef, levels, payload, *, workers: int | None = None, tol: flo
     secant of the real totals when the model misses to one side).  Returns
     ``(payloads, step, rounds, walks per plane)``; the bytes do not depend on ``workers``.
     ``encode``: the coder (steps → per plane its payload, or a list of payloads: bitstream
-    3's tiles), default the whole-plane coder.
+    3's tiles), default the whole-plane coder.  ``hist``: the rate model's histograms
+    (:func:`_log2_hist` at stride 2) if computed already.
     """
     N = coef.shape[0]
     est = Estimator(coef, levels, workers=workers, version=version)
-    model = RateModel(coef, levels, est.workers, version, stride=2)  # a first guess: a quarter of the coefficients will do
+    model = RateModel(coef, levels, est.workers, version, stride=2, hist=hist)  # a first guess: a quarter of the coefficients will do
     planes = np.arange(N)
     amax = max(float(model.amax.max()) if N else 0.0, 1e-30)
     lo, hi = np.log(amax * 2.0**-22), np.log(amax * 8.0)

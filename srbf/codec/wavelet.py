@@ -164,8 +164,9 @@ def encode_maps_v2(maps, codec: dict, R, C, *, target_bytes: float, overhead: in
     N = n_planes(k, predict)
     t = plane_threads(N, N * H * W) if workers is None else max(1, int(workers))
     if isinstance(maps, MapFile):  # out of core: the same planes, a strip or a plane at a time, on disk
-        coef, amax = encode_planes_v2(maps, R, C, predict, L, order, chroma_maps, scratch=maps.directory, workers=workers)
+        coef, amax, hist = encode_planes_v2(maps, R, C, predict, L, order, chroma_maps, scratch=maps.directory, workers=workers)
     else:
+        hist = None
         planes = forward_planes(maps, R, C, predict, threads=t, order=order)
         if chroma_maps is not None:  # chroma (residuals) of the first chroma_maps frame planes only
             for i in range(min(chroma_maps, k), k):
@@ -180,7 +181,7 @@ def encode_maps_v2(maps, codec: dict, R, C, *, target_bytes: float, overhead: in
         payload = target_bytes - overhead
         tiled = codec.get("version") == 3
         enc = (lambda st: encode_tiles(coef, st, L, int(codec["tile"]), threads=t)) if tiled else None  # noqa: E731
-        chunks, step, rounds, walks = code_one_step(coef, L, payload, workers=workers, tol=tol, version=2, encode=enc)
+        chunks, step, rounds, walks = code_one_step(coef, L, payload, workers=workers, tol=tol, version=2, encode=enc, hist=hist)
     finally:
         if isinstance(maps, MapFile):
             coef.close()
