@@ -24,6 +24,7 @@ import os
 import tempfile
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -43,6 +44,8 @@ __all__ = ["MapFile", "PlaneFile", "fit_to_file", "fit_strip", "strip_rows", "en
 
 #: bytes of images read per strip while fitting (all lights' lines of the strip)
 DEFAULT_STRIP_BYTES = 256 << 20
+#: planes the rate search's walks read ahead of the coder (:class:`PlaneFile`)
+READ_AHEAD = 1
 
 
 class _Scratch:
@@ -228,20 +231,41 @@ class PlaneFile(_Scratch):
     """Coefficient planes ``(N, H, W)`` float32 on disk that the rate search and the
     coder index like an array: ``p[i]``, ``p[i, rows, cols]`` and ``p[a:b]`` read plane(s)
     when asked; each thread keeps the last plane it read (the coder asks for one plane's
-    subbands one after another), :meth:`forget` drops them."""
+    subbands one after another), :meth:`forget` drops them.
 
-    def __init__(self, N, H, W, directory=None):
+    ``read_ahead``: planes read in the background past the last one asked for (the coder
+    asks in increasing order, one pass per walk), so that a thread finds its next plane
+    read when it is done with one — at 50 Mpx a plane is 200 MB, 0.1 s from disk
+    against ~0.5 s to code it; each costs a plane of memory."""
+
+    def __init__(self, N, H, W, directory=None, read_ahead: int = 0):
         super().__init__((N, H, W), directory, "srbf-planes-")
         self._cache = {}
         self._lock = threading.Lock()
+        self.read_ahead = int(read_ahead)
+        self._ahead, self._taken, self._pool = {}, set(), None
+
+    def _fetch(self, i: int) -> np.ndarray:
+        _, H, W = self.shape
+        return self._read(i * H * W, H * W).reshape(H, W)
 
     def plane(self, i: int) -> np.ndarray:
         tid = threading.get_ident()
         hit = self._cache.get(tid)
         if hit is not None and hit[0] == i:
             return hit[1]
-        _, H, W = self.shape
-        a = self._read(i * H * W, H * W).reshape(H, W)
+        with self._lock:
+            fut = self._ahead.pop(i, None)
+            if self.read_ahead > 0:
+                if i == 0:  # a pass starts
+                    self._taken.clear()
+                self._taken.add(i)
+                if self._pool is None:
+                    self._pool = ThreadPoolExecutor(1, thread_name_prefix="srbf-read-ahead")
+                for j in range(i + 1, min(self.shape[0], i + 1 + self.read_ahead)):
+                    if j not in self._taken and j not in self._ahead:
+                        self._ahead[j] = self._pool.submit(self._fetch, j)
+        a = fut.result() if fut is not None else self._fetch(i)
         with self._lock:
             self._cache[tid] = (i, a)
         return a
@@ -249,9 +273,25 @@ class PlaneFile(_Scratch):
     def forget(self) -> None:
         with self._lock:
             self._cache.clear()
+            for f in self._ahead.values():
+                f.cancel()
+            self._ahead.clear()
+
+    def close(self) -> None:
+        self.forget()
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+        super().close()
 
     def write_plane(self, i: int, a) -> None:
         _, H, W = self.shape
+        with self._lock:
+            f = self._ahead.pop(i, None)
+        if f is not None:
+            f.cancel()
+            if not f.cancelled():
+                f.exception()  # a read in flight finishes before the write
         self._write(i * H * W, a)
         with self._lock:
             for t, (j, _) in list(self._cache.items()):
@@ -433,6 +473,7 @@ def encode_planes_v2(maps: MapFile, R, C, predict: bool, L: int, order, chroma_m
             pf.write_plane(i, p[0])
 
         map_threads(one, N, t)
+        pf.read_ahead = READ_AHEAD  # from here on the walks read the planes, in order
     except BaseException:
         pf.close()
         raise
