@@ -239,6 +239,48 @@ def test_out_of_core_coder_reads_the_maps_once_and_each_plane_once_a_walk(tmp_pa
         assert part.max_abs() == float(np.abs(r.maps[:, :8]).max())
 
 
+def test_planes_on_disk_past_the_page_cache_read_back_what_was_written(tmp_path, small_dataset, monkeypatch):
+    """O_DIRECT scratch (planes larger than the page cache): aligned spans go direct, the
+    rest (unaligned offsets, lengths and memory) through the page cache, and every read
+    gives back what was written — and the coder's file is the in-memory coder's."""
+    import filecmp
+
+    import srbf
+    from srbf.codec import outofcore
+    from srbf.codec.outofcore import MapFile, PlaneFile
+
+    rng = np.random.default_rng(3)
+    N, H, W = 3, 37, 53  # a plane of 7844 bytes: unaligned planes, rows and tails
+    ref = rng.standard_normal((N, H, W)).astype(np.float32)
+    with PlaneFile(N, H, W, tmp_path, direct=True) as pf:
+        if pf._dfd is None:
+            pytest.skip("this file system has no O_DIRECT")
+        assert pf.stride * 4 % 4096 == 0
+        for y0 in range(0, H, 10):
+            pf.write_rows(y0, ref[:, y0 : y0 + 10])
+        np.testing.assert_array_equal(pf[0:N], ref)
+        big = rng.standard_normal((H * 4, W * 8)).astype(np.float32)
+    with PlaneFile(2, H * 4, W * 8, tmp_path, direct=True) as pf:
+        pf.write_plane(1, big[:, :])  # aligned memory or not, both go through
+        pf.write_plane(0, big[::-1].copy())
+        np.testing.assert_array_equal(pf.plane(1), big)
+        np.testing.assert_array_equal(pf.plane(0), big[::-1])
+        back = pf.plane(1)
+        assert back.ctypes.data % 4096 == 0  # read into aligned memory, written from it directly
+        pf.write_plane(0, back)
+        pf.forget()
+        np.testing.assert_array_equal(pf.plane(0), big)
+    monkeypatch.setattr(outofcore, "_mem_available", lambda: 1)  # every PlaneFile goes direct
+    ds = read_dataset(small_dataset)
+    r = srbf.fit(ds, basis="srbf", k=9)
+    kw = dict(bpp=1.0, frame=ds.frame, fit_info=r.info)
+    with MapFile(*r.maps.shape[:3], directory=tmp_path) as mf:
+        mf.write_rows(0, r.maps)
+        srbf.encode_maps(r.maps, r.basis, ds.directions, tmp_path / "mem.srbf", **kw)
+        srbf.encode_maps(mf, r.basis, ds.directions, tmp_path / "ooc.srbf", **kw)
+    assert filecmp.cmp(tmp_path / "mem.srbf", tmp_path / "ooc.srbf", shallow=False)
+
+
 def test_encode_goes_out_of_core_beyond_its_memory_and_says_so(tmp_path, small_dataset, monkeypatch):
     import srbf
     from srbf.codec import wavelet

@@ -48,14 +48,47 @@ DEFAULT_STRIP_BYTES = 256 << 20
 READ_AHEAD = 1
 
 
+#: the alignment of O_DIRECT transfers (offset, length and buffer address)
+_ALIGN = 4096
+#: bytes copied at a time into an aligned buffer for a direct write of unaligned memory
+_COPY_BYTES = 16 << 20
+
+
+def _aligned_empty(count: int) -> np.ndarray:
+    """``count`` float32, the first at an address aligned for O_DIRECT."""
+    raw = np.empty(count * 4 + _ALIGN, np.uint8)
+    off = (-raw.ctypes.data) % _ALIGN
+    return raw[off : off + count * 4].view(np.float32)
+
+
+def _mem_available() -> int:
+    """The kernel's estimate of memory available to new work (page cache included), or 0."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0
+
+
 class _Scratch:
     """A float32 array of ``shape`` in a scratch file, read and written by explicit I/O
-    (never memory-mapped: mapped pages would count as the process's memory)."""
+    (never memory-mapped: mapped pages would count as the process's memory).
 
-    def __init__(self, shape, directory=None, prefix="srbf-scratch-"):
+    ``direct``: move aligned spans with O_DIRECT, past the page cache (the rest, and file
+    systems without O_DIRECT, through it).  For scratch larger than the page cache can
+    keep: each pass would otherwise evict what the next needs, and on this project's VM a
+    buffered write runs at 0.76 GB/s and an uncached buffered read at 0.97, against 1.75
+    and 3.3 direct (200 MB transfers).  ``size``: floats in the file if more than the
+    shape's (padding)."""
+
+    def __init__(self, shape, directory=None, prefix="srbf-scratch-", direct: bool = False, size: int | None = None):
         self.shape = tuple(int(s) for s in shape)
-        self.size = int(np.prod(self.shape))
+        self.size = int(np.prod(self.shape)) if size is None else int(size)
         self.dtype = np.dtype(np.float32)
+        self._dfd = None
         try:
             fd, self.path = tempfile.mkstemp(prefix=prefix, suffix=".f32", dir=directory)
         except OSError as e:
@@ -67,33 +100,63 @@ class _Scratch:
             os.unlink(self.path)
             raise SrbfError(f"{self.path}: cannot make {self.size * 4 / 2**30:.1f} GiB of scratch space ({e.strerror or e})") from None
         self._fd = fd
+        if direct and hasattr(os, "O_DIRECT"):
+            try:
+                self._dfd = os.open(self.path, os.O_RDWR | os.O_DIRECT)
+            except OSError:  # e.g. tmpfs: the page cache it is
+                self._dfd = None
 
     @property
     def ndim(self):
         return len(self.shape)
 
+    def _direct_span(self, offset: int, nbytes: int, address: int | None) -> int:
+        """Bytes from the start of a transfer at float ``offset`` that can go direct."""
+        if self._dfd is None or (offset * 4) % _ALIGN or (address is not None and address % _ALIGN):
+            return 0
+        return nbytes // _ALIGN * _ALIGN
+
     def _read(self, offset: int, count: int) -> np.ndarray:
-        out = np.empty(count, np.float32)
+        out = np.empty(count, np.float32) if self._dfd is None else _aligned_empty(count)
         mv = memoryview(out).cast("B")
+        nd = self._direct_span(offset, mv.nbytes, out.ctypes.data)
         done = 0
         while done < mv.nbytes:
-            n = os.preadv(self._fd, [mv[done:]], offset * 4 + done)
+            fd = self._dfd if done < nd else self._fd
+            n = os.preadv(fd, [mv[done:nd] if done < nd else mv[done:]], offset * 4 + done)
             if n <= 0:
                 raise SrbfError(f"{self.path}: scratch file ended early")
             done += n
         return out
 
-    def _write(self, offset: int, a: np.ndarray) -> None:
-        mv = memoryview(np.ascontiguousarray(a, np.float32)).cast("B")
+    def _pwrite(self, fd: int, mv, at: int) -> None:
         done = 0
         while done < mv.nbytes:
             try:
-                n = os.pwritev(self._fd, [mv[done:]], offset * 4 + done)
+                n = os.pwritev(fd, [mv[done:]], at + done)
             except OSError as e:
                 raise SrbfError(f"{self.path}: cannot write scratch data ({e.strerror or e})") from None
             done += n
 
+    def _write(self, offset: int, a: np.ndarray) -> None:
+        a = np.ascontiguousarray(a, np.float32)
+        mv = memoryview(a.reshape(-1)).cast("B")
+        nd = self._direct_span(offset, mv.nbytes, None)
+        if nd and a.ctypes.data % _ALIGN == 0:
+            self._pwrite(self._dfd, mv[:nd], offset * 4)
+        elif nd:  # unaligned memory: through an aligned buffer, a few MB at a time
+            buf = memoryview(_aligned_empty(min(nd, _COPY_BYTES) // 4)).cast("B")
+            for b0 in range(0, nd, buf.nbytes):
+                n = min(buf.nbytes, nd - b0)
+                buf[:n] = mv[b0 : b0 + n]
+                self._pwrite(self._dfd, buf[:n], offset * 4 + b0)
+        if nd < mv.nbytes:
+            self._pwrite(self._fd, mv[nd:], offset * 4 + nd)
+
     def close(self) -> None:
+        if self._dfd is not None:
+            os.close(self._dfd)
+            self._dfd = None
         if self._fd is not None:
             os.close(self._fd)
             self._fd = None
@@ -236,10 +299,19 @@ class PlaneFile(_Scratch):
     ``read_ahead``: planes read in the background past the last one asked for (the coder
     asks in increasing order, one pass per walk), so that a thread finds its next plane
     read when it is done with one — at 50 Mpx a plane is 200 MB, 0.1 s from disk
-    against ~0.5 s to code it; each costs a plane of memory."""
+    against ~0.5 s to code it; each costs a plane of memory.
 
-    def __init__(self, N, H, W, directory=None, read_ahead: int = 0):
-        super().__init__((N, H, W), directory, "srbf-planes-")
+    ``direct``: O_DIRECT transfers (see :class:`_Scratch`); default when the planes are
+    more than half the memory available (then no pass finds the last one's planes in the
+    page cache anyway).  Each plane starts on an aligned offset (``stride`` floats)."""
+
+    def __init__(self, N, H, W, directory=None, read_ahead: int = 0, direct: bool | None = None):
+        stride = -(-H * W * 4 // _ALIGN) * _ALIGN // 4
+        if direct is None:
+            avail = _mem_available()
+            direct = 0 < avail < 2 * N * stride * 4
+        super().__init__((N, H, W), directory, "srbf-planes-", direct=direct, size=N * stride)
+        self.stride = stride
         self._cache = {}
         self._lock = threading.Lock()
         self.read_ahead = int(read_ahead)
@@ -247,7 +319,7 @@ class PlaneFile(_Scratch):
 
     def _fetch(self, i: int) -> np.ndarray:
         _, H, W = self.shape
-        return self._read(i * H * W, H * W).reshape(H, W)
+        return self._read(i * self.stride, H * W).reshape(H, W)
 
     def plane(self, i: int) -> np.ndarray:
         tid = threading.get_ident()
@@ -292,7 +364,7 @@ class PlaneFile(_Scratch):
             f.cancel()
             if not f.cancelled():
                 f.exception()  # a read in flight finishes before the write
-        self._write(i * H * W, a)
+        self._write(i * self.stride, a)
         with self._lock:
             for t, (j, _) in list(self._cache.items()):
                 if j == i:
@@ -302,7 +374,7 @@ class PlaneFile(_Scratch):
         """Lines ``y0..`` of every plane from ``a`` ``(N, rows, W)``."""
         N, H, W = self.shape
         for i in range(N):
-            self._write((i * H + y0) * W, a[i])
+            self._write(i * self.stride + y0 * W, a[i])
 
     def __getitem__(self, key):
         if isinstance(key, (int, np.integer)):
@@ -466,7 +538,7 @@ def encode_planes_v2(maps: MapFile, R, C, predict: bool, L: int, order, chroma_m
         amax, hist = np.zeros(N), [None] * N
 
         def one(i):
-            p = pf._read(i * H * W, H * W).reshape(1, H, W)
+            p = pf._fetch(i).reshape(1, H, W)
             fwd97(p, L, inplace=True, threads=1)
             hist[i] = _log2_hist(p, L, 1, 2, hist_stride)
             amax[i] = hist[i][1][0] if p.size else 0.0
