@@ -205,7 +205,7 @@ def test_out_of_core_coder_reads_the_maps_once_and_each_plane_once_a_walk(tmp_pa
     histograms are taken in the wavelet pass — every plane is read once by the wavelet and
     once by each walk of the rate search, no more (at k = 49 and 50 Mpx a pass is 30 GB)."""
     import srbf
-    from srbf.codec import outofcore
+    from srbf.codec import outofcore, scratch
     from srbf.codec.outofcore import MapFile, PlaneFile
 
     ds = read_dataset(small_dataset)
@@ -214,13 +214,13 @@ def test_out_of_core_coder_reads_the_maps_once_and_each_plane_once_a_walk(tmp_pa
     with MapFile(k, H, W, directory=tmp_path, rows=16) as mf:
         mf.write_rows(0, r.maps)
         reads = {"maps": 0, "planes": 0}
-        real_read = outofcore._Scratch._read
+        real_read = scratch._Scratch._read
 
         def counted(self, offset, count):
             reads["planes" if isinstance(self, PlaneFile) else "maps"] += count
             return real_read(self, offset, count)
 
-        monkeypatch.setattr(outofcore._Scratch, "_read", counted)
+        monkeypatch.setattr(scratch._Scratch, "_read", counted)
         assert mf.max_abs() == float(np.abs(r.maps).max()) and reads["maps"] == 0
         res = srbf.encode_maps(mf, r.basis, ds.directions, tmp_path / "ooc.srbf", bpp=1.0, frame=ds.frame, fit_info=r.info)
         walks = res.rate_control["rounds"]
@@ -246,7 +246,8 @@ def test_planes_on_disk_past_the_page_cache_read_back_what_was_written(tmp_path,
     import filecmp
 
     import srbf
-    from srbf.codec import outofcore
+    from srbf.codec import scratch
+    from srbf.codec.large import decode_out_of_core
     from srbf.codec.outofcore import MapFile, PlaneFile
 
     rng = np.random.default_rng(3)
@@ -270,7 +271,7 @@ def test_planes_on_disk_past_the_page_cache_read_back_what_was_written(tmp_path,
         pf.write_plane(0, back)
         pf.forget()
         np.testing.assert_array_equal(pf.plane(0), big)
-    monkeypatch.setattr(outofcore, "_mem_available", lambda: 1)  # every PlaneFile goes direct
+    monkeypatch.setattr(scratch, "_mem_available", lambda: 1)  # every PlaneFile goes direct
     ds = read_dataset(small_dataset)
     r = srbf.fit(ds, basis="srbf", k=9)
     kw = dict(bpp=1.0, frame=ds.frame, fit_info=r.info)
@@ -279,6 +280,10 @@ def test_planes_on_disk_past_the_page_cache_read_back_what_was_written(tmp_path,
         srbf.encode_maps(r.maps, r.basis, ds.directions, tmp_path / "mem.srbf", **kw)
         srbf.encode_maps(mf, r.basis, ds.directions, tmp_path / "ooc.srbf", **kw)
     assert filecmp.cmp(tmp_path / "mem.srbf", tmp_path / "ooc.srbf", shallow=False)
+    a, b = srbf.decode(tmp_path / "ooc.srbf"), decode_out_of_core(tmp_path / "ooc.srbf", scratch=tmp_path, strip_bytes=32 << 10)
+    with b.maps:  # the decoder's planes on disk, direct too
+        for i in range(9):
+            np.testing.assert_array_equal(b.maps[i], a.maps[i])
 
 
 def test_encode_goes_out_of_core_beyond_its_memory_and_says_so(tmp_path, small_dataset, monkeypatch):

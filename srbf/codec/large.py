@@ -142,7 +142,7 @@ def decode_out_of_core(path, indices=None, scratch=None, workers=None, strip_byt
         out = MapFile(len(idx), H, W, scratch, rows=rows)
         for y0 in range(0, H, rows):
             y1 = min(H, y0 + rows)
-            planes = np.stack([pf._read((i * H + y0) * W, (y1 - y0) * W).reshape(y1 - y0, W) for i in range(N)])
+            planes = np.stack([pf.read_rows(i, y0, y1) for i in range(N)])
             maps = inverse_maps(planes, T, matrix, predict, idx, threads=t, order=order)
             if not np.all(np.isfinite(maps)):
                 raise FormatError(f"{info.path}: decoded maps contain NaN or Inf (corrupt file)")
