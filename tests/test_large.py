@@ -243,6 +243,7 @@ def test_planes_on_disk_past_the_page_cache_read_back_what_was_written(tmp_path,
     """O_DIRECT scratch (planes larger than the page cache): aligned spans go direct, the
     rest (unaligned offsets, lengths and memory) through the page cache, and every read
     gives back what was written — and the coder's file is the in-memory coder's."""
+    import errno
     import filecmp
 
     import srbf
@@ -271,6 +272,19 @@ def test_planes_on_disk_past_the_page_cache_read_back_what_was_written(tmp_path,
         pf.write_plane(0, back)
         pf.forget()
         np.testing.assert_array_equal(pf.plane(0), big)
+    for refuse in ("pwritev", "preadv"):  # a file system that opens O_DIRECT but refuses its transfers
+        with PlaneFile(2, H * 4, W * 8, tmp_path, direct=True) as pf, monkeypatch.context() as m:
+            real = getattr(scratch.os, refuse)
+
+            def refused(fd, *a, real=real, pf=pf):
+                if fd == pf._dfd:
+                    raise OSError(errno.EINVAL, "Invalid argument")
+                return real(fd, *a)
+
+            m.setattr(scratch.os, refuse, refused)
+            pf.write_plane(0, big)
+            np.testing.assert_array_equal(pf.plane(0), big)
+            assert pf._direct_off
     monkeypatch.setattr(scratch, "_mem_available", lambda: 1)  # every PlaneFile goes direct
     ds = read_dataset(small_dataset)
     r = srbf.fit(ds, basis="srbf", k=9)

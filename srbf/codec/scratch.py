@@ -4,6 +4,7 @@ and written by explicit I/O — past the page cache (O_DIRECT) where they are la
 it can keep."""
 from __future__ import annotations
 
+import errno
 import os
 import tempfile
 import threading
@@ -27,6 +28,10 @@ def _aligned_empty(count: int) -> np.ndarray:
     raw = np.empty(count * 4 + _ALIGN, np.uint8)
     off = (-raw.ctypes.data) % _ALIGN
     return raw[off : off + count * 4].view(np.float32)
+
+
+class _Refused(Exception):
+    """A direct write the file system refused (see :meth:`_Scratch._refused`)."""
 
 
 def _mem_available() -> int:
@@ -56,7 +61,7 @@ class _Scratch:
         self.shape = tuple(int(s) for s in shape)
         self.size = int(np.prod(self.shape)) if size is None else int(size)
         self.dtype = np.dtype(np.float32)
-        self._dfd = None
+        self._dfd, self._direct_off = None, False  # _direct_off: the file system refused a direct transfer
         try:
             fd, self.path = tempfile.mkstemp(prefix=prefix, suffix=".f32", dir=directory)
         except OSError as e:
@@ -80,9 +85,17 @@ class _Scratch:
 
     def _direct_span(self, offset: int, nbytes: int, address: int | None) -> int:
         """Bytes from the start of a transfer at float ``offset`` that can go direct."""
-        if self._dfd is None or (offset * 4) % _ALIGN or (address is not None and address % _ALIGN):
+        if self._dfd is None or self._direct_off or (offset * 4) % _ALIGN or (address is not None and address % _ALIGN):
             return 0
         return nbytes // _ALIGN * _ALIGN
+
+    def _refused(self, e: OSError) -> bool:
+        """A direct transfer refused as such (EINVAL: a file system that opens O_DIRECT but
+        does not do it): the rest goes through the page cache."""
+        if e.errno == errno.EINVAL:
+            self._direct_off = True
+            return True
+        return False
 
     def _read(self, offset: int, count: int) -> np.ndarray:
         out = np.empty(count, np.float32) if self._dfd is None else _aligned_empty(count)
@@ -90,8 +103,14 @@ class _Scratch:
         nd = self._direct_span(offset, mv.nbytes, out.ctypes.data)
         done = 0
         while done < mv.nbytes:
-            fd = self._dfd if done < nd else self._fd
-            n = os.preadv(fd, [mv[done:nd] if done < nd else mv[done:]], offset * 4 + done)
+            direct = done < nd
+            try:
+                n = os.preadv(self._dfd if direct else self._fd, [mv[done:nd] if direct else mv[done:]], offset * 4 + done)
+            except OSError as e:
+                if direct and self._refused(e):
+                    nd = 0
+                    continue
+                raise SrbfError(f"{self.path}: cannot read scratch data ({e.strerror or e})") from None
             if n <= 0:
                 raise SrbfError(f"{self.path}: scratch file ended early")
             done += n
@@ -103,6 +122,8 @@ class _Scratch:
             try:
                 n = os.pwritev(fd, [mv[done:]], at + done)
             except OSError as e:
+                if fd == self._dfd and self._refused(e):
+                    raise _Refused() from None
                 raise SrbfError(f"{self.path}: cannot write scratch data ({e.strerror or e})") from None
             done += n
 
@@ -110,14 +131,17 @@ class _Scratch:
         a = np.ascontiguousarray(a, np.float32)
         mv = memoryview(a.reshape(-1)).cast("B")
         nd = self._direct_span(offset, mv.nbytes, None)
-        if nd and a.ctypes.data % _ALIGN == 0:
-            self._pwrite(self._dfd, mv[:nd], offset * 4)
-        elif nd:  # unaligned memory: through an aligned buffer, a few MB at a time
-            buf = memoryview(_aligned_empty(min(nd, _COPY_BYTES) // 4)).cast("B")
-            for b0 in range(0, nd, buf.nbytes):
-                n = min(buf.nbytes, nd - b0)
-                buf[:n] = mv[b0 : b0 + n]
-                self._pwrite(self._dfd, buf[:n], offset * 4 + b0)
+        try:
+            if nd and a.ctypes.data % _ALIGN == 0:
+                self._pwrite(self._dfd, mv[:nd], offset * 4)
+            elif nd:  # unaligned memory: through an aligned buffer, a few MB at a time
+                buf = memoryview(_aligned_empty(min(nd, _COPY_BYTES) // 4)).cast("B")
+                for b0 in range(0, nd, buf.nbytes):
+                    n = min(buf.nbytes, nd - b0)
+                    buf[:n] = mv[b0 : b0 + n]
+                    self._pwrite(self._dfd, buf[:n], offset * 4 + b0)
+        except _Refused:
+            nd = 0
         if nd < mv.nbytes:
             self._pwrite(self._fd, mv[nd:], offset * 4 + nd)
 
