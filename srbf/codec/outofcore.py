@@ -34,7 +34,7 @@ from ..model.fitting import RTI_BASES, RTI_RIDGE, _Problem, _solve_tiles
 from ..model.projection import MAX_VALUE, project_array
 from ..model.quadrature import dataset_weights
 from .frame import forward_planes, n_planes
-from .ratecontrol import _log2_hist
+from .ratecontrol import HIST_STRIDE, _log2_hist
 from .scratch import MapFile, PlaneFile
 from .transform import fwd97
 
@@ -171,11 +171,11 @@ def fit_to_file(ds, basis, method: str = "constrained", *, weights=None, tol: fl
 
 
 def encode_planes_v2(maps: MapFile, R, C, predict: bool, L: int, order, chroma_maps, scratch=None, workers=None,
-                     strip_bytes: int | None = None, hist_stride: int = 2):
+                     strip_bytes: int | None = None):
     """The planes of :func:`srbf.codec.wavelet.encode_maps_v2` — frame and colour, then
     the wavelet — in a :class:`PlaneFile`, strip by strip and plane by plane.  Returns
     ``(PlaneFile, max |coefficient|, hist)``: ``hist`` the rate model's histograms of the
-    planes (:func:`srbf.codec.ratecontrol._log2_hist` at ``hist_stride``), taken while each
+    planes as :func:`srbf.codec.ratecontrol.code_one_step` would take them, taken while each
     plane is in memory for its wavelet — one read of every plane fewer (30 GB at k = 49
     and 50 Mpx, more than the page cache keeps)."""
     k, H, W, _ = maps.shape
@@ -200,7 +200,7 @@ def encode_planes_v2(maps: MapFile, R, C, predict: bool, L: int, order, chroma_m
         def one(i):
             p = pf._fetch(i).reshape(1, H, W)
             fwd97(p, L, inplace=True, threads=1)
-            hist[i] = _log2_hist(p, L, 1, 2, hist_stride)
+            hist[i] = _log2_hist(p, L, 1, 2, HIST_STRIDE)  # bitstream 2's model, as code_one_step's
             amax[i] = hist[i][1][0] if p.size else 0.0
             pf.write_plane(i, p[0])
 

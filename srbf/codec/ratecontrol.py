@@ -34,6 +34,8 @@ KAPPA_PRIOR = 1.9
 #: the steepest log κ per log step the model believes (a jump in a plane's bytes would
 #: otherwise make it extrapolate wildly)
 KAPPA_SLOPE = 1.0
+#: the one-step search's rate model reads every HIST_STRIDE-th row and column of a subband
+HIST_STRIDE = 2
 _LOG2_LO, _LOG2_HI = -160, 130  # histogram range of log2(|c| g) (float32 values fit)
 
 
@@ -423,11 +425,11 @@ def code_one_step(coef, levels, payload, *, workers: int | None = None, tol: flo
     ``(payloads, step, rounds, walks per plane)``; the bytes do not depend on ``workers``.
     ``encode``: the coder (steps → per plane its payload, or a list of payloads: bitstream
     3's tiles), default the whole-plane coder.  ``hist``: the rate model's histograms
-    (:func:`_log2_hist` at stride 2) if computed already.
+    (:func:`_log2_hist` at :data:`HIST_STRIDE`) if computed already.
     """
     N = coef.shape[0]
     est = Estimator(coef, levels, workers=workers, version=version)
-    model = RateModel(coef, levels, est.workers, version, stride=2, hist=hist)  # a first guess: a quarter of the coefficients will do
+    model = RateModel(coef, levels, est.workers, version, stride=HIST_STRIDE, hist=hist)  # a first guess: a quarter of the coefficients will do
     planes = np.arange(N)
     amax = max(float(model.amax.max()) if N else 0.0, 1e-30)
     lo, hi = np.log(amax * 2.0**-22), np.log(amax * 8.0)

@@ -290,8 +290,9 @@ class PlaneFile(_Scratch):
 
     ``read_ahead``: planes read in the background past the last one asked for (the coder
     asks in increasing order, one pass per walk), so that a thread finds its next plane
-    read when it is done with one — at 50 Mpx a plane is 200 MB, 0.1 s from disk
-    against ~0.5 s to code it; each costs a plane of memory.
+    read when it is done with one — at 50 Mpx a plane is 200 MB, 0.06–0.12 s from disk
+    direct against ~0.3 s to code it (3 walks of 149 planes in 75 s on 2 threads); each
+    costs a plane of memory.
 
     ``direct``: O_DIRECT transfers (see :class:`_Scratch`); default when the planes are
     more than half the memory available (then no pass finds the last one's planes in the
