@@ -127,7 +127,15 @@ def test_basis_auto_scores_every_candidate_by_hold_out_and_keeps_the_best(small_
     assert [(s["basis"], s["k"]) for s in sel["scores"]] == [(b, min(k, ds.n_lights) if b == "pca" else k) for b, k in CANDIDATES]
     scored = [s for s in sel["scores"] if s.get("psnr_db") is not None]
     assert len(scored) >= len(CANDIDATES) - (0 if HAS_JAX else 1)
-    best = max(scored, key=lambda s: s["psnr_db"])
+    top = max(scored, key=lambda s: s["psnr_db"])
+    # the top score is chosen if it is SRBF's, or if it beats the best SRBF significantly (sel["test"])
+    ours = max((s for s in scored if s["basis"] == "srbf"), key=lambda s: s["psnr_db"])
+    t = sel.get("test")
+    assert (t is None) == (top["basis"] == "srbf")
+    if t is not None:
+        assert t["best"] == {"basis": top["basis"], "k": top["k"]} and t["against"] == {"basis": "srbf", "k": ours["k"]}
+        assert t["lights"] == len(ds.held_out_split(4)[1]) and 0 < t["p"] <= 1 and t["switched"] == (t["p"] < t["alpha"])
+    best = top if t is None or t["switched"] else ours
     assert sel["chosen"] == {"basis": best["basis"], "k": best["k"]} and (r.basis, r.k) == (best["basis"], best["k"])
     assert decode(f).basis.kind == best["basis"] and sel["validation"] == {"every": 4, "of": ds.n_lights}
     # SRBF candidates: the spread searched in the fold (one split: one scale each), from the search's grid
@@ -149,14 +157,62 @@ def test_basis_auto_scores_every_candidate_by_hold_out_and_keeps_the_best(small_
     assert "chosen by --basis auto" in info.stdout and f"{best['basis']} k={best['k']}" in info.stdout
 
 
+def test_basis_auto_switches_from_srbf_only_on_a_significant_gain():
+    """A candidate that leads SRBF on average through one light (the winner's curse of few
+    validation lights) is not chosen; one that wins at every light is; the record says why."""
+    from srbf.codec.select import ALPHA, _significance
+
+    ours, hsh, pca = {"basis": "srbf", "k": 16, "psnr_db": 32.7}, {"basis": "hsh", "k": 4, "psnr_db": 34.5}, {"basis": "pca", "k": 9}
+    mse_srbf = np.full(9, 1e-3)
+    gain_db = np.array([-0.5] * 5 + [0.3] * 3 + [9.0])  # worse at 5 lights, 9 dB better at one
+    lucky = mse_srbf * 10 ** (-gain_db / 10)
+    t = _significance([ours, hsh, pca], {id(ours): mse_srbf, id(hsh): lucky})
+    assert t["best"] == {"basis": "hsh", "k": 4} and t["against"] == {"basis": "srbf", "k": 16}
+    assert t["mean_gain_db"] == pytest.approx(gain_db.mean(), abs=1e-3) and t["mean_gain_db"] > 0.5 and t["p"] >= ALPHA and not t["switched"] and t["lights"] == 9
+    steady = mse_srbf * 10 ** -0.05  # 0.5 dB better at every light
+    t = _significance([ours, hsh], {id(ours): mse_srbf, id(hsh): steady})
+    assert t["switched"] and t["p"] < ALPHA and t["mean_gain_db"] == pytest.approx(0.5, abs=1e-3)
+    assert _significance([dict(ours, psnr_db=35.0), hsh], {}) is None  # SRBF on top: nothing to test
+    assert _significance([hsh, pca], {}) is None  # no SRBF candidate scored (the budget): the top score
+    from srbf.codec.select import p_text  # the record rounds p to 4 decimals: 0 is below 0.0001, not 0
+    assert p_text(0) == "p < 0.0001" and p_text(0.455) == "p = 0.455" and p_text(1e-4) == "p = 0.0001"
+
+
 def test_basis_auto_keeps_to_its_budget_and_refuses_what_it_chooses_itself(small_dataset, tmp_path):
     ds = srbf.read_dataset(small_dataset)
     r = encode(ds, tmp_path / "a.srbf", basis="auto", bpp=0.5, budget=1e-3)
     sel = read_header(tmp_path / "a.srbf").header["selection"]
     assert "psnr_db" in sel["scores"][0] and all("time budget" in s["skipped"] for s in sel["scores"][1:])
     assert (r.basis, r.k) == ("ptm", 6)
+    info = run_module("srbf", "info", tmp_path / "a.srbf").stdout  # says what was skipped, and why
+    assert all(f"skipped {b} k={k}: the time budget" in info for b, k in [(s["basis"], s["k"]) for s in sel["scores"][1:]])
     for kw in ({"k": 9}, {"raw": True}, {"method": "ridge"}):
         with pytest.raises(srbf.SrbfError, match="auto"):
             encode(ds, tmp_path / "b.srbf", basis="auto", **kw)
     p = run_module("srbf", "encode", small_dataset, "-o", tmp_path / "c.srbf", "--basis", "auto", "--k", "9")
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and not (tmp_path / "c.srbf").exists()
+
+
+@pytest.mark.skipif(not HAS_JAX, reason="needs JAX (the [neural] extra)")
+def test_basis_auto_keeps_a_neural_winners_trial_model(small_dataset, tmp_path, monkeypatch):
+    """A neural winner is not trained again (select.REUSE): the file holds the model trained
+    in its trial, on the fitted lights of the split, and the record says so; a linear
+    winner is fitted again to all the lights."""
+    from srbf.codec import select
+
+    ds = srbf.read_dataset(small_dataset)
+    keep, _ = ds.held_out_split(4)
+    monkeypatch.setattr(select, "CANDIDATES", (("neural", 3),))  # the only candidate: it wins
+    r = encode(ds, tmp_path / "n.srbf", basis="auto", bpp=2.0, epochs=2)
+    sel = read_header(tmp_path / "n.srbf").header["selection"]
+    assert sel["chosen"] == {"basis": "neural", "k": 3} and sel["file"] == {"fit": "trial", "trained_on": len(keep), "of": ds.n_lights}
+    assert r.fit_result.directions.shape == (len(keep), 3)
+    np.testing.assert_allclose(r.fit_result.directions, ds.directions[keep])
+    dec = decode(tmp_path / "n.srbf")
+    assert dec.basis.kind == "neural" and dec.maps.shape[0] == 3
+    info = run_module("srbf", "info", tmp_path / "n.srbf")
+    assert f"trained on {len(keep)} of the {ds.n_lights} lights" in info.stdout
+    monkeypatch.setattr(select, "CANDIDATES", (("ptm", 6),))
+    r = encode(ds, tmp_path / "p.srbf", basis="auto", bpp=2.0)
+    sel = read_header(tmp_path / "p.srbf").header["selection"]
+    assert "file" not in sel and r.fit_result.directions.shape == (ds.n_lights, 3)

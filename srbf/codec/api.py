@@ -328,24 +328,26 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
     if hold_out is not None:
         held = {"every": int(hold_out), "of": data.n_lights}
         data = data.subset(data.held_out_split(hold_out)[0])
+    if scheduler is not None and (fitted is not None or basis == "auto"):
+        raise SrbfError("a Dask scheduler fits the dataset itself: not with fitted= or basis='auto'", param="scheduler")
     selection = None
     if basis == "auto":
         if fitted is not None or k is not None or method is not None or raw:
             raise SrbfError("basis='auto' chooses the representation, its k and its fit, at a rate: do not pass fitted, k, method "
                             "or raw", param="basis")
-        selection = choose(data, bpp, budget_s=budget, neural_ok=importlib.util.find_spec("jax") is not None,
-                           fit=lambda d, b, kk: fit_representation(d, b, kk, epochs=epochs, spread_scale="auto" if b == "srbf" else 1.0),
-                           encode=lambda m, b, dirs, p, r: encode_maps(m, b, dirs, p, bpp=r, frame=data.frame, irradiance=data.irradiance,
-                                                                       allocation=allocation, split=split, chroma=chroma),
-                           decode=decode, progress=progress)
+        selection, fitted = choose(data, bpp, budget_s=budget, neural_ok=importlib.util.find_spec("jax") is not None,
+                                   fit=lambda d, b, kk: fit_representation(d, b, kk, epochs=epochs, spread_scale="auto" if b == "srbf" else 1.0,
+                                                                           hdr=hdr and b == "neural"),
+                                   encode=lambda m, b, dirs, p, r: encode_maps(m, b, dirs, p, bpp=r, frame=data.frame,
+                                                                               irradiance=data.irradiance, allocation=allocation,
+                                                                               split=split, chroma=chroma),
+                                   decode=decode, progress=progress)  # fitted: a neural winner's trial model (select.REUSE)
         basis, k = selection["chosen"]["basis"], selection["chosen"]["k"]
         if basis == "srbf":  # its spread searched again on all the lights, as in each fold
             spread_scale = "auto"
         progress = None  # it counted candidates
-    if fitted is not None:
+    if fitted is not None and selection is None:
         _check_fitted(fitted, data, hold_out)
-    if scheduler is not None and (fitted is not None or basis == "auto"):
-        raise SrbfError("a Dask scheduler fits the dataset itself: not with fitted= or basis='auto'", param="scheduler")
     ooc = fitted is None and plan_out_of_core(data, basis, k, raw, allocation, memory, force=scheduler is not None)
     if ooc:
         res = fit_out_of_core(data, basis, k, method, spread_scale, ooc, scratch if scratch is not None else os.path.dirname(os.path.abspath(path)),
