@@ -24,6 +24,7 @@ nothing the clamp keeps is lost by it (the quantization to 8 bits itself costs a
 from __future__ import annotations
 
 import os
+from concurrent.futures import ThreadPoolExecutor
 from typing import ClassVar
 
 import av
@@ -79,17 +80,26 @@ class _PerImage(Codec):
     def save(self, rgb8, path, param) -> None:
         raise NotImplementedError
 
+    def _one(self, imgs, i, param, workdir):
+        p = os.path.join(workdir, f"{i:04d}{self.suffix}")
+        self.save(to_srgb8(imgs[i]), p, param)
+        return os.path.getsize(p), srgb8_to_linear(np.asarray(Image.open(p).convert("RGB")))
+
     def code(self, ds, imgs, param, workdir, keep=None):
+        """Each image through the codec, one per core (Pillow's encoders and decoders
+        release the GIL); sizes and errors summed in image order, so the figures are the
+        serial loop's exactly."""
         total = 0
         acc = PSNRAccumulator()
-        for i in range(len(imgs)):
-            p = os.path.join(workdir, f"{i:04d}{self.suffix}")
-            self.save(to_srgb8(imgs[i]), p, param)
-            total += os.path.getsize(p)
-            dec = srgb8_to_linear(np.asarray(Image.open(p).convert("RGB")))
-            acc.add(imgs[i], dec)
-            if keep is not None:
-                keep[i] = dec
+        threads = max(1, min(os.cpu_count() or 1, 8))
+        with ThreadPoolExecutor(threads) as ex:
+            for i0 in range(0, len(imgs), 4 * threads):  # a bounded window of decoded images in flight
+                idx = range(i0, min(len(imgs), i0 + 4 * threads))
+                for i, (size, dec) in zip(idx, ex.map(lambda i: self._one(imgs, i, param, workdir), idx)):
+                    total += size
+                    acc.add(imgs[i], dec)
+                    if keep is not None:
+                        keep[i] = dec
         return total, acc
 
 
