@@ -2,7 +2,8 @@
 
 1. render ding (128×128, the Table I 30×40 light grid, 16 spp, direct lighting);
 2. render Mitsuba ground truth under a point light moving around the vessel and a spot;
-3. fit and encode at 0.05 bpp (``srbf encode``);
+3. choose the representation by hold-out and encode at 0.05 bpp (``srbf encode --basis auto``),
+   and, for the first level alone, the paper's SRBF k = 25 uncoded (``--raw``);
 4. relight the moving point light and the spot from the file, compare with Mitsuba;
 5. the rate–distortion comparison against JPEG, JPEG 2000, MPEG-2, H.264, HEVC, SH, PCA;
 6. write ``demo/report.md`` with pictures, tables and the commands that reproduce them.
@@ -13,30 +14,31 @@ import argparse
 import json
 import math
 import os
-import shlex
-import shutil
-import subprocess
 import sys
 import time
 
 import numpy as np
 
 import srbf
+from srbf._checks import ordinal
 from srbf._cliutil import run_cli
-from srbf._errors import SrbfError
 from srbf.bench.rd import figure21
 from srbf.bench.report import progress, save_figure, table
 from srbf.bench.viewer import screenshot
+from srbf.codec.container import read_header
+from srbf.codec.select import CANDIDATES, p_text
 from srbf.io.colour import to_srgb8
-from srbf.io.exr import atomic_path, read_channels, read_rgb, write_rgb
+from srbf.io.exr import atomic_path, write_rgb
 from srbf.relight import Relighter, control_image
 from srbf.web import build_bundle, export_web_files, serve, u8_round_trip
 
+from .demoverify import ROOT, verify
 from .groundtruth import render_groundtruth
 from .lights import parse_size
 from .render import render_dataset
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+#: how the report names the representations
+_NAMES = {"srbf": "SRBF", "sh": "SH", "hsh": "HSH", "ptm": "PTM", "pca": "PCA", "neural": "neural"}
 
 
 def build_parser():
@@ -118,11 +120,17 @@ def _main(args):
     ds = srbf.read_dataset(ds_path)
     f = os.path.join(out, "ding.srbf")
     fraw = os.path.join(out, "ding-raw.srbf")
-    cmds.append(f"srbf encode {ds_path} -o {f} --k 25 --bpp {args.bpp}")
+    cmds.append(f"srbf encode {ds_path} -o {f} --basis auto --bpp {args.bpp}")
     cmds.append(f"srbf encode {ds_path} -o {fraw} --k 25 --raw")
-    fitted = srbf.fit(ds, k=25)
-    srbf.encode(ds, f, bpp=args.bpp, fitted=fitted)
-    srbf.encode(ds, fraw, raw=True, fitted=fitted)
+    cand = progress(len(CANDIDATES), "auto (candidates)")
+    try:
+        enc = srbf.encode(ds, f, basis="auto", bpp=args.bpp, progress=cand.update)
+    finally:
+        cand.close()
+    srbf.encode(ds, fraw, k=25, raw=True)
+    sel = read_header(f).header["selection"]
+    label = _NAMES.get(enc.basis, enc.basis)
+    chosen = f"{label} k = {enc.k}"
     stages.update(1)
 
     # 4. evaluate + relight
@@ -157,7 +165,8 @@ def _main(args):
         ctl = control_image(ds, g, imgs)
         name = f"relit-{j}.png"
         _save_row(os.path.join(out, name), [_strip(ref), _strip(ctl), _strip(img), _strip(np.abs(img - ref) * 4)],
-                  ["Mitsuba ground truth", "control (eq. 4)", f"SRBF from {os.path.basename(f)}", "|SRBF - truth| x4"])
+                  ["Mitsuba ground truth", "control (eq. 4)", f"{label} from {os.path.basename(f)}",
+                   f"|{label} - truth| x4"])
         pics.append(name)
         p = g["position"]
         cmds.append(f"srbf relight {f} --{'point' if g['type'] == 'point' else 'spot'}"
@@ -193,6 +202,7 @@ def _main(args):
     # 6. report
     stages.set_postfix_str("report")
     methods = list(rd["methods"])
+    rows_sel, skipped_sel = _score_rows(sel)
     lines = [
         "# srbf demo report",
         "",
@@ -201,10 +211,21 @@ def _main(args):
         "",
         "## Compression",
         "",
-        f"k = 25 SRBF maps, constrained fit: first level alone (raw float32 maps) **{evraw['psnr_db']:.2f} dB**; "
-        f"coded at {ev['bpp']:.4f} bpp ({ev['file_bytes']} bytes, real file; bitstream v2, the maps in the orthonormal frame of "
-        f"their basis, one quantizer step): **{ev['psnr_db']:.2f} dB** "
-        f"(HDR {ev['psnr_hdr_db']:.2f} dB). PSNR as docs/design.md §2: clamped to [0, 1], over all {ds.n_lights} images.",
+        f"`srbf encode --basis auto` chose **{chosen}**: every candidate fitted {_held(sel)}, coded at "
+        f"{args.bpp:g} bpp by the real coder, decoded and scored at the lights it did not see ({sel['seconds']:.0f} s in all; "
+        "PSNR dB, clamped):",
+        "",
+        table(rows_sel, ["candidate", "validation_psnr_db", "seconds"], {"validation_psnr_db": "{:.2f}", "seconds": "{:.1f}"}),
+        "",
+        " ".join(skipped_sel + ["The first candidate's seconds include reading the images and, on a fresh install, compiling "
+                                "the coder (numba caches it for later runs)."]),
+        "",
+        _test_line(sel),
+        "",
+        f"The file: {chosen} coded at {ev['bpp']:.4f} bpp ({ev['file_bytes']} bytes, real file, bitstream v2): "
+        f"**{ev['psnr_db']:.2f} dB** (HDR {ev['psnr_hdr_db']:.2f} dB) over all {ds.n_lights} images, PSNR as docs/design.md §2 "
+        "(clamped to [0, 1]).  The paper's representation, SRBF k = 25 with the constrained fit, uncoded (raw float32 maps, the "
+        f"first level alone): **{evraw['psnr_db']:.2f} dB**.",
         "",
         "![reference | decoded | error](reference.png)",
         "",
@@ -222,7 +243,7 @@ def _main(args):
         "",
     ]
     for p in pics:
-        lines += [f"![ground truth | control | SRBF | error]({p})", ""]
+        lines += [f"![ground truth | control | {label} | error]({p})", ""]
     lines += [
         "## The browser viewer",
         "",
@@ -237,7 +258,10 @@ def _main(args):
         "",
         "## Rate–distortion (paper Figure 21)",
         "",
-        "PSNR (dB, clamped) interpolated at matched rates from each codec's sweep (real file sizes; '-' = outside the sweep).",
+        "PSNR (dB, clamped) interpolated at matched rates from each codec's sweep (real file sizes; '-' = outside the sweep).  "
+        "These code the paper's SRBF, SH and PCA at k = 25 (the figure's own comparison); the demo's file above "
+        f"({chosen}, {ev['bpp']:.4f} bpp, {ev['psnr_db']:.2f} dB) is not one of the sweeps.  Held-out lights, where the "
+        "representations differ most, are `srbf bench relit`'s (docs/results.md).",
         "",
         table(rd["matched"], ["bpp"] + methods, {"bpp": "{:g}", **{m: "{:.2f}" for m in methods}}),
         "",
@@ -267,106 +291,42 @@ def _main(args):
     return 0
 
 
-# -- --verify ------------------------------------------------------------------------------------
-def _close(a, b, tol):
-    return a is None and b is None or (a is not None and b is not None and abs(a - b) <= tol)
+def _held(sel) -> str:
+    """How ``--basis auto`` held lights out (its record's ``validation``)."""
+    v = sel.get("validation", {})
+    return f"without every {ordinal(v['every'])} light" if "every" in v else "without each light in turn (leave-one-out)"
 
 
-def _compare_eval(name, a, b, checks):
-    for key, tol in (("psnr_db", 0.005), ("psnr_hdr_db", 0.005), ("bpp", 5e-5), ("file_bytes", 0)):
-        checks.append((f"{name} {key}", a[key], b[key], _close(a[key], b[key], tol)))
-    ga = {g["image"]: g for g in a.get("groundtruth", [])}
-    for g in b.get("groundtruth", []):
-        h = ga.get(g["image"])
-        for key, tol in (("psnr_db", 0.005), ("control_psnr_db", 0.005), ("mean_ratio", 5e-4)):
-            checks.append((f"{name} {g['image']} {key}", None if h is None else h[key], g[key], h is not None and _close(h[key], g[key], tol)))
+def _score_rows(sel) -> tuple:
+    """The candidates of ``--basis auto`` (the header's selection record) as table rows,
+    and the lines that say why the skipped ones were skipped."""
+    rows, why = [], []
+    for c in sel["scores"]:
+        name = f"{_NAMES.get(c['basis'], c['basis'])} k = {c['k']}"
+        if "skipped" in c:
+            why.append(f"{name} was skipped: {c['skipped']}.")
+            name += " (skipped)"
+        elif {"basis": c["basis"], "k": c["k"]} == sel["chosen"]:
+            name += " (chosen)"
+        rows.append({"candidate": name, "validation_psnr_db": c.get("psnr_db"), "seconds": c.get("seconds")})
+    return rows, why
 
 
-def _compare_rd(a, b, checks):
-    for m, pts in a["methods"].items():
-        qts = b["methods"].get(m, [])
-        checks.append((f"rd {m}: points", len(pts), len(qts), len(pts) == len(qts)))
-        for p, q in zip(pts, qts):
-            for key, tol in (("bpp", 5e-5), ("psnr_db", 0.005), ("file_bytes", 0)):
-                if key in p or key in q:
-                    checks.append((f"rd {m} @{p.get('param', p.get('bpp'))} {key}", p.get(key), q.get(key), _close(p.get(key), q.get(key), tol)))
-    for ra, rb in zip(a["matched"], b["matched"]):
-        for m in a["methods"]:
-            checks.append((f"rd matched {m} @{ra['bpp']:g}", ra[m], rb.get(m), _close(ra[m], rb.get(m), 0.005)))
-
-
-def _max_diff_images(da, db):
-    """Largest |a − b| over every channel of every EXR below ``da`` and its twin below ``db``;
-    the number compared; the twins that are missing."""
-    worst, n, missing = 0.0, 0, []
-    for dirpath, _, files in os.walk(da):
-        for fn in sorted(files):
-            if not fn.endswith(".exr"):
-                continue
-            pa = os.path.join(dirpath, fn)
-            pb = os.path.join(db, os.path.relpath(pa, da))
-            if not os.path.exists(pb):
-                missing.append(pb)
-                continue
-            x, y = read_channels(pa), read_channels(pb)
-            if set(x) != set(y):
-                missing.append(pb)
-                continue
-            for c in x:
-                worst = max(worst, float(np.abs(np.asarray(x[c], np.float64) - np.asarray(y[c], np.float64)).max()))
-            n += 1
-    return worst, n, missing
-
-
-def verify(out) -> int:
-    """Rerun the report's commands into ``out/rerun`` and compare every figure with the report's."""
-    rep = os.path.join(out, "report.json")
-    if not os.path.exists(rep):
-        raise SrbfError(f"{rep} not found: run `make demo` (python -m pipeline.demo) first")
-    with open(rep) as fh:
-        meta = json.load(fh)
-    src = meta["output"]
-    rerun = os.path.join(out, "rerun")
-    shutil.rmtree(rerun, ignore_errors=True)
-    os.makedirs(rerun)
-    env = dict(os.environ)
-    venv_bin = os.path.dirname(sys.executable)
-    env["PATH"] = venv_bin + os.pathsep + env.get("PATH", "")
-    bar = progress(len(meta["commands"]), "rerun")
-    for c in meta["commands"]:
-        cmd = c.replace(src, rerun)
-        if cmd.startswith("python "):
-            cmd = shlex.quote(sys.executable) + cmd[len("python"):]
-        p = subprocess.run(["bash", "-c", "set -o pipefail; " + cmd], cwd=ROOT, env=env, capture_output=True, text=True)
-        if p.returncode != 0:
-            raise SrbfError(f"rerun failed ({p.returncode}): {cmd}: {p.stderr.strip().splitlines()[-1] if p.stderr.strip() else ''}")
-        bar.update(1)
-    bar.close()
-    checks = []
-    load = lambda d, n: json.load(open(os.path.join(d, n)))  # noqa: E731
-    _compare_eval("eval", load(src, "eval.json"), load(rerun, "eval.json"), checks)
-    _compare_eval("eval-raw", load(src, "eval-raw.json"), load(rerun, "eval-raw.json"), checks)
-    _compare_rd(load(src, "rd.json"), load(rerun, "rd.json"), checks)
-    for sub in ("ding",):
-        worst, n, missing = _max_diff_images(os.path.join(src, sub), os.path.join(rerun, sub))
-        checks.append((f"{sub}/ EXRs ({n} files, {len(missing)} missing): max |diff|", 0.0, worst, worst <= 1e-6 and not missing))
-    relit = [f"relit-{j}.exr" for j in range(meta["lights"])]
-    for r in relit:
-        a, b = read_rgb(os.path.join(src, r)), read_rgb(os.path.join(rerun, r))
-        rel = float(np.abs(a - b).max() / max(np.abs(a).max(), 1e-30))
-        checks.append((f"{r}: max |diff| / max", 0.0, rel, rel <= 1e-5))
-    for name in ("ding.srbf", "ding-raw.srbf"):
-        same = open(os.path.join(src, name), "rb").read() == open(os.path.join(rerun, name), "rb").read()
-        checks.append((f"{name} byte-identical", True, same, same))
-    bad = [c for c in checks if not c[3]]
-    print(f"{len(checks)} figures compared, {len(checks) - len(bad)} match, {len(bad)} differ (report: {out}, rerun: {rerun})")
-    for name, a, b, _ in bad:
-        print(f"  DIFFERS {name}: report {a}, rerun {b}")
-    with atomic_path(os.path.join(out, "verify.txt"), ".txt") as tmp:
-        with open(tmp, "w") as fh:
-            for name, a, b, ok in checks:
-                fh.write(f"{'ok' if ok else 'DIFFERS'}\t{name}\t{a}\t{b}\n")
-    return 0 if not bad else 1
+def _test_line(sel) -> str:
+    """What decided the choice: the significance test against the best SRBF, and the trial model's reuse."""
+    t, f = sel.get("test"), sel.get("file")
+    if t is None:
+        c = sel["chosen"]
+        s = f"{_NAMES.get(c['basis'], c['basis'])} k = {c['k']} scored best at the validation lights."
+    else:
+        b, g = t["best"], t["against"]
+        s = (f"{_NAMES.get(b['basis'], b['basis'])} k = {b['k']} led the best SRBF (k = {g['k']}) by {t['mean_gain_db']:+.2f} dB a light "
+             f"over {t['lights']} validation lights; a one-sided Wilcoxon signed-rank test gives {p_text(t['p'])}, "
+             + (f"below α = {t['alpha']:g}: switched." if t["switched"] else f"not below α = {t['alpha']:g}: the SRBF candidate is kept."))
+    if f:
+        s += (f"  The file's model is the trial's, trained on {f['trained_on']} of the {f['of']} lights, not trained again "
+              "(srbf/codec/select.py says why).")
+    return s
 
 
 def main(argv=None):
