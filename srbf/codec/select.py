@@ -17,8 +17,9 @@ neighbouring candidates), so a winner other than SRBF — the encoder's default,
 paper's representation — must beat the best SRBF candidate significantly: a one-sided
 Wilcoxon signed-rank test on the per-light PSNR differences at the validation lights,
 p < :data:`ALPHA`.  Otherwise the best SRBF candidate is chosen.  (The UW cat, 9
-references: HSH k = 4 leads leave-one-out by 1.14 dB on average but wins at only 4 of
-the 9 lights, p = 0.46, and scores 3.1 dB under SRBF k = 16 at the held-out lights;
+references: HSH k = 4 leads leave-one-out by 1.44 dB a light on average, but by 3.7–5.8
+dB at three lights and at most 1.2 dB or behind at the other six, p = 0.15; it scores 3.0 dB
+under SRBF k = 16 at the held-out lights;
 ding128's neural winner passes with 150 validation lights.)  The chosen one is then
 fitted to all the lights (a neural one excepted, below) and written; the header's ``selection`` records every
 candidate's score and time and the test (``test``: the best, the SRBF candidate it was
