@@ -26,7 +26,7 @@ from srbf.bench.rd import figure21
 from srbf.bench.report import progress, save_figure, table
 from srbf.bench.viewer import screenshot
 from srbf.codec.container import read_header
-from srbf.codec.select import CANDIDATES, p_text
+from srbf.codec.select import CANDIDATES, describe
 from srbf.io.colour import to_srgb8
 from srbf.io.exr import atomic_path, write_rgb
 from srbf.relight import Relighter, control_image
@@ -130,7 +130,7 @@ def _main(args):
     srbf.encode(ds, fraw, k=25, raw=True)
     sel = read_header(f).header["selection"]
     label = _NAMES.get(enc.basis, enc.basis)
-    chosen = f"{label} k = {enc.k}"
+    chosen = _label(enc.basis, enc.k)
     stages.update(1)
 
     # 4. evaluate + relight
@@ -302,7 +302,7 @@ def _score_rows(sel) -> tuple:
     and the lines that say why the skipped ones were skipped."""
     rows, why = [], []
     for c in sel["scores"]:
-        name = f"{_NAMES.get(c['basis'], c['basis'])} k = {c['k']}"
+        name = _label(c["basis"], c["k"])
         if "skipped" in c:
             why.append(f"{name} was skipped: {c['skipped']}.")
             name += " (skipped)"
@@ -312,21 +312,17 @@ def _score_rows(sel) -> tuple:
     return rows, why
 
 
+def _label(basis, k) -> str:
+    return f"{_NAMES.get(basis, basis)} k = {k}"
+
+
 def _test_line(sel) -> str:
-    """What decided the choice: the significance test against the best SRBF, and the trial model's reuse."""
-    t, f = sel.get("test"), sel.get("file")
-    if t is None:
-        c = sel["chosen"]
-        s = f"{_NAMES.get(c['basis'], c['basis'])} k = {c['k']} scored best at the validation lights."
-    else:
-        b, g = t["best"], t["against"]
-        s = (f"{_NAMES.get(b['basis'], b['basis'])} k = {b['k']} led the best SRBF (k = {g['k']}) by {t['mean_gain_db']:+.2f} dB a light "
-             f"over {t['lights']} validation lights; a one-sided Wilcoxon signed-rank test gives {p_text(t['p'])}, "
-             + (f"below α = {t['alpha']:g}: switched." if t["switched"] else f"not below α = {t['alpha']:g}: the SRBF candidate is kept."))
-    if f:
-        s += (f"  The file's model is the trial's, trained on {f['trained_on']} of the {f['of']} lights, not trained again "
-              "(srbf/codec/select.py says why).")
-    return s
+    """What decided the choice (select.describe: the significance test against the best
+    SRBF, the trial model's reuse; srbf/codec/select.py says why)."""
+    lines = describe(sel, _label)
+    if "test" not in sel:
+        lines.insert(0, f"{_label(sel['chosen']['basis'], sel['chosen']['k'])} scored best at the validation lights")
+    return "; ".join(lines) + "."
 
 
 def main(argv=None):

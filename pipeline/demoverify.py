@@ -16,6 +16,7 @@ from srbf._errors import SrbfError
 from srbf.bench.report import progress
 from srbf.codec.container import read_header
 from srbf.io.exr import atomic_path, read_channels, read_rgb
+from srbf.metrics import psnr_hdr
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -173,8 +174,7 @@ def compare(out, src, rerun, meta) -> int:
     for r in relit:
         a, b = read_rgb(os.path.join(src, r)), read_rgb(os.path.join(rerun, r))
         if dh is None:  # from a retrained neural file: the rerun's image against the report's, PSNR at the report's peak
-            mse = float(np.mean((a.astype(np.float64) - b) ** 2))
-            db = float("inf") if mse == 0 else 10 * np.log10(float(np.abs(a).max()) ** 2 / mse)
+            db = psnr_hdr(a, b)
             checks.append((f"{r}: PSNR against the report's (retrained, ≥ {NEURAL_RELIT_DB:g} dB)", None, round(db, 2), db >= NEURAL_RELIT_DB))
         else:
             rel = float(np.abs(a - b).max() / max(np.abs(a).max(), 1e-30))

@@ -21,7 +21,7 @@ from .codec.container import CODEC_NAMES
 from .codec.header import check_header
 from .codec.large import decode_out_of_core, half_the_machine
 from .codec.outofcore import decode_bytes
-from .codec.select import CANDIDATES, p_text
+from .codec.select import CANDIDATES, describe
 from .evaluation import evaluate_file, write_dataset_images, write_reconstructions
 from .io.colour import srgb_to_linear, write_png_srgb
 from .io.dataset import DatasetWriter, read_dataset
@@ -92,8 +92,7 @@ def _encode_auto(a, ds):
     sel = read_header(a.output).header["selection"]
     tried = ", ".join(f"{s['basis']} k={s['k']} {s['psnr_db']:.2f}" for s in sel["scores"] if "psnr_db" in s)
     print(f"{a.output}: {r.file_bytes} bytes, {r.bpp:.4f} bpp, {r.basis} k={r.k} chosen by hold-out in {sel['seconds']:.0f} s "
-          f"({tried} dB)" + (f"; {_auto_test(sel['test'])}" if isinstance(sel.get("test"), dict) else "")
-          + (f"; {_auto_file(sel['file'])}" if isinstance(sel.get("file"), dict) else ""), file=sys.stderr)
+          f"({tried} dB)" + "".join(f"; {s}" for s in describe(sel)), file=sys.stderr)
     if a.json:
         print_json(r.to_dict() | {"selection": sel})
     return 0
@@ -355,10 +354,8 @@ def _cmd_info(a):
                 if isinstance(s.get("psnr_db"), (int, float))]
         print(f"  chosen by --basis auto: {ch.get('basis')} k={ch.get('k')} ({_validation(sel)} "
               f"at {sel.get('bpp')} bpp: {'; '.join(rows)})")
-        if isinstance(sel.get("test"), dict):
-            print(f"    {_auto_test(sel['test'])}")
-        if isinstance(sel.get("file"), dict):
-            print(f"    {_auto_file(sel['file'])}")
+        for s in describe(sel):
+            print(f"    {s}")
         for s in sel.get("scores", []):
             if isinstance(s, dict) and s.get("skipped"):
                 print(f"    skipped {s.get('basis')} k={s.get('k')}: {s['skipped']}")
@@ -407,20 +404,6 @@ def _cmd_export_relight(a):
         note += "; OpenLIME evaluates HSH lights below 8.6 degrees of elevation as at 8.6, this file goes to the horizon"
     print(f"{a.output}: {info['type']} {info['nplanes'] // 3} planes of {info['width']}x{info['height']}{note}", file=sys.stderr)
     return 0
-
-
-def _auto_test(t) -> str:
-    """One line on --basis auto's significance test (srbf.codec.select)."""
-    b, a = t.get("best", {}), t.get("against", {})
-    what = (f"{b.get('basis')} k={b.get('k')} over {a.get('basis')} k={a.get('k')}: {t.get('mean_gain_db', 0):+.2f} dB a light "
-            f"at {t.get('lights')} lights, Wilcoxon {p_text(t.get('p', float('nan')))}")
-    return what + (" (significant: switched)" if t.get("switched") else f" (not significant at {t.get('alpha')}: kept "
-                                                                           f"{a.get('basis')} k={a.get('k')})")
-
-
-def _auto_file(f) -> str:
-    """One line on a file whose model is its trial's (srbf.codec.select.REUSE)."""
-    return f"the file's model is the trial's, trained on {f.get('trained_on')} of the {f.get('of')} lights (not trained again)"
 
 
 def _validation(sel) -> str:

@@ -160,7 +160,7 @@ def test_basis_auto_scores_every_candidate_by_hold_out_and_keeps_the_best(small_
 def test_basis_auto_switches_from_srbf_only_on_a_significant_gain():
     """A candidate that leads SRBF on average through one light (the winner's curse of few
     validation lights) is not chosen; one that wins at every light is; the record says why."""
-    from srbf.codec.select import ALPHA, _significance
+    from srbf.codec.select import ALPHA, _significance, describe
 
     ours, hsh, pca = {"basis": "srbf", "k": 16, "psnr_db": 32.7}, {"basis": "hsh", "k": 4, "psnr_db": 34.5}, {"basis": "pca", "k": 9}
     mse_srbf = np.full(9, 1e-3)
@@ -169,9 +169,15 @@ def test_basis_auto_switches_from_srbf_only_on_a_significant_gain():
     t = _significance([ours, hsh, pca], {id(ours): mse_srbf, id(hsh): lucky})
     assert t["best"] == {"basis": "hsh", "k": 4} and t["against"] == {"basis": "srbf", "k": 16}
     assert t["mean_gain_db"] == pytest.approx(gain_db.mean(), abs=1e-3) and t["mean_gain_db"] > 0.5 and t["p"] >= ALPHA and not t["switched"] and t["lights"] == 9
+    (line,) = describe({"test": t})  # what srbf info, the encode's summary and the demo print
+    assert line.startswith("hsh k=4 over srbf k=16: +") and "at 9 validation lights" in line and line.endswith("kept srbf k=16)")
     steady = mse_srbf * 10 ** -0.05  # 0.5 dB better at every light
     t = _significance([ours, hsh], {id(ours): mse_srbf, id(hsh): steady})
     assert t["switched"] and t["p"] < ALPHA and t["mean_gain_db"] == pytest.approx(0.5, abs=1e-3)
+    lines = describe({"test": t, "file": {"fit": "trial", "trained_on": 7, "of": 9}}, lambda b, k: f"{b.upper()}{k}")
+    assert lines[0].startswith("HSH4 over SRBF16: +0.50 dB") and lines[0].endswith("(significant: switched)")
+    assert lines[1] == "the file's model is the trial's, trained on 7 of the 9 lights (not trained again)"
+    assert describe({"test": "garbled", "file": None}) == []  # a record from any file: what is not a dict says nothing
     assert _significance([dict(ours, psnr_db=35.0), hsh], {}) is None  # SRBF on top: nothing to test
     assert _significance([hsh, pca], {}) is None  # no SRBF candidate scored (the budget): the top score
     from srbf.codec.select import p_text  # the record rounds p to 4 decimals: 0 is below 0.0001, not 0

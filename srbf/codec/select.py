@@ -44,16 +44,15 @@ import time
 
 import numpy as np
 
-from .. import registry
+from .. import metrics, registry
 from .._errors import SrbfError
-from ..metrics import PSNRAccumulator
 
 try:
     from scipy.stats import wilcoxon
 except ImportError as _e:  # scipy is a required dependency; say so if it is broken
     raise ImportError(f"srbf.codec.select needs scipy.stats ({_e})") from _e
 
-__all__ = ["choose", "CANDIDATES", "MIN_NEURAL_LIGHTS", "DEFAULT_BUDGET_S", "ALPHA", "REUSE", "p_text"]
+__all__ = ["choose", "describe", "CANDIDATES", "MIN_NEURAL_LIGHTS", "DEFAULT_BUDGET_S", "ALPHA", "REUSE", "p_text"]
 
 #: (basis, k), cheapest first
 CANDIDATES = (("ptm", 6), ("hsh", 4), ("hsh", 9), ("hsh", 16), ("sh", 25), ("srbf", 9), ("srbf", 16), ("srbf", 25), ("srbf", 49), ("srbf", 81),
@@ -75,22 +74,43 @@ REUSE = frozenset({"neural"})
 def _score(dec, directions, images) -> list:
     """The clamped MSE of the decoded file at each validation light (all the same size, so
     their mean is the MSE of the clamped PSNR over them)."""
-    mse = []
+    out = []
     for j, d in enumerate(directions):
         if getattr(dec.basis, "linear", True):
             g = dec.basis.evaluate(d[None])[0]
             img = np.tensordot(g, dec.maps, axes=(0, 0))
         else:
             img = dec.basis.render(dec.maps, d)
-        one = PSNRAccumulator()
-        one.add(images[j], img)
-        mse.append(one.se_clamped / one.n)
-    return mse
+        out.append(metrics.mse(np.clip(images[j], 0, 1), np.clip(img, 0, 1)))
+    return out
 
 
 def p_text(p) -> str:
     """The test's p as the record keeps it (rounded to 4 decimals: 0 means below 0.0001)."""
     return "p < 0.0001" if p == 0 else f"p = {p:.3g}"
+
+
+def _label(basis, k) -> str:
+    return f"{basis} k={k}"
+
+
+def describe(sel, label=_label) -> list:
+    """What decided a ``selection`` record's choice, a line each: the significance test
+    (where the best candidate was not SRBF) and the reuse of the trial model (where the
+    file's model is the trial's).  ``label(basis, k)`` names a candidate.  Tolerant of a
+    record from any file (``srbf info``): missing fields print as None."""
+    lines = []
+    t, f = sel.get("test"), sel.get("file")
+    if isinstance(t, dict):
+        b, a = t.get("best") or {}, t.get("against") or {}
+        kept = label(a.get("basis"), a.get("k"))
+        lines.append(f"{label(b.get('basis'), b.get('k'))} over {kept}: {t.get('mean_gain_db', float('nan')):+.2f} dB a light "
+                     f"at {t.get('lights')} validation lights, one-sided Wilcoxon signed-rank {p_text(t.get('p', float('nan')))} "
+                     + ("(significant: switched)" if t.get("switched") else f"(not significant at {t.get('alpha')}: kept {kept})"))
+    if isinstance(f, dict):
+        lines.append(f"the file's model is the trial's, trained on {f.get('trained_on')} of the {f.get('of')} lights "
+                     "(not trained again)")
+    return lines
 
 
 def _significance(rows, per_light) -> dict | None:
