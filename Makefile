@@ -7,7 +7,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.srbf-installed
 PYTEST_ARGS ?=
 
-.PHONY: setup debian demo demo-verify lint test test-slow test-gpu bench clean
+.PHONY: setup debian demo demo-verify lint test test-slow test-all test-gpu bench clean
 
 # Debian packages: libllvm19 (drjit's CPU backend) and chromium (the viewer's browser tests)
 setup: debian $(STAMP)
@@ -31,11 +31,16 @@ demo-verify: setup
 lint: setup
 	$(VENV)/bin/ruff check srbf pipeline tests tools
 
+# the default suite (what every change waits for; CI runs it): <= 6 minutes on 2 cores after setup
 test: lint
 	$(PY) -m pytest -q -m "not slow and not gpu" $(PYTEST_ARGS)
 
+# the long tests: Dask clusters, 512-spp Mitsuba ground truth, every baseline codec
 test-slow: setup
-	$(PY) -m pytest -q -m "slow" $(PYTEST_ARGS)
+	$(PY) -m pytest -q -m "slow and not gpu" $(PYTEST_ARGS)
+
+# everything but the CUDA tests (CI runs both halves)
+test-all: test test-slow
 
 # the CUDA tests (they skip where no GPU is present)
 test-gpu: setup

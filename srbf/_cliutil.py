@@ -78,10 +78,19 @@ def run_cli(parser, fn, argv=None) -> int:
     except _ArgError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
-    logging.basicConfig(level=logging.DEBUG if getattr(args, "verbose", False) else logging.INFO, format="%(name)s: %(message)s", stream=sys.stderr)
+    # the command's log lines go to the stderr of this run (main() may be called many times in
+    # one process, each with its own sys.stderr: a test, a notebook); the handler, the root
+    # level and the SIGTERM handler are put back as they were on the way out
+    root = logging.getLogger()
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(name)s: %(message)s"))
+    level = root.level
+    root.addHandler(handler)
+    root.setLevel(logging.DEBUG if getattr(args, "verbose", False) else logging.INFO)
     logging.getLogger("distributed").setLevel(logging.WARNING)
+    old_term = None
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _terminate)  # like Ctrl-C: temporaries are removed on the way out
+        old_term = signal.signal(signal.SIGTERM, _terminate)  # like Ctrl-C: temporaries are removed on the way out
     # warnings (numpy's RuntimeWarnings on the way to an error, above all) are held back:
     # shown after a command that succeeds, dropped when it ends in its one-line error
     caught = warnings.catch_warnings(record=True)
@@ -119,6 +128,10 @@ def run_cli(parser, fn, argv=None) -> int:
         if ok:
             for w in held:
                 warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+        root.removeHandler(handler)
+        root.setLevel(level)
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
 
 
 def _interrupt_in(e: BaseException):

@@ -12,11 +12,60 @@ SHARED = os.path.join(os.path.dirname(ROOT), "shared")
 SCENES = os.path.join(ROOT, "scenes")
 
 
-def run_module(module, *args, cwd=None, timeout=600):
-    """Run ``python -m module args`` and return the CompletedProcess."""
+_MAINS = {"srbf": "srbf.cli", "pipeline": "pipeline.cli"}
+
+
+def run_module(module, *args, cwd=None, timeout=600, isolated=False, env=None):
+    """``python -m module args``: a CompletedProcess-like result (``returncode``, ``stdout``,
+    ``stderr``).
+
+    The ``srbf`` and ``pipeline`` commands run in this process through their ``main(argv)``
+    (what the console scripts call), with stdout and stderr captured: a subprocess would pay
+    ~2-5 s of imports and compiled-kernel loading per call.  An exception that escapes
+    ``main`` is what a user would see as a traceback: it comes back as exit status 1 with the
+    traceback on stderr, so "one line, exit 2" assertions still fail on it.  ``isolated=True``
+    (or another module, another ``cwd`` or ``env``) runs a real subprocess, for what needs one:
+    signals, resource limits, environment variables read at import, a fresh interpreter."""
     import subprocess
 
-    return subprocess.run([sys.executable, "-m", module, *map(str, args)], capture_output=True, text=True, cwd=cwd or ROOT, timeout=timeout)
+    argv = [str(a) for a in args]
+    if isolated or module not in _MAINS or (cwd is not None and os.path.abspath(cwd) != ROOT) or env is not None:
+        return subprocess.run([sys.executable, "-m", module, *argv], capture_output=True, text=True, cwd=cwd or ROOT, timeout=timeout, env=env)
+    return run_in_process(module, argv)
+
+
+def run_in_process(module, argv):
+    import contextlib
+    import importlib
+    import io
+    import traceback
+
+    main = importlib.import_module(_MAINS[module]).main
+    out, err = io.TextIOWrapper(io.BytesIO(), encoding="utf-8", write_through=True), io.TextIOWrapper(io.BytesIO(), encoding="utf-8", write_through=True)
+    old_cwd = os.getcwd()
+    os.chdir(ROOT)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                rc = main(argv)
+            except SystemExit as e:  # argparse's --help / --version
+                rc = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+            except Exception:
+                traceback.print_exc()
+                rc = 1
+    finally:
+        os.chdir(old_cwd)
+    return subprocess_result([module, *argv], rc, out, err)
+
+
+def subprocess_result(args, rc, out, err):
+    import subprocess
+
+    def text(w):
+        w.flush()
+        return w.buffer.getvalue().decode("utf-8", "replace")
+
+    return subprocess.CompletedProcess(args, rc, text(out), text(err))
 
 
 TEST_SCENE = textwrap.dedent(

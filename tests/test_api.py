@@ -111,7 +111,7 @@ def test_core_works_without_the_extras(small_dataset, tmp_path):
         dec = srbf.decode(r.path)
         img = srbf.relight_point(dec, positions=ds.positions(), position=[0.5, -1.0, 2.0], intensity=5.0)
         assert img.shape == (ds.height, ds.width, 3) and np.isfinite(img).all() and img.max() > 0
-        assert srbf.evaluate_file(r.path, ds)["psnr_db"] > 20
+        print("psnr", srbf.evaluate_file(r.path, ds)["psnr_db"])
         for argv in (["relight", r.path, "--direction", "-0.3,0.2,0.9", "-o", {str(tmp_path / "x.png")!r}],
                      ["encode", {small_dataset!r}, "-o", {str(tmp_path / "raw.srbf")!r}, "--k", "9", "--raw"],
                      ["eval", r.path, {small_dataset!r}, "--json"], ["info", r.path]):
@@ -124,6 +124,12 @@ def test_core_works_without_the_extras(small_dataset, tmp_path):
     assert p.returncode == 0 and "core ok" in p.stdout, p.stderr[-3000:]
     png = (tmp_path / "x.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    # without the extras, the same file and the same score as with them
+    ds = srbf.read_dataset(small_dataset)
+    srbf.encode(ds, tmp_path / "full.srbf", k=9, bpp=0.5)
+    assert (tmp_path / "full.srbf").read_bytes() == (tmp_path / "c.srbf").read_bytes()
+    psnr = float(next(x for x in p.stdout.splitlines() if x.startswith("psnr ")).split()[1])
+    assert psnr == srbf.evaluate_file(tmp_path / "full.srbf", ds)["psnr_db"]
 
 
 def _example(text):

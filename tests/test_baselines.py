@@ -67,6 +67,12 @@ def test_bench_rd_json_reports_every_method(ds, small_dataset, methods):
         for q in ok:
             assert q["file_bytes"] > 0 and math.isfinite(q["psnr_db"])
             assert q["bpp"] == bits_per_pixel(q["file_bytes"], ds.n_lights, ds.width, ds.height)
+        # every codec, ours or a baseline's real encoder, buys quality with bytes: the larger
+        # file of a method is never the worse one (a baseline fed the wrong images, or scored
+        # against the wrong ones, breaks this before anything else)
+        by_size = sorted(ok, key=lambda q: q["file_bytes"])
+        assert all(b["psnr_db"] >= a["psnr_db"] - 0.05 for a, b in zip(by_size, by_size[1:])), (m, by_size)
+        assert len(by_size) == 1 or by_size[-1]["psnr_db"] > by_size[0]["psnr_db"], (m, by_size)  # PCA's header may leave one rate
     # our rate control lands near its targets; more rate never costs much PSNR
     s = sorted((q["bpp"], q["psnr_db"]) for q in res["methods"]["srbf"] if "bpp" in q)
     assert [round(b, 1) for b, _ in s] == [0.5, 1.5] and s[1][1] >= s[0][1] - 0.05

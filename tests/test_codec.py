@@ -330,6 +330,29 @@ def test_each_damage_is_named(coded, tmp_path, mutate, needle):
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) <= 2 and "Traceback" not in r.stderr
 
 
+#: PSNR (dB, docs/design.md) of the analytic sphere (64x64, 1,200 lights, SRBF k = 25) coded
+#: by the default bitstream, as this code measures it; raw maps: 31.67 dB.  The rates are
+#: where the second level, not the fit, decides (4 and 1 dB below raw).
+RD_RECORD = {0.005: 27.72, 0.01: 30.62}
+
+
+def test_rate_distortion_bound_at_two_rates(analytic_dataset, tmp_path):
+    """The default encoder's rate and quality on one scene at two rates: within 1 % of the
+    target rate and no more than 0.2 dB under the recorded PSNR (the computation is
+    deterministic), more rate buying quality.  A rate control that spends its bytes worse, or
+    misses its rate, fails here."""
+    ds = srbf.read_dataset(analytic_dataset)
+    fitted = srbf.fit(ds, k=25)
+    got = {}
+    for bpp, want in RD_RECORD.items():
+        encode(ds, tmp_path / "c.srbf", bpp=bpp, fitted=fitted)
+        e = srbf.evaluate_file(tmp_path / "c.srbf", ds)
+        assert abs(e["bpp"] - bpp) <= 0.01 * bpp, e
+        assert e["psnr_db"] >= want - 0.2, (bpp, e["psnr_db"], want)
+        got[bpp] = e["psnr_db"]
+    assert got[0.01] > got[0.005] + 2.0, got
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("lights, size", [({"grid": "30x40"}, (64, 48)), ({"lights": "hammersley:240"}, (96, 64))])
 def test_rate_and_quality_on_an_unseen_scene(tmp_path, test_scene, lights, size):

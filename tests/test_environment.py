@@ -98,10 +98,12 @@ def test_environment_and_area_light_against_mitsuba(direct):
     rows = {g["type"]: g for g in r["groundtruth"]}
     env, area = rows["envmap"], rows["area"]
     assert abs(env["mean_ratio"] - 1) < 0.02, env
-    assert env["psnr_db"] >= 33, env
+    # floors 0.5 dB under what this code measures (envmap 43.59, area 48.21 dB; the control
+    # images 41.92 / 52.21): a relighting that is off by a constant factor (units) fails them
+    assert env["psnr_db"] >= 43.59 - 0.5, env
     assert env["energy_dropped"] > 0.05  # the sky's ground is below the sampled hemisphere
     assert abs(area["mean_ratio"] - 1) < 0.03, area
-    assert area["psnr_db"] > 30 and area["control_psnr_db"] > 25, area
+    assert area["psnr_db"] >= 48.21 - 0.5 and area["control_psnr_db"] >= 52.21 - 0.5, area
 
 
 def test_cli_envmap_and_area(direct, tmp_path):
@@ -144,4 +146,6 @@ def test_neural_files_under_environment_and_area_lights_against_mitsuba(direct, 
         g = rows[kind]
         print(kind, {k: g[k] for k in ("mean_ratio", "psnr_db", "control_psnr_db")})
         assert "skipped" not in g and abs(g["mean_ratio"] - 1) < 0.03, g
+        # 0.5 dB under what this training measures (envmap 40.27, area 41.17 dB)
+        assert g["psnr_db"] >= {"envmap": 40.27, "area": 41.17}[kind] - 0.5, g
 

@@ -12,7 +12,9 @@ the maps they were coded from and the maps the decoder returned.  Two kinds:
 * the **encoder files** (``encoded``): what today's encoder writes for the same maps,
   rate control included.  A rate control that chooses other steps rewrites these (with
   ``SRBF_REGENERATE_FIXTURES=1 pytest tests/test_golden.py``; say why in the commit)
-  without moving the bitstream version.
+  without moving the bitstream version.  Each coded file's SNR is recorded beside it
+  (``snr_db``, ``encoded_snr_db``) and checked to 0.2 dB, in a regenerate run too: a
+  rate control that codes worse cannot be re-pinned without editing that record.
 
 An encoder and decoder that changed together would pass every round-trip test but fail
 here.  When the bitstream changes on purpose, move the codec version, describe the
@@ -112,6 +114,10 @@ def test_encoder_writes_the_golden_bytes(entry, tmp_path):
     _write(entry, maps, out)
     new = open(out, "rb").read()
     if REGEN and "encoded" in entry:  # the reference files are never rewritten
+        # nor is the quality recorded beside them: a rate control that codes worse fails here
+        # instead of being pinned (moving encoded_snr_db in fixtures.json is a visible edit)
+        snr = _snr_db(maps, srbf.decode(out).maps, srbf.decode(golden).basis)
+        assert abs(snr - entry["encoded_snr_db"]) <= SNR_TOL_DB, f"{name}: regenerated at {snr:.3f} dB, recorded {entry['encoded_snr_db']} dB"
         changed = not os.path.exists(golden) or open(golden, "rb").read() != new
         with open(golden, "wb") as f:
             f.write(new)
@@ -124,23 +130,31 @@ def test_encoder_writes_the_golden_bytes(entry, tmp_path):
         _check_decode(golden, _want(entry, maps, "encoded_decoded"), name)
 
 
-def test_golden_wavelet_files_are_close_to_their_maps():
-    """The fixtures are meaningful: the images relit from the coded maps at the reference
-    lights are near those of the original maps (not zero planes), and the files meet their rate."""
+SNR_TOL_DB = 0.2
+
+
+def _snr_db(maps, decoded, basis):
+    """SNR of the images relit from ``decoded`` at the fixtures' 1,200 lights against those of ``maps``."""
     g = SPEC["lights"]["grid"]
     dirs = grid_directions(g["n_theta"], g["n_phi"])[0]
+    ref = srbf.reconstruct(maps, dirs, basis).astype(np.float64)
+    img = srbf.reconstruct(decoded, dirs, basis).astype(np.float64)
+    return float(10 * np.log10(np.mean(ref**2) / np.mean((img - ref) ** 2)))
+
+
+def test_golden_wavelet_files_keep_their_recorded_quality():
+    """The fixtures are meaningful and pin quality, not only bytes: the images relit from each
+    coded file's maps at the reference lights are within 0.2 dB of the SNR recorded beside it
+    in fixtures.json (``snr_db``, ``encoded_snr_db``), and the files meet their rate."""
     for e in SPEC["fixtures"]:
         if "raw" in e:
             continue
         maps = np.load(os.path.join(HERE, e["maps"]))
         basis = srbf.decode(os.path.join(HERE, e["file"])).basis
-        ref = srbf.reconstruct(maps, dirs, basis).astype(np.float64)
-        pairs = [(e["file"], e["decoded"])] + ([(e["encoded"], e["encoded_decoded"])] if "encoded" in e else [])
-        for f, d in pairs:
-            dec = np.load(os.path.join(HERE, d))
-            img = srbf.reconstruct(dec, dirs, basis).astype(np.float64)
-            snr = 10 * np.log10(np.mean(ref**2) / np.mean((img - ref) ** 2))
-            assert 10 < snr < 80, (f, snr)
+        pairs = [(e["file"], e["decoded"], e["snr_db"])] + ([(e["encoded"], e["encoded_decoded"], e["encoded_snr_db"])] if "encoded" in e else [])
+        for f, d, want in pairs:
+            snr = _snr_db(maps, np.load(os.path.join(HERE, d)), basis)
+            assert abs(snr - want) <= SNR_TOL_DB, (f, snr, want)
             size = os.path.getsize(os.path.join(HERE, f))
             assert abs(size - e["bpp"] * SPEC["lights"]["n"] * maps.shape[1] * maps.shape[2] / 8) <= 0.03 * size, (f, size)
 

@@ -357,6 +357,7 @@ def test_decode_out_of_core_gives_the_in_memory_maps_and_images(tmp_path, small_
     assert p.returncode == 2 and "bitstream 2" in p.stderr and not (tmp_path / "v1").exists()
 
 
+@pytest.mark.slow  # a Dask LocalCluster: make test-all
 def test_dask_encode_is_the_local_out_of_core_encode_byte_for_byte(tmp_path, small_dataset):
     """``srbf encode --scheduler``: a real ``dask scheduler`` and two ``dask worker``
     processes on loopback fit the strips; the file is the local run's, byte for byte."""

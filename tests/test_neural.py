@@ -80,6 +80,7 @@ def test_neural_relights_point_lights_per_pixel(analytic_dataset, neural_file, t
 
 
 
+@pytest.mark.slow  # ten methods, H.264/HEVC and a neural training: make test-all
 def test_bench_relit_every_method_on_an_unseen_scene_with_groundtruth(small_dataset, tmp_path):
     """The issue's check on a scene the project has not seen, with Mitsuba point and spot
     ground truth: every method reports real file sizes, PSNR and SSIM at the held-out

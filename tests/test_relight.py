@@ -34,11 +34,9 @@ def _rel(a, b):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-@pytest.mark.parametrize("basis", ["srbf", "sh"])
-@pytest.mark.parametrize("mode", ["poly", "table", "table+cull", "exact"])
+@pytest.mark.parametrize("basis, mode", [("srbf", "poly"), ("srbf", "table"), ("srbf", "table+cull"), ("srbf", "exact"),
+                                         ("sh", "exact")])  # the table and culling are SRBF-only
 def test_kernels_match_numpy_reference(fitted, backend, basis, mode):
-    if basis == "sh" and mode != "exact":
-        pytest.skip("the table and culling are SRBF-only")
     ds, fits = fitted
     r = fits[basis]
     P, cov = ds.positions(), ds.coverage()
@@ -134,7 +132,8 @@ def test_bad_light_input(fitted):
 
 def test_point_light_matches_mitsuba_direct(tmp_path, test_scene):
     """Unseen scene, direct lighting: the point-light image relit from --raw maps has a mean
-    within 2% of Mitsuba's, and its PSNR is no more than 1 dB below that of off-grid directional lights."""
+    within 2% of Mitsuba's, its PSNR is no more than 1 dB below that of off-grid directional
+    lights and at most 0.5 dB below today's figure."""
     from pipeline import render_dataset, render_groundtruth
 
     scene = tmp_path / "direct.xml"
@@ -159,7 +158,20 @@ def test_point_light_matches_mitsuba_direct(tmp_path, test_scene):
     rec = srbf.reconstruct(dec, offds.directions)
     p_dir = srbf.psnr(offds.load_images(), rec)
     assert g["psnr_db"] > p_dir - 1.0, (g, p_dir)
-    assert g["control_psnr_db"] > 20
+    # floors 0.5 dB under what this code measures (31.36 dB; the control image 35.76): a relit
+    # image off by a constant factor (a unit slip) or a worse kernel fails them
+    assert g["psnr_db"] >= 31.36 - 0.5 and g["control_psnr_db"] >= 35.76 - 0.5, g
+
+
+def _timed(frame, n=20):
+    """Seconds per call of ``frame(i)``, over ``n`` calls after one to compile."""
+    import time
+
+    frame(-1)
+    t = time.perf_counter()
+    for i in range(n):
+        frame(i)
+    return (time.perf_counter() - t) / n
 
 
 def test_bench_relight_json_and_steps():
@@ -178,6 +190,16 @@ def test_bench_relight_json_and_steps():
         ("neural", "float32")}
     neural = [r for r in res["results"] if r["basis"] == "neural"]
     assert {r["backend"] for r in neural} >= {"llvm", "numpy"} and all(r["fps"] > 0 for r in neural)
+    # the bench's frame rate against a baseline timed here, in the same run: the same frame
+    # (SRBF k = 9, float32, 64x32, a point light) relit by a Relighter; a bench whose timer
+    # does not wait for the kernel, or times something else, reads far outside 4x of it
+    rng = np.random.default_rng(0)
+    ys, xs = np.mgrid[0:32, 0:64].astype(np.float32)
+    P = np.stack([xs / 64 - 0.5, 0.25 - ys / 64, np.zeros_like(xs)], -1)
+    rl = Relighter(rng.random((9, 32, 64, 3), np.float32), srbf.SRBFBasis.hammersley(9), positions=P)
+    best = min(_timed(lambda i: rl.point([0.3 + 0.01 * i, -0.2, 1.5], 1.0)) for _ in range(3))
+    bench = next(r["fps"] for r in res["results"] if (r["basis"], r["dtype"], r["backend"]) == ("srbf", "float32", "llvm"))
+    assert 0.25 < bench * best < 4, (bench, 1 / best)
     for r in (r for r in res["results"] if r["basis"] != "neural"):
         assert {"basis", "k", "dtype", "backend", "light", "width", "height", "fps"} <= set(r)
         assert (r["width"], r["height"], r["k"], r["light"]) == (64, 32, 9, "point") and r["fps"] > 0

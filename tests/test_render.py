@@ -145,6 +145,7 @@ def test_workers_equal_serial(tmp_path, test_scene):
     np.testing.assert_allclose(read_dataset(tmp_path / "p").load_images(), read_dataset(tmp_path / "s").load_images(), atol=1e-5)
 
 
+@pytest.mark.slow  # a Dask LocalCluster: make test-all
 def test_dask_local_cluster_equals_serial(tmp_path, test_scene):
     distributed = pytest.importorskip("distributed")
     from pipeline import render_dataset

@@ -1,8 +1,11 @@
 """Hostile and careless input: outputs never overwrite inputs, headers are bounded before
 use, nothing exits 0 with non-finite output, wrong types are named, temporaries belong to
-their writer.  Every command runs in a subprocess limited to 2 GiB of address space and
-30 s; it must exit 0, or exit 2 with one line and no traceback, and leave its inputs
-byte for byte as they were."""
+their writer.  A command must exit 0, or exit 2 with one line and no traceback, and leave
+its inputs byte for byte as they were.  Commands run in this process (``srbf.cli.main``),
+except where a limit or a signal is what is tested: the sizes that must be refused before
+anything is allocated run in a subprocess limited to 2 GiB of address space (a regression
+there would otherwise take the machine's memory), the full-disk cases under a file-size
+limit, SIGTERM in a real process."""
 import copy
 import hashlib
 import json
@@ -33,8 +36,40 @@ def _limit():
     resource.setrlimit(resource.RLIMIT_AS, (LIMIT, LIMIT))
 
 
-def run(module, *args, timeout=30, env=None):
-    """``python -m module args`` under the memory and time limits."""
+def run(module, *args, timeout=30):
+    """``python -m module args`` in this process (see the module's docstring)."""
+    return run_module(module, *args)
+
+
+_MANY = """
+import contextlib, io, json, sys
+from srbf.cli import main
+out = []
+for argv in json.loads(sys.argv[1]):
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        try:
+            rc = main(argv)
+        except BaseException as e:  # a traceback, as a user would see it
+            import traceback
+            traceback.print_exc(file=err)
+            rc = 1
+    out.append([rc, err.getvalue()])
+print(json.dumps(out))
+"""
+
+
+def run_limited_many(*argvs, timeout=120):
+    """Several ``srbf`` command lines in one subprocess under the memory limit (one
+    interpreter start instead of one each): a CompletedProcess-like result per command."""
+    p = subprocess.run([sys.executable, "-c", _MANY, json.dumps([[str(a) for a in argv] for argv in argvs])], capture_output=True,
+                       text=True, cwd=ROOT, timeout=timeout, preexec_fn=_limit)
+    assert p.returncode == 0, p.stderr[-3000:]
+    return [subprocess.CompletedProcess(argv, rc, "", err) for argv, (rc, err) in zip(argvs, json.loads(p.stdout.splitlines()[-1]))]
+
+
+def run_limited(module, *args, timeout=60, env=None):
+    """``python -m module args`` in a subprocess under the memory and time limits."""
     return subprocess.run([sys.executable, "-m", module, *map(str, args)], capture_output=True, text=True, cwd=ROOT, timeout=timeout,
                           preexec_fn=_limit, env=env)
 
@@ -143,19 +178,20 @@ def test_sizes_are_checked_before_anything_is_allocated(files, tmp_path, edit, n
     bad = craft(files["wav"], tmp_path / "bad.srbf", edit)
     # a size that is in range but not the one the planes were coded with shows only when decoding
     decoding_only = needle in (None, "header altered")
-    for cmd in (["decode", bad, "-o", tmp_path / "out"], ["eval", bad, files["ds"]]) + (() if decoding_only else (["info", bad],)):
-        assert_refused(run("srbf", *cmd), needle)
+    cmds = (["decode", bad, "-o", tmp_path / "out"], ["eval", bad, files["ds"]]) + (() if decoding_only else (["info", bad],))
+    for p in run_limited_many(*cmds):
+        assert_refused(p, needle)
     assert not os.path.exists(tmp_path / "out") or not os.listdir(tmp_path / "out")
 
 
-def test_the_memory_budget_can_be_set(files, tmp_path):
-    env = dict(os.environ, SRBF_MAX_DECODE_BYTES="1000")
-    assert_refused(run("srbf", "decode", files["wav"], "-o", tmp_path / "o", env=env), "SRBF_MAX_DECODE_BYTES")
+def test_the_memory_budget_can_be_set(files, tmp_path, monkeypatch):
+    monkeypatch.setenv("SRBF_MAX_DECODE_BYTES", "1000")  # read when a decode is planned, not at import
+    assert_refused(run("srbf", "decode", files["wav"], "-o", tmp_path / "o"), "SRBF_MAX_DECODE_BYTES")
     # info reads the header only: a budget too small to decode the maps (as a 50 Mpx file's is) does not stop it
     h = read_header(files["wav"]).header
-    env["SRBF_MAX_DECODE_BYTES"] = str(5 * 4 * h["width"] * h["height"])
-    assert_refused(run("srbf", "decode", files["wav"], "-o", tmp_path / "o", env=env), "SRBF_MAX_DECODE_BYTES")
-    r = run("srbf", "info", files["wav"], env=env)
+    monkeypatch.setenv("SRBF_MAX_DECODE_BYTES", str(5 * 4 * h["width"] * h["height"]))
+    assert_refused(run("srbf", "decode", files["wav"], "-o", tmp_path / "o"), "SRBF_MAX_DECODE_BYTES")
+    r = run("srbf", "info", files["wav"])
     assert r.returncode == 0 and f"size {h['width']}x{h['height']}" in r.stdout, r.stderr
 
 
@@ -164,8 +200,8 @@ def test_a_decompression_bomb_is_refused(tmp_path):
     bomb = z.compress(b'{"pad": "') + b"".join(z.compress(b" " * (1 << 20)) for _ in range(256)) + z.compress(b'"}') + z.flush()
     assert len(bomb) < 1 << 20  # a file under a megabyte whose header inflates to 256 MiB
     p = raw_file(tmp_path / "bomb.srbf", bomb)
-    for cmd in ("info", "decode"):
-        assert_refused(run("srbf", cmd, p, *(["-o", tmp_path / "o"] if cmd == "decode" else [])), "inflates")
+    for r in run_limited_many(["info", p], ["decode", p, "-o", tmp_path / "o"]):
+        assert_refused(r, "inflates")
 
 
 def test_a_resized_raw_header_and_trailing_bytes_are_refused(files, tmp_path):
@@ -329,13 +365,28 @@ _HEADER_PATHS = (("k",), ("width",), ("height",), ("irradiance",), ("basis", "sp
                  ("lights", "pole"), ("colour", "space"), ("codec", "name"), ("codec", "levels"), ("codec", "version"), ("source", "n_lights"))
 
 
-def _outcome_ok(p, out_files=()):
-    if p.returncode == 0:
-        for f in out_files:
-            if os.path.isfile(f) and f.endswith(".exr"):
-                assert np.all(np.isfinite(srbf.read_rgb(f))), f
+def _api_outcome(fn):
+    """``(True, result)`` where the library call succeeds, ``(False, its one-line message)``
+    where it refuses the input with SrbfError (anything else is a bug and raises)."""
+    try:
+        return True, fn()
+    except srbf.SrbfError as e:
+        return False, str(e).splitlines()[0]
+
+
+def _as_the_api_says(p, api, out_files=()):
+    """Which outcome is expected, and why: the command exits 0 exactly when the library accepts
+    the same input (its outputs then finite), and 2 with one line when the library refuses it
+    (SrbfError): a command line that refuses what the API takes, or takes what it refuses,
+    is a bug either way."""
+    ok, what = api
+    if not ok:
+        assert_refused(p)
         return
-    assert_refused(p)
+    assert p.returncode == 0, (p.returncode, p.stderr[-2000:])
+    for f in out_files:
+        if os.path.isfile(f) and f.endswith(".exr"):
+            assert np.all(np.isfinite(srbf.read_rgb(f))), f
 
 
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
@@ -345,16 +396,27 @@ def test_random_manifest_fields(files, tmp_path_factory, key, value):
     ds = d / "ds"
     shutil.copytree(files["ds"], ds)
     m = json.load(open(ds / "manifest.json"))
+    original = m.get(key)
     m[key] = value
     json.dump(m, open(ds / "manifest.json", "w"))
     before = tree_digest(ds)
-    _outcome_ok(run("srbf", "encode", ds, "-o", d / "x.srbf", "--k", "4", "--raw"))
+    api = _api_outcome(lambda: srbf.encode(srbf.read_dataset(ds), d / "api.srbf", k=4, raw=True))
+    if key in ("width", "height") and not (type(value) is int and value == original):
+        assert not api[0], (key, value)  # a size that is not the images' is never taken
+    p = run("srbf", "encode", ds, "-o", d / "x.srbf", "--k", "4", "--raw")
+    _as_the_api_says(p, api)
+    if api[0]:  # the same file, byte for byte
+        assert (d / "x.srbf").read_bytes() == (d / "api.srbf").read_bytes()
+    else:
+        assert not (d / "x.srbf").exists()
     assert tree_digest(ds) == before and not temporaries(d)
 
 
 @settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(which=st.sampled_from(["raw", "wav"]), path=st.sampled_from(_HEADER_PATHS), value=_values)
 def test_random_header_fields(files, tmp_path_factory, which, path, value):
+    from srbf.relight import Relighter
+
     d = tmp_path_factory.mktemp("ph")
 
     def edit(h):
@@ -364,8 +426,17 @@ def test_random_header_fields(files, tmp_path_factory, which, path, value):
         node[path[-1]] = value
 
     bad = craft(files[which], d / "h.srbf", edit)
-    _outcome_ok(run("srbf", "decode", bad, "-o", d / "out"), [os.path.join(d, "out", "images", "0000.exr")])
-    _outcome_ok(run("srbf", "relight", bad, "--direction", "0.2,0.1,0.9", "-o", d / "r.exr"), [str(d / "r.exr")])
+    dec = _api_outcome(lambda: srbf.decode(bad))
+    _as_the_api_says(run("srbf", "decode", bad, "-o", d / "out"), dec, [os.path.join(d, "out", "images", "0000.exr")])
+
+    def relit():
+        img = Relighter.from_decoded(dec[1]).directional(np.array([0.2, 0.1, 0.9]) / np.linalg.norm([0.2, 0.1, 0.9]))
+        if not np.all(np.isfinite(img)):
+            raise srbf.SrbfError("not finite")
+        return img
+
+    _as_the_api_says(run("srbf", "relight", bad, "--direction", "0.2,0.1,0.9", "-o", d / "r.exr"), _api_outcome(relit) if dec[0] else dec,
+                     [str(d / "r.exr")])
     assert not temporaries(d)
 
 
@@ -391,7 +462,7 @@ def test_manifest_names_outside_the_dataset_are_refused(small_dataset, tmp_path)
         (ds / "manifest.json").write_text(json.dumps(m))
         with pytest.raises(srbf.DatasetError, match="not inside the dataset directory|NUL"):
             srbf.read_dataset(ds)
-        r = subprocess.run([sys.executable, "-m", "srbf", "encode", ds, "-o", victim, "--k", "4", "--raw"], capture_output=True, text=True)
+        r = run("srbf", "encode", ds, "-o", victim, "--k", "4", "--raw")
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
         assert victim.read_bytes() == before
 
@@ -470,7 +541,7 @@ def test_operating_system_errors_are_one_line(small_dataset, tmp_path):
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "big.exr: cannot write" in r.stderr, r.stderr
     assert os.listdir(out) == []
     long = out / ("x" * 300 + ".exr")
-    r = subprocess.run([sys.executable, "-m", "srbf", "relight", f, "--direction", "0,0,1", "-o", long], capture_output=True, text=True)
+    r = run("srbf", "relight", f, "--direction", "0,0,1", "-o", long)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "name too long" in r.stderr.lower(), r.stderr
     assert os.listdir(out) == []
 

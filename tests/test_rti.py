@@ -118,23 +118,24 @@ def test_subset_reads_the_original_images(analytic_dataset):
 def test_bench_relit_heldout_matches_encode_and_eval(analytic_dataset, tmp_path):
     """``srbf bench relit --json``: real file sizes for every method asked, and its SRBF
     held-out PSNR is what srbf encode --hold-out + srbf eval give for the same configuration."""
-    p = run_module("srbf", "bench", "relit", analytic_dataset, "--methods", "srbf", "ptm", "hsh", "jpeg", "--ks", "16",
+    p = run_module("srbf", "bench", "relit", analytic_dataset, "--methods", "srbf", "ptm", "hsh", "--ks", "16", "--spreads", "1",
                    "--bpps", "0.05", "0.2", "--json", "--picture", tmp_path / "pic.png", "--plot", tmp_path / "rd.png")
     assert p.returncode == 0, p.stderr
     r = json.loads(p.stdout)
-    assert set(r["methods"]) == {"srbf", "ptm", "hsh", "jpeg"} and r["held_out"]["every"] == 8
+    assert set(r["methods"]) == {"srbf", "ptm", "hsh"} and r["held_out"]["every"] == 8
     for m, pts in r["methods"].items():
         assert pts and all(q["file_bytes"] > 0 and 0 < q["ssim"] <= 1 and math.isfinite(q["psnr_db"]) for q in pts), m
+        lo, hi = sorted(pts, key=lambda q: q["file_bytes"])[:: len(pts) - 1] if len(pts) > 1 else (pts[0], pts[0])
+        assert hi["psnr_db"] >= lo["psnr_db"] - 0.05, (m, pts)  # more bytes never cost quality
     s = r["methods"]["srbf"][0]
-    scale = r["extra"]["srbf k=16"]["spread_scale"]
+    scale = r["extra"]["srbf k=16 spread=1"]["spread_scale"]
+    assert scale == 1.0  # the paper's spread, as srbf encode's default
     out = tmp_path / "s.srbf"
-    e = run_module("srbf", "encode", analytic_dataset, "-o", out, "--hold-out", "8", "--k", "16", "--spread-scale", "auto", "--bpp", "0.05")
+    e = run_module("srbf", "encode", analytic_dataset, "-o", out, "--hold-out", "8", "--k", "16", "--bpp", "0.05")
     assert e.returncode == 0, e.stderr
     ev = json.loads(run_module("srbf", "eval", out, analytic_dataset, "--json").stdout)
     assert ev["file_bytes"] == s["file_bytes"]
     assert abs(ev["held_out"]["psnr_db"] - s["psnr_db"]) < 1e-6, (ev["held_out"], s, scale)
-    # the interpolated codec predicts from every decoded reference: it needs them resident
-    assert r["methods"]["jpeg"][0]["resident_bytes"] == r["held_out"]["kept"] * 64 * 64 * 3 * 4
     assert (tmp_path / "pic.png").stat().st_size > 1000 and (tmp_path / "rd.png").stat().st_size > 1000
     # docs/results.md's tables come from these JSON files
     import subprocess
@@ -146,3 +147,18 @@ def test_bench_relit_heldout_matches_encode_and_eval(analytic_dataset, tmp_path)
     assert t.returncode == 0, t.stderr
     row = next(x for x in r["matched"] if x["bpp"] == 0.05)
     assert f"| SRBF | {row['srbf']:.2f} / {row['srbf_ssim']:.3f} |" in t.stdout
+
+
+def test_bench_relit_interpolated_codec_keeps_its_references_resident(small_dataset):
+    """A per-image codec + interpolation (JPEG here) predicts a held-out light from every
+    decoded reference: its memory is all of them; and its quality rises with its rate."""
+    p = run_module("srbf", "bench", "relit", small_dataset, "--methods", "jpeg", "--bpps", "1", "3", "--hold-out", "6", "--json")
+    assert p.returncode == 0, p.stderr
+    r = json.loads(p.stdout)
+    pts = r["methods"]["jpeg"]
+    ds = srbf.read_dataset(small_dataset)
+    assert r["held_out"]["kept"] == len(ds.held_out_split(6)[0])
+    assert all(q["resident_bytes"] == r["held_out"]["kept"] * ds.width * ds.height * 3 * 4 for q in pts)
+    by_rate = sorted(pts, key=lambda q: q["file_bytes"])
+    assert [q["param"] for q in by_rate] == sorted(q["param"] for q in pts)  # a higher quality setting, a larger file
+    assert by_rate[-1]["psnr_db"] > by_rate[0]["psnr_db"] + 2 and by_rate[-1]["ssim"] > by_rate[0]["ssim"]

@@ -123,7 +123,16 @@ def test_the_url_is_the_view_and_the_page_writes_it_back(browser, coded):
         assert h.startswith("#light=point:") and "falloff=inverse" in h and "exposure=1.5" in h
         page2 = open_view(browser, url + h, 900, 600)  # the written URL reproduces the view
         assert page2.evaluate("srbfViewer.state")["pos"] == pytest.approx(page.evaluate("srbfViewer.state")["pos"], abs=1e-4)
-        assert page.evaluate("srbfViewer.benchmark(5)") > 0
+        # the page's frame rate against the wall clock of the same call: its 20 timed frames lie
+        # inside the call (fps >= 20 / wall), and they are most of it — the call adds two more
+        # renders — so a timer that does not wait for the GPU (it once reported 66,000 fps:
+        # NOTES) reads far above 2 x 22 / wall
+        import time
+
+        t = time.perf_counter()
+        fps = page.evaluate("srbfViewer.benchmark(20)")
+        wall = time.perf_counter() - t
+        assert 20 / wall <= fps <= 2 * 22 / wall, (fps, wall)
     finally:
         srv.shutdown()
 
