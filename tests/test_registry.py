@@ -113,20 +113,24 @@ def test_a_fit_must_match_the_dataset_and_the_split(small_dataset, analytic_data
     assert (tmp_path / "ok.srbf").read_bytes() == (tmp_path / "own.srbf").read_bytes()
 
 
-def test_basis_auto_scores_every_candidate_by_hold_out_and_keeps_the_best(small_dataset, tmp_path):
+def test_basis_auto_scores_every_candidate_by_hold_out_and_keeps_the_best(small_dataset, tmp_path, monkeypatch):
     """``basis='auto'``: every candidate fitted without the validation lights, coded at the
     rate and scored there; the best is what the file holds, and the record is in the header
-    (one score recomputed here independently)."""
-    from srbf.codec.select import CANDIDATES
+    (one score recomputed here independently).  The selection logic is what is tested: one
+    candidate of each linear kind and two SRBF (the neural trial is
+    test_basis_auto_keeps_a_neural_winners_trial_model's)."""
+    from srbf.codec import select
     from srbf.metrics import PSNRAccumulator
 
+    CANDIDATES = (("ptm", 6), ("hsh", 9), ("sh", 25), ("srbf", 9), ("srbf", 16), ("pca", 25))
+    monkeypatch.setattr(select, "CANDIDATES", CANDIDATES)
     ds = srbf.read_dataset(small_dataset)
     f = tmp_path / "auto.srbf"
     r = encode(ds, f, basis="auto", bpp=2.0, epochs=2)  # 48x32 pixels: a header is ~0.5 bpp
     sel = read_header(f).header["selection"]
     assert [(s["basis"], s["k"]) for s in sel["scores"]] == [(b, min(k, ds.n_lights) if b == "pca" else k) for b, k in CANDIDATES]
     scored = [s for s in sel["scores"] if s.get("psnr_db") is not None]
-    assert len(scored) >= len(CANDIDATES) - (0 if HAS_JAX else 1)
+    assert len(scored) == len(CANDIDATES)
     top = max(scored, key=lambda s: s["psnr_db"])
     # the top score is chosen if it is SRBF's, or if it beats the best SRBF significantly (sel["test"])
     ours = max((s for s in scored if s["basis"] == "srbf"), key=lambda s: s["psnr_db"])
