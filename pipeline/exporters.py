@@ -53,11 +53,11 @@ def export_lp(dataset, out, quality: int = 90, progress: bool = True) -> dict:
     D = camera_directions(ds)
     out = os.path.abspath(os.fspath(out))
     check_replaceable(out, lambda d: os.path.isfile(os.path.join(d, "dirs.lp")) and os.path.isfile(os.path.join(d, ".srbf-export-lp")),
-                      "earlier export of a dataset")
+                      "earlier export of a dataset", "pipeline export lp")
     H, W = ds.height, ds.width
     buf = np.empty((H, W, 3), np.uint8)
     total = 0
-    with staged_dir(out) as tmp:
+    with staged_dir(out, "pipeline export lp") as tmp:
         os.makedirs(tmp)
         names = []
         for i in tqdm(range(ds.n_lights), desc="export lp", unit="img", file=sys.stderr, disable=not progress or None):

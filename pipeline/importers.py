@@ -97,11 +97,11 @@ def _write(out, images, dirs, intens, mask, source, gamma, progress, extra=None)
         "provenance": {"tool": "pipeline import", "source": os.path.abspath(source), "gamma": gamma, **(extra or {})},
     }
     out = os.path.abspath(os.fspath(out))
-    check_replaceable(out, lambda d: holds_dataset(d, man), "earlier import of this capture")
+    check_replaceable(out, lambda d: holds_dataset(d, man), "earlier import of this capture", "pipeline import")
     from tqdm import tqdm
 
     depth = None
-    with staged_dir(out) as tmp:  # all or nothing: a bad image half-way or Ctrl-C leaves -o as it was
+    with staged_dir(out, "pipeline import") as tmp:  # all or nothing: a bad image half-way or Ctrl-C leaves -o as it was
         w = DatasetWriter(tmp, man)
         w.write_mask(mask.astype(np.float32))
         for i in tqdm(range(len(images)), desc="import", unit="img", file=sys.stderr, disable=not progress or None):

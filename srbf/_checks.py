@@ -156,11 +156,35 @@ def _inside(path: str, root: str) -> bool:
     return path == root or path.startswith(root.rstrip(os.sep) + os.sep)
 
 
+def check_not_special(output, name: str = "-o") -> None:
+    """Refuse an output path that is a FIFO, a device or a socket (or a link to one): every
+    output is written whole beside it and renamed onto the path, which would replace the
+    node itself (as root, ``-o /dev/null`` replaced the system's /dev/null)."""
+    p = os.fspath(output)
+    try:
+        st = os.stat(p)
+    except OSError:
+        return  # absent (or unreachable: the write says why)
+    if not (stat.S_ISREG(st.st_mode) or stat.S_ISDIR(st.st_mode)):
+        kind = "a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else "a socket"
+        raise SrbfError(f"{name} {p}: is {kind}, not a regular file; srbf writes outputs whole and renames them into place, "
+                        f"which would replace it: choose a file path")
+
+
+def check_not_inside(path, inputs, name: str) -> None:
+    """Refuse a path a command writes scratch into that is, or lies inside, an input."""
+    out = os.path.realpath(os.fspath(path))
+    for inp in inputs:
+        if inp is not None and _inside(out, os.path.realpath(os.fspath(inp))):
+            raise SrbfError(f"{name} {path}: is or lies inside the input {inp}; scratch goes elsewhere (choose another path)")
+
+
 def check_output(output, inputs, name: str = "-o") -> None:
     """Refuse an output path that is, or lies inside, any of ``inputs`` (files or
     directories the command reads), or — for an output directory — that holds one of
     them; paths are compared after resolving symlinks.  The one check every writer uses."""
     out = os.path.realpath(os.fspath(output))
+    check_not_special(output, name)
     for inp in inputs:
         if inp is None:
             continue

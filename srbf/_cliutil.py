@@ -242,4 +242,6 @@ def bytes_arg(v: str) -> int:
         raise argparse.ArgumentTypeError(f"not a size in bytes (e.g. 4G, 512M): {v!r}") from None
     if not (np.isfinite(n) and n >= 64 << 20):
         raise argparse.ArgumentTypeError(f"must be at least 64M, got {v!r}")
+    if n > 1 << 50:  # a petabyte: beyond any machine, and beyond what sizes are computed in
+        raise argparse.ArgumentTypeError(f"must be at most 1024T, got {v!r}")
     return int(n)

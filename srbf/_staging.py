@@ -6,6 +6,12 @@ half-way) leaves ``-o`` exactly as it was and no partial directory behind.
 What may stand at ``-o`` already is decided by the caller before anything is written
 (:func:`check_replaceable`): nothing, an empty directory, or a previous output of the same
 command (replaced whole).  Anything else — a user's own files — is refused untouched.
+
+A previous output is known by its record: every staged directory gets a ``.srbf-written``
+file (JSON) naming the command and each file it wrote with its size and modification
+time.  A directory is replaced only when it holds exactly those files, unchanged: a file
+a user added (``NOTES.txt``, ``images/NOTES.txt``) or edited since is named in a one-line
+refusal, and nothing is touched.
 """
 from __future__ import annotations
 
@@ -17,7 +23,7 @@ from ._errors import SrbfError
 from .io.dataset import DatasetWriter, image_name
 from .io.exr import _alive
 
-__all__ = ["staged_dir", "check_replaceable", "holds_dataset"]
+__all__ = ["staged_dir", "check_replaceable", "holds_dataset", "write_record", "RECORD"]
 
 
 def holds_dataset(path, manifest: dict) -> bool:
@@ -33,10 +39,59 @@ def holds_dataset(path, manifest: dict) -> bool:
     return isinstance(old, dict) and DatasetWriter.same_dataset(old, {**manifest, "lights": lights})
 
 
-def check_replaceable(out, is_previous, what: str) -> None:
+RECORD = ".srbf-written"
+
+
+def _tree(d: str) -> dict:
+    """``{relative path: [size, mtime_ns]}`` of every file below ``d`` but the record
+    (directories and links as themselves: a link is a foreign file)."""
+    out = {}
+    for dp, dns, fns in os.walk(d):
+        for n in fns + [x for x in dns if os.path.islink(os.path.join(dp, x))]:
+            q = os.path.join(dp, n)
+            rel = os.path.relpath(q, d)
+            if rel == RECORD:
+                continue
+            st = os.lstat(q)
+            out[rel] = [st.st_size, st.st_mtime_ns] if not os.path.islink(q) else ["link"]
+    return out
+
+
+def write_record(d: str, command: str) -> None:
+    """The record of what ``command`` wrote into ``d`` (called on the finished directory)."""
+    with open(os.path.join(d, RECORD), "w") as f:
+        json.dump({"command": command, "files": _tree(d)}, f)
+
+
+def _record(out: str, command: str):
+    """The files an earlier run of ``command`` recorded in ``out``, or None."""
+    try:
+        with open(os.path.join(out, RECORD)) as f:
+            rec = json.load(f)
+        files = rec["files"] if isinstance(rec, dict) and rec.get("command") == command else None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return files if isinstance(files, dict) else None
+
+
+def _foreign(out: str, command: str):
+    """The first file of ``out`` that an earlier run of ``command`` did not write (or that
+    changed since), or None when the directory is exactly that run's output."""
+    files = _record(out, command)
+    now = _tree(out)
+    if not isinstance(files, dict):
+        return sorted(now)[0] if now else RECORD
+    for rel in sorted(now):
+        if files.get(rel) != now[rel]:
+            return rel
+    return None
+
+
+def check_replaceable(out, is_previous, what: str, command: str | None = None) -> None:
     """Refuse ``out`` unless it is absent, an empty directory (removed here, so the staged
-    directory can take its name), or a directory ``is_previous(out)`` accepts as an earlier
-    output of the same command.  ``what`` names that output in the message."""
+    directory can take its name), or exactly an earlier output of ``command`` (its record:
+    no file added or changed since) that ``is_previous(out)`` also accepts (e.g. the same
+    dataset).  ``what`` names that output in the message."""
     out = os.fspath(out)
     if not os.path.lexists(out):
         return
@@ -45,6 +100,13 @@ def check_replaceable(out, is_previous, what: str) -> None:
     if not os.listdir(out):
         os.rmdir(out)
         return
+    if command is not None:
+        rel = _foreign(out, command)
+        if rel is not None and _record(out, command) is not None:
+            raise SrbfError(f"{out}: holds {rel}, which no earlier {command} wrote there (or it changed since); "
+                            f"nothing was replaced: move it, or choose another -o")
+        if rel is not None:  # no record of an earlier run at all (outputs of srbf before 0.2.0 had none)
+            raise SrbfError(f"{out}: directory is not empty and holds no {what} (no {RECORD} record of one); choose another -o")
     if not is_previous(out):
         raise SrbfError(f"{out}: directory is not empty and holds no {what}; choose another -o")
 
@@ -71,7 +133,8 @@ class staged_dir:
     :class:`SrbfError` line naming ``out`` and the reason.
     """
 
-    def __init__(self, out):
+    def __init__(self, out, command: str | None = None):
+        self.command = command
         self.out = os.path.abspath(os.fspath(out))
         parent, base = os.path.split(self.out)
         self.tmp = os.path.join(parent, f".{base}.partial-{os.getpid()}")
@@ -104,6 +167,8 @@ class staged_dir:
         return False
 
     def _commit(self) -> None:
+        if self.command is not None:
+            write_record(self.tmp, self.command)
         if os.path.lexists(self.out):
             old = self.tmp + ".old"
             os.rename(self.out, old)

@@ -10,7 +10,7 @@ import webbrowser
 import numpy as np
 
 from . import bench, registry
-from ._checks import check_output, ordinal, parse_area, parse_intensity, parse_spot, parse_vec3, unit_vector
+from ._checks import check_not_inside, check_output, ordinal, parse_area, parse_intensity, parse_spot, parse_vec3, unit_vector
 from ._cliparser import build_parser
 from ._cliutil import print_json, progress_bar, run_cli
 from ._errors import SrbfError
@@ -21,6 +21,7 @@ from .codec.container import CODEC_NAMES
 from .codec.header import check_header
 from .codec.large import decode_out_of_core, half_the_machine
 from .codec.outofcore import decode_bytes
+from .codec.scratch import remove_stale_scratch
 from .codec.select import CANDIDATES, describe
 from .evaluation import evaluate_file, write_dataset_images, write_reconstructions
 from .io.colour import srgb_to_linear, write_png_srgb
@@ -39,9 +40,20 @@ def _spread_arg(v: str) -> float:
         raise SrbfError(f"--spread-scale must be a number in [0.1, 4] or 'auto', got {v!r}") from None
 
 
+def _scratch_dir(a, inputs) -> str:
+    """Where out-of-core scratch goes (``--scratch``, default beside ``-o``): refused inside an
+    input (a kill would leave gigabytes in a dataset), swept of what dead runs left there."""
+    d = a.scratch or os.path.dirname(os.path.abspath(a.output))
+    if a.scratch:
+        check_not_inside(a.scratch, inputs, "--scratch")
+    remove_stale_scratch(d)
+    return d
+
+
 def _cmd_encode(a):
     ds = read_dataset(a.dataset)
     check_output(a.output, [a.dataset])
+    _scratch_dir(a, [a.dataset])
     if a.half and not a.raw:
         raise SrbfError("--half only applies with --raw")
     if a.basis != "srbf" and a.spread_scale != "1":
@@ -90,9 +102,10 @@ def _encode_auto(a, ds):
     finally:
         bar.close()
     sel = read_header(a.output).header["selection"]
-    tried = ", ".join(f"{s['basis']} k={s['k']} {s['psnr_db']:.2f}" for s in sel["scores"] if "psnr_db" in s)
-    print(f"{a.output}: {r.file_bytes} bytes, {r.bpp:.4f} bpp, {r.basis} k={r.k} chosen by hold-out in {sel['seconds']:.0f} s "
-          f"({tried} dB)" + "".join(f"; {s}" for s in describe(sel)), file=sys.stderr)
+    tried = ", ".join(f"{s['basis']} k={s['k']} " + ("exact" if s.get("exact") else f"{s['psnr_db']:.2f}")
+                      for s in sel["scores"] if isinstance(s.get("psnr_db"), (int, float)) or s.get("exact"))
+    how = f"({sel['degenerate']})" if sel.get("degenerate") else f"chosen by hold-out in {sel['seconds']:.0f} s ({tried} dB)"
+    print(f"{a.output}: {r.file_bytes} bytes, {r.bpp:.4f} bpp, {r.basis} k={r.k} {how}" + "".join(f"; {s}" for s in describe(sel)), file=sys.stderr)
     if a.json:
         print_json(r.to_dict() | {"selection": sel})
     return 0
@@ -103,7 +116,8 @@ def _cmd_decode(a):
     h = read_header(a.file).header  # out of core beyond --memory (bitstream 2), or when asked
     size = [h.get(x) if isinstance(h.get(x), int) else 0 for x in ("k", "height", "width")]
     ooc = a.out_of_core or ((h.get("codec") or {}).get("version") in (2, 3) and decode_bytes(*size) > (a.memory or half_the_machine()))
-    dec = decode_out_of_core(a.file, scratch=a.scratch or os.path.dirname(os.path.abspath(a.output))) if ooc else decode(a.file)
+    scratch = _scratch_dir(a, [a.file])
+    dec = decode_out_of_core(a.file, scratch=scratch) if ooc else decode(a.file)
     try:
         return _write_decoded(a, dec, ooc)
     finally:
@@ -123,10 +137,10 @@ def _write_decoded(a, dec, ooc: bool) -> int:
         "provenance": {"tool": "srbf decode", "file": os.path.abspath(a.file)},
     }
     out = os.path.abspath(a.output)
-    check_replaceable(out, lambda d: holds_dataset(d, man), "decoded dataset of this file")
+    check_replaceable(out, lambda d: holds_dataset(d, man), "decoded dataset of this file", "srbf decode")
     bar = progress_bar(len(dirs), "decode")
     try:
-        with staged_dir(out) as tmp:  # all or nothing: a failure leaves -o as it was
+        with staged_dir(out, "srbf decode") as tmp:  # all or nothing: a failure leaves -o as it was
             w = DatasetWriter(tmp, man)
             if ooc:  # every image a strip at a time
                 write_reconstructions(dec, dirs, [w.image_path(i) for i in range(len(dirs))], progress=bar.update)
@@ -350,10 +364,13 @@ def _cmd_info(a):
         def _spreads(s):  # the spread scales the SRBF candidate's folds searched
             sc = [v for v in s.get("spread_scales") or [] if isinstance(v, (int, float))]
             return "" if not sc else f" spread x{min(sc):g}" if min(sc) == max(sc) else f" spread x{min(sc):g}-{max(sc):g}"
-        rows = [f"{s.get('basis')} k={s.get('k')}{_spreads(s)} {s['psnr_db']:.2f} dB" for s in sel.get("scores", [])
-                if isinstance(s.get("psnr_db"), (int, float))]
-        print(f"  chosen by --basis auto: {ch.get('basis')} k={ch.get('k')} ({_validation(sel)} "
-              f"at {sel.get('bpp')} bpp: {'; '.join(rows)})")
+        rows = [f"{s.get('basis')} k={s.get('k')}{_spreads(s)} " + ("exact" if s.get("exact") is True else f"{s['psnr_db']:.2f} dB")
+                for s in sel.get("scores", []) if isinstance(s, dict) and (isinstance(s.get("psnr_db"), (int, float)) or s.get("exact") is True)]
+        if isinstance(sel.get("degenerate"), str):
+            print(f"  chosen by --basis auto: {ch.get('basis')} k={ch.get('k')} ({sel['degenerate']})")
+        else:
+            print(f"  chosen by --basis auto: {ch.get('basis')} k={ch.get('k')} ({_validation(sel)} "
+                  f"at {sel.get('bpp')} bpp: {'; '.join(rows)})")
         for s in describe(sel):
             print(f"    {s}")
         for s in sel.get("scores", []):

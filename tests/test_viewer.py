@@ -159,7 +159,7 @@ def test_export_web_served_by_http_server(browser, coded, tmp_path):
     out = tmp_path / "bundle"
     r = run_module("srbf", "export-web", files["srbf"], "-o", out, "--positions", ds.path)
     assert r.returncode == 0, r.stderr
-    assert sorted(os.listdir(out)) == ["bundle.json", "geometry.f32", "index.html", "maps.f16", "viewer.js"]
+    assert sorted(os.listdir(out)) == [".srbf-written", "bundle.json", "geometry.f32", "index.html", "maps.f16", "viewer.js"]
     srv = subprocess.Popen([sys.executable, "-m", "http.server", "0", "--bind", "127.0.0.1", "-d", str(out)], stdout=subprocess.PIPE,
                            stderr=subprocess.STDOUT, text=True)
     try:

@@ -147,7 +147,7 @@ def test_tiles_of_a_whole_file_and_export_web_tiles(tiled_file, tmp_path):
     assert r.returncode == 0, r.stderr
     names = sorted(os.listdir(out))
     src = TileSource(tiled_file["v3"], plane(H, W), None, maps="u8", size=T)
-    assert names == sorted(["bundle.json", "index.html", "viewer.js", *src.names()])
+    assert names == sorted([".srbf-written", "bundle.json", "index.html", "viewer.js", *src.names()])  # and the record of what it wrote
     assert json.loads((out / "bundle.json").read_text())["tiles"]["levels"] == [list(v) for v in src.levels]
     for n in ("t0_3_2.z", "t3_0_0.z"):
         assert (out / n).read_bytes() == src.get(n)

@@ -371,6 +371,28 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
     return out
 
 
+_SIZE_CHECKED = {}  # stamps of tiled files whose header size their tiles confirmed (oldest first)
+
+
+def _stamp(path):
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return os.path.realpath(path), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns
+
+
+def _check_corner(info, h, i, basis, H, W) -> None:
+    """Walk the bottom-right tiles of one map too, at full resolution: a region away from the
+    image's edges (or a coarse level) reads only tiles whose size does not depend on the
+    header's width and height, so a forged size (checksums recomputed) would decode there;
+    the edge tiles' streams end where the walk ends only for the size they were coded at
+    (the whole decode's check).  A few small tiles, one per wavelet level."""
+    corner = (W - 1, H - 1, 1, 1)
+    data = read_chunks(info, wavelet.chunks_needed(h, h["k"], [i], corner, 0))
+    wavelet.decode_maps(data, [i], h, info.path, basis=basis, directions=header_directions(h), region=corner, level=0)
+
+
 def decode(path, indices=None, region=None, level: int = 0) -> Decoded:
     """Read the relighting maps (all, or only those at ``indices``) and the basis from a ``.srbf`` file.
 
@@ -402,7 +424,16 @@ def decode(path, indices=None, region=None, level: int = 0) -> Decoded:
     h = info.header
     partial = (region is not None or bool(level)) and isinstance(info.header.get("codec"), dict) and info.header["codec"].get("version") == 3
     k, H, W, basis, codec_name = check_header(info, out_of_core=partial)  # a region's own size is checked below
-    idx = list(range(k)) if indices is None else [int(i) for i in indices]
+    if indices is None:
+        idx = list(range(k))
+    else:
+        try:
+            idx = list(indices)
+        except TypeError:
+            raise SrbfError(f"indices must be a list of map numbers, got {indices!r}") from None
+        if not all(isinstance(i, (int, np.integer)) and not isinstance(i, (bool, np.bool_)) for i in idx):  # 1.5 is no map number
+            raise SrbfError(f"indices must be integers (map numbers), got {indices!r}")
+        idx = [int(i) for i in idx]
     for i in idx:
         if not (0 <= i < k):
             raise SrbfError(f"map index {i} out of range 0..{k - 1}")
@@ -426,6 +457,13 @@ def decode(path, indices=None, region=None, level: int = 0) -> Decoded:
                 out[j, :, :, c] = np.frombuffer(data[(i, c)], dtype=dt, count=n // np.dtype(dt).itemsize).reshape(H, W)
     else:
         out = wavelet.decode_maps(data, idx, h, info.path, basis=basis, directions=header_directions(h), region=region, level=level)
+        stamp = _stamp(info.path) if h["codec"].get("version") == 3 else None
+        if partial and (level or x1 << level < W or y1 << level < H) and stamp not in _SIZE_CHECKED:
+            _check_corner(info, h, idx[0], basis, H, W)
+        if stamp is not None:  # this file's size is what its tiles were coded at (whole decode, or the corner walked)
+            _SIZE_CHECKED[stamp] = True
+            while len(_SIZE_CHECKED) > 256:
+                _SIZE_CHECKED.pop(next(iter(_SIZE_CHECKED)))
     if not np.all(np.isfinite(out)):
         raise FormatError(f"{info.path}: decoded maps contain NaN or Inf (corrupt file)")
     return Decoded(out, idx, basis, h, info.file_bytes, time.perf_counter() - t0)

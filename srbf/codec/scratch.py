@@ -5,7 +5,11 @@ it can keep."""
 from __future__ import annotations
 
 import errno
+import fcntl
+import logging
 import os
+import re
+import socket
 import tempfile
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -15,7 +19,57 @@ import numpy as np
 from .._errors import SrbfError
 from ..io._exrzip import max_abs
 
-__all__ = ["MapFile", "PlaneFile"]
+__all__ = ["MapFile", "PlaneFile", "remove_stale_scratch"]
+
+log = logging.getLogger("srbf")
+
+#: a scratch file's name: its kind, the host and pid of the run that owns it, a unique tail
+_OWNED = re.compile(r"^srbf-(maps|planes|scratch)-([A-Za-z0-9._]+)-(\d+)-[A-Za-z0-9_]+\.f32$")
+
+
+def _host() -> str:
+    return re.sub(r"[^A-Za-z0-9.]", "_", socket.gethostname() or "host")
+
+
+def remove_stale_scratch(directory) -> int:
+    """Remove the scratch files in ``directory`` that runs on this host left when they died
+    (``kill -9``, a power cut): a file is stale when its owner no longer holds its lock (the
+    kernel drops a dead process's locks) — never one a live run holds, never one of another
+    host's (its locks cannot be seen from here).  Says what it removed; returns the count."""
+    d = os.fspath(directory or tempfile.gettempdir())
+    try:
+        names = os.listdir(d)
+    except OSError:
+        return 0
+    host, gone, size = _host(), [], 0
+    for n in names:
+        m = _OWNED.match(n)
+        if not m or m.group(2) != host or int(m.group(3)) == os.getpid():
+            continue
+        q = os.path.join(d, n)
+        try:
+            fd = os.open(q, os.O_RDWR | getattr(os, "O_NOFOLLOW", 0))
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # held by its owner while it runs
+        except OSError:
+            os.close(fd)
+            continue
+        try:
+            size += os.fstat(fd).st_size
+            os.unlink(q)
+            gone.append(n)
+        except OSError:
+            pass
+        finally:
+            os.close(fd)
+    if gone:
+        log.warning(f"{d}: removed {len(gone)} scratch file(s) ({size / 2**20:.0f} MiB) that ended runs left behind")
+    return len(gone)
+
+
+_cleaned = set()  # (pid, directory): each directory is swept once per process
 
 #: the alignment of O_DIRECT transfers (offset, length and buffer address)
 _ALIGN = 4096
@@ -62,10 +116,18 @@ class _Scratch:
         self.size = int(np.prod(self.shape)) if size is None else int(size)
         self.dtype = np.dtype(np.float32)
         self._dfd, self._direct_off = None, False  # _direct_off: the file system refused a direct transfer
-        try:
-            fd, self.path = tempfile.mkstemp(prefix=prefix, suffix=".f32", dir=directory)
+        where = os.path.abspath(directory or tempfile.gettempdir())
+        if (os.getpid(), where) not in _cleaned:
+            _cleaned.add((os.getpid(), where))
+            remove_stale_scratch(where)
+        try:  # the owner in the name, its lock held as long as the file is open (see remove_stale_scratch)
+            fd, self.path = tempfile.mkstemp(prefix=f"{prefix}{_host()}-{os.getpid()}-", suffix=".f32", dir=directory)
         except OSError as e:
             raise SrbfError(f"{directory or tempfile.gettempdir()}: cannot make scratch space there ({e.strerror or e})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            pass  # a file system without locks: the name still says whose it is
         try:
             os.ftruncate(fd, self.size * 4)
         except OSError as e:

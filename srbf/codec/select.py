@@ -117,18 +117,35 @@ def _significance(rows, per_light) -> dict | None:
     """The paired test that a winner other than SRBF must pass (module docstring): the
     best scored candidate against the best SRBF one, by the one-sided Wilcoxon
     signed-rank test on their per-light PSNR differences at the validation lights."""
-    scored = [r for r in rows if r.get("psnr_db") is not None]
-    best = max(scored, key=lambda r: r["psnr_db"])
+    scored = [r for r in rows if _db(r) is not None]
+    best = max(scored, key=_db)
     ours = [r for r in scored if r["basis"] == DEFAULT_BASIS]
     if best["basis"] == DEFAULT_BASIS or not ours:
         return None
-    ref = max(ours, key=lambda r: r["psnr_db"])
+    ref = max(ours, key=_db)
     tiny = 1e-20  # an exact light: a finite difference all the same
     diff = 10 * np.log10(np.maximum(per_light[id(ref)], tiny) / np.maximum(per_light[id(best)], tiny))
     p = 1.0 if not np.any(diff) else float(wilcoxon(diff, alternative="greater").pvalue)
     return {"best": {"basis": best["basis"], "k": best["k"]}, "against": {"basis": ref["basis"], "k": ref["k"]},
             "mean_gain_db": round(float(np.mean(diff)), 3), "lights": int(diff.size), "p": round(p, 4), "alpha": ALPHA,
             "switched": p < ALPHA}
+
+
+def _db(row):
+    """A candidate's validation PSNR for ranking: +inf where its reconstruction was exact
+    (recorded as ``"exact": true``, since strict JSON has no inf), None where not scored."""
+    return float("inf") if row.get("exact") else row.get("psnr_db")
+
+
+def _degenerate(data, imgs) -> bool:
+    """Whether every reference image is the same (all black, a constant): the light changes
+    nothing, so every candidate is as good as the simplest.  Stops at the first image that
+    differs (two reads for ordinary data)."""
+    first = imgs[0] if imgs is not None else data.load_image(0)
+    for i in range(1, data.n_lights):
+        if not np.array_equal(imgs[i] if imgs is not None else data.load_image(i), first):
+            return False
+    return True
 
 
 def choose(data, bpp: float, *, fit, encode, decode, budget_s: float = DEFAULT_BUDGET_S, candidates=None, neural_ok: bool = True,
@@ -160,6 +177,12 @@ def choose(data, bpp: float, *, fit, encode, decode, budget_s: float = DEFAULT_B
     n_fit = len(folds[0][0])
     imgs = data.load_images() if n < LOO_BELOW else None
     t0 = time.perf_counter()
+    if _degenerate(data, imgs):  # nothing to choose between: the fewest maps (a linear basis), fitted to all the lights
+        cands = [(b, k) for b, k in (candidates or CANDIDATES) if registry.spec(b).linear]
+        name, k = min(cands, key=lambda c: c[1])
+        why = "every reference image is the same (the light changes nothing): the simplest candidate is taken"
+        return {"chosen": {"basis": name, "k": k}, "scores": [], "degenerate": why, "validation": {"every": 1, "of": n}, "bpp": bpp, "budget_s": budget_s,
+                "seconds": round(time.perf_counter() - t0, 2)}, None
     rows = []
     per_light = {}  # id(row) -> clamped MSE at each validation light, fold by fold
     trials = {}  # (basis, k) -> the trial FitResult of a candidate in `reuse` (one split)
@@ -198,17 +221,24 @@ def choose(data, bpp: float, *, fit, encode, decode, budget_s: float = DEFAULT_B
                 m = float(np.mean(mse))
                 v = float("inf") if m == 0 else -10 * np.log10(m)
                 row["psnr_db"] = round(v, 3) if np.isfinite(v) else None  # an exact reconstruction: strict JSON has no inf
+                if m == 0:
+                    row["exact"] = True  # ranked above every finite score (_db)
             except SrbfError as e:  # e.g. a rate too low for this candidate's header
                 row["skipped"] = str(e)
             row["seconds"] = round(time.perf_counter() - t, 2)
             if progress:
                 progress(1)
-    scored = [r for r in rows if r.get("psnr_db") is not None]
+    scored = [r for r in rows if _db(r) is not None]
     if not scored:
         raise SrbfError(f"basis='auto': no candidate could be coded at {bpp} bpp ({rows[0].get('skipped', '')})", param="bpp")
     test = _significance(rows, per_light)
-    chosen = (test["best"] if test["switched"] else test["against"]) if test else \
-        {"basis": (b := max(scored, key=lambda r: r["psnr_db"]))["basis"], "k": b["k"]}
+    exact = [r for r in scored if r.get("exact")]
+    if exact:  # several reconstruct the validation lights exactly: the one with the fewest maps
+        test, b = None, min(exact, key=lambda r: r["k"])
+        chosen = {"basis": b["basis"], "k": b["k"]}
+    else:
+        chosen = (test["best"] if test["switched"] else test["against"]) if test else \
+            {"basis": (b := max(scored, key=_db))["basis"], "k": b["k"]}
     out = {"chosen": chosen, "scores": rows,
            "validation": {"every": every, "of": n} if every > 1 else {"leave_one_out": n},
            "bpp": bpp, "budget_s": budget_s, "seconds": round(time.perf_counter() - t0, 2)}

@@ -311,6 +311,11 @@ class Windows:
         return out
 
 
+def _is_int(v) -> bool:
+    """An integer (Python or numpy), not a bool, not a float that happens to be whole."""
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
 def region_at_level(region, H: int, W: int, L: int, level) -> tuple:
     """``(x, y, w, h)`` in full-resolution pixels (None: the whole image) and a level in
     0 … L → ``(y0, y1, x0, x1)`` of ``LL_level`` (the pixels that cover the region)."""
@@ -319,10 +324,10 @@ def region_at_level(region, H: int, W: int, L: int, level) -> tuple:
     if region is None:
         x, y, w, h = 0, 0, W, H
     else:
-        try:
-            x, y, w, h = (int(v) for v in region)
-        except (TypeError, ValueError):
-            raise SrbfError(f"region must be (x, y, width, height), got {region!r}") from None
+        vals = list(region) if isinstance(region, (list, tuple, np.ndarray)) else None
+        if vals is None or len(vals) != 4 or not all(_is_int(v) for v in vals):  # "0011", (1.9, …), inf: not silently truncated
+            raise SrbfError(f"region must be (x, y, width, height), four integers, got {region!r}")
+        x, y, w, h = (int(v) for v in vals)
         if not (0 <= x and 0 <= y and w >= 1 and h >= 1 and x + w <= W and y + h <= H):
             raise SrbfError(f"region {x},{y} {w}x{h} is not inside the {W}x{H} image")
     f = 1 << int(level)

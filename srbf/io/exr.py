@@ -10,7 +10,7 @@ import tempfile
 
 import numpy as np
 
-from .._checks import regular_file
+from .._checks import check_not_special, regular_file
 from .._errors import SrbfError
 from . import _exrzip
 
@@ -77,6 +77,7 @@ class atomic_path:
     def __enter__(self) -> str:
         if os.path.isdir(self.path):
             raise SrbfError(f"{self.path}: is a directory, not a file to write")
+        check_not_special(self.path, "output")
         d = os.path.dirname(os.path.abspath(self.path))
         try:
             os.makedirs(d, exist_ok=True)

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._checks import memory_budget
 from .._errors import SrbfError
 from .._staging import check_replaceable, staged_dir
 from ..codec.api import encode_maps
@@ -158,13 +159,15 @@ def read_info(src) -> RelightFolder:
     if not isinstance(info, dict):
         raise SrbfError(f"{where}: not a JSON object")
     typ = info.get("type")
+    if not isinstance(typ, str):
+        raise SrbfError(f"{where}: 'type' must be a string (ptm, hsh, …), got {typ!r}")
     if typ in ("rbf", "bilinear", "bln", "neural"):
         raise SrbfError(f"{where}: type {typ!r} is not supported (its basis is in materials.bin or a network, which relight "
                         "does not document); srbf reads ptm and hsh")
     if typ not in TYPES:
         raise SrbfError(f"{where}: unknown type {typ!r} (srbf reads ptm and hsh)")
     cs = info.get("colorspace", "rgb")
-    if cs not in ("rgb", "lrgb"):
+    if not isinstance(cs, str) or cs not in ("rgb", "lrgb"):
         raise SrbfError(f"{where}: colorspace {cs!r} is not supported for {typ} (srbf reads rgb and lrgb)")
     W, H = info.get("width"), info.get("height")
     if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in (W, H)) or W * H > MAX_PIXELS:
@@ -177,6 +180,10 @@ def read_info(src) -> RelightFolder:
     if not isinstance(lights, list) or len(lights) < 3 or len(lights) % 3:
         raise SrbfError(f"{where}: 'lights' must be a flat list of x, y, z values")
     L = _num_list(info, "lights", len(lights), where).reshape(-1, 3)
+    big = np.abs(L).max(axis=1)  # directions: their scale does not matter, and 1e308 must not overflow the norm
+    if np.any(big < 1e-300):
+        raise SrbfError(f"{where}: a light direction is the zero vector")
+    L = L / big[:, None]
     nrm = np.linalg.norm(L, axis=1)
     if np.any(nrm < 1e-9):
         raise SrbfError(f"{where}: a light direction is the zero vector")
@@ -186,7 +193,7 @@ def read_info(src) -> RelightFolder:
     scale = _num_list(mats[0], "scale", nplanes, where + " materials[0]")
     bias = _num_list(mats[0], "bias", nplanes, where + " materials[0]")
     fmt = info.get("format", "jpg")
-    if fmt not in ("jpg", "png"):
+    if not isinstance(fmt, str) or fmt not in ("jpg", "png"):
         raise SrbfError(f"{where}: format {fmt!r} is not supported (jpg or png)")
     if os.path.isfile(os.path.join(src, f"plane_0.{fmt}")):
         layout = "image"
@@ -197,7 +204,7 @@ def read_info(src) -> RelightFolder:
     else:
         raise SrbfError(f"{src}: plane_0.{fmt} (or plane_0.dzi) does not exist")
     values = info.get("srbf_values", "display")
-    if values not in ("linear", "display"):
+    if not isinstance(values, str) or values not in ("linear", "display"):
         raise SrbfError(f"{where}: 'srbf_values' must be 'linear' or 'display', not {values!r}")
     mc = info.get("srbf_min_cos")
     if mc is not None and (isinstance(mc, bool) or not isinstance(mc, (int, float)) or not 0 <= mc < 1):
@@ -206,18 +213,49 @@ def read_info(src) -> RelightFolder:
 
 
 def _read_image(path: str, size) -> np.ndarray:
+    """A plane ``(H, W, 3)`` float32 in [0, 1] at its full depth: 8 bits / 255, 16 bits
+    (PNG) / 65535 — a 16-bit grey plane read through an 8-bit conversion kept 2 levels."""
     from PIL import Image
 
     if not os.path.isfile(path):
         raise SrbfError(f"{path}: does not exist")
     try:
         with Image.open(path) as im:
-            a = np.asarray(im.convert("RGB"))
+            mode, (w, h) = im.mode, im.size
+            if size is not None and (h, w) != size:  # before the pixels are decoded
+                raise SrbfError(f"{path}: {w}x{h} pixels, expected {size[1]}x{size[0]}")
+            if mode.startswith("I;16") or mode == "I" or (im.format == "PNG" and im.info.get("bitdepth", 8) == 16):
+                a = _read_png16(path) if im.format == "PNG" else np.asarray(im, np.float64)
+                a = (a.astype(np.float32) / np.float32(65535.0))
+            else:
+                a = np.asarray(im.convert("RGB")).astype(np.float32) / np.float32(255.0)
     except (OSError, ValueError, Image.DecompressionBombError) as e:
         raise SrbfError(f"{path}: cannot read image ({e})") from None
+    if a.ndim == 2:
+        a = np.repeat(a[:, :, None], 3, axis=2)
+    elif a.shape[2] in (2, 4):  # with alpha
+        a = a[:, :, :1].repeat(3, axis=2) if a.shape[2] == 2 else a[:, :, :3]
     if size is not None and a.shape[:2] != size:
         raise SrbfError(f"{path}: {a.shape[1]}x{a.shape[0]} pixels, expected {size[1]}x{size[0]}")
-    return a
+    return np.ascontiguousarray(a, np.float32)
+
+
+def _read_png16(path: str) -> np.ndarray:
+    """A 16-bit PNG's samples (``H, W[, C]`` uint16): imagecodecs where installed (any
+    channel count), else Pillow's greyscale 16-bit mode."""
+    try:
+        import imagecodecs
+    except ImportError:
+        from PIL import Image
+
+        with Image.open(path) as im:
+            if im.mode not in ("I", "I;16", "I;16B", "I;16L"):
+                raise SrbfError(f"{path}: a 16-bit colour PNG needs imagecodecs (pip install 'srbf[pipeline]')") from None
+            return np.asarray(im, np.int64).astype(np.uint16)
+    try:
+        return imagecodecs.png_decode(open(path, "rb").read())
+    except Exception as e:  # imagecodecs raises its own error types
+        raise SrbfError(f"{path}: cannot read image ({e})") from None
 
 
 def _read_deepzoom(f: RelightFolder, j: int) -> np.ndarray:
@@ -249,7 +287,7 @@ def _read_deepzoom(f: RelightFolder, j: int) -> np.ndarray:
     level = max(levels)
     if level not in (math.ceil(math.log2(max(W, H) / T)) if max(W, H) > T else 0, math.ceil(math.log2(max(W, H))) if max(W, H) > 1 else 0):
         raise SrbfError(f"{root}: its highest level {level} is not a full-size level of a {W}x{H} pyramid of {T}-pixel tiles")
-    out = np.empty((H, W, 3), np.uint8)
+    out = np.empty((H, W, 3), np.float32)
     for row in range(math.ceil(H / T)):
         for col in range(math.ceil(W / T)):
             x0, y0 = col * T, row * T
@@ -268,10 +306,16 @@ def read_relight(src) -> tuple[RelightFolder, np.ndarray]:
     float32 in OpenLIME's term order (for ``lrgb``: already multiplied by the base colour)."""
     f = read_info(src)
     size = (f.height, f.width)
+    need = 4 * 3 * f.njpegs * f.height * f.width
+    if need > memory_budget():
+        raise SrbfError(f"{f.path}: {f.width}x{f.height} pixels in {f.njpegs} planes need {need / 2**30:.1f} GiB, more than this "
+                        f"machine's budget (SRBF_MAX_DECODE_BYTES)")
+    read = (lambda j: _read_image(os.path.join(f.path, f"plane_{j}.{f.ext}"), size)) if f.layout == "image" else (lambda j: _read_deepzoom(f, j))
+    first = read(0)  # its size checked against info.json before the planes' memory is taken
     q = np.empty((f.njpegs, f.height, f.width, 3), np.float32)
     for j in range(f.njpegs):
-        t = _read_image(os.path.join(f.path, f"plane_{j}.{f.ext}"), size) if f.layout == "image" else _read_deepzoom(f, j)
-        q[j] = (t.astype(np.float32) / np.float32(255.0) - f.bias[3 * j : 3 * j + 3].astype(np.float32)) * f.scale[3 * j : 3 * j + 3].astype(np.float32)
+        t = first if j == 0 else read(j)
+        q[j] = (t - f.bias[3 * j : 3 * j + 3].astype(np.float32)) * f.scale[3 * j : 3 * j + 3].astype(np.float32)
     if f.colorspace == "rgb":
         return f, q
     lum = q[1:].transpose(0, 3, 1, 2).reshape(-1, f.height, f.width)[: f.terms]  # plane j channel c: term 3(j-1)+c
@@ -358,10 +402,10 @@ def export_relight(basis, maps, directions, out_dir, tiles: str | None = None, q
     if kind == "hsh" and basis.min_cos != OL_HSH_MIN_COS:
         info["srbf_min_cos"] = basis.min_cos  # OpenLIME clamps at its own; a re-import keeps this one
     out_dir = os.path.abspath(os.fspath(out_dir))
-    check_replaceable(out_dir, _previous_export, "earlier export-relight")
+    check_replaceable(out_dir, _previous_export, "earlier export-relight", "srbf export-relight")
     from PIL import Image
 
-    with staged_dir(out_dir) as tmp:
+    with staged_dir(out_dir, "srbf export-relight") as tmp:
         os.makedirs(tmp)
         for j in range(k):
             if tiles == "deepzoom":

@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 
+from .._checks import MAX_STRENGTH as MAX_RADIANCE
 from .._errors import SrbfError
 from ..io.exr import read_rgb
 from ..model.sphere import Frame
@@ -92,8 +93,8 @@ def _check(m, where: str) -> np.ndarray:
     m = np.asarray(m, np.float32)
     if m.ndim != 3 or m.shape[2] != 3 or m.shape[0] < 2 or m.shape[1] < 2:
         raise SrbfError(f"{where}: an environment map must be a lat-long RGB image (H, W, 3) with H, W >= 2, got {m.shape}")
-    if not np.all(np.isfinite(m)) or np.any(m < 0):
-        raise SrbfError(f"{where}: an environment map's radiance must be finite and >= 0")
+    if not np.all(np.isfinite(m)) or np.any(m < 0) or np.any(m > MAX_RADIANCE):
+        raise SrbfError(f"{where}: an environment map's radiance must be finite and in 0..{MAX_RADIANCE:g} (as a light's intensity)")
     if m.shape[0] * m.shape[1] > 4096 * 8192:
         raise SrbfError(f"{where}: {m.shape[1]}x{m.shape[0]} is larger than this reader takes (8192x4096)")
     return m

@@ -439,6 +439,9 @@ class Relighter:
             out = self._call(kernel, *args)
             acc = out if acc is None else [acc[c] + out[c] for c in range(3)]
             dr.eval(*acc)
+        if acc is None:  # nothing to sum (an all-black environment map): a black image
+            acc = [dr.zeros(self.m.Float, self.H * self.W) for _ in range(3)]
+            dr.eval(*acc)
         dr.sync_thread()
         self.last_seconds = time.perf_counter() - t
         if not to_numpy:

@@ -29,11 +29,11 @@ from importlib import resources
 import numpy as np
 
 from .._errors import SrbfError
-from .._staging import check_replaceable, staged_dir
+from .._staging import RECORD, check_replaceable, staged_dir
 from ..codec import Decoded
 from ..io.colour import png_bytes
 from ._meta import basis_meta, geometry_meta, u8_planes
-from .tiles import TILE, TILE_NAME, TileSource
+from .tiles import TILE, TILE_NAME, SourceChanged, TileSource
 
 __all__ = ["build_bundle", "export_web", "export_web_files", "export_web_tiles", "serve", "u8_round_trip", "BUNDLE_VERSION", "MAPS",
            "TILE", "TileSource", "TiledFiles"]
@@ -102,7 +102,7 @@ def build_bundle(dec: Decoded, positions=None, coverage=None, maps: str = "f16",
 def _previous_bundle(out_dir: str) -> bool:
     """Whether ``out_dir`` holds only what an earlier export wrote (its ``bundle.json`` says
     ``srbf-web``, and every file is one a bundle has)."""
-    names = set(os.listdir(out_dir))
+    names = set(os.listdir(out_dir)) - {RECORD}  # what each file is, the record checks (check_replaceable)
     try:
         with open(os.path.join(out_dir, "bundle.json")) as f:
             meta = json.load(f)
@@ -119,8 +119,8 @@ def export_web_files(files: dict, out_dir) -> dict:
     (replaced whole); a directory holding anything else is refused untouched, so a user's
     own ``index.html`` is never overwritten.  Returns ``{name: bytes}``."""
     out_dir = os.path.abspath(os.fspath(out_dir))
-    check_replaceable(out_dir, _previous_bundle, "earlier viewer export")
-    with staged_dir(out_dir) as tmp:
+    check_replaceable(out_dir, _previous_bundle, "earlier viewer export", "srbf export-web")
+    with staged_dir(out_dir, "srbf export-web") as tmp:
         os.makedirs(tmp)
         for name, data in files.items():
             with open(os.path.join(tmp, name), "wb") as f:
@@ -146,10 +146,10 @@ def export_web_tiles(source: TileSource, out_dir, threads: int = 2, progress=Non
     holds that many tiles.  ``progress``: a tqdm-like bar to advance per tile.  Returns
     ``{"files": n, "bytes": total, "tile_bytes": tiles' bytes}``."""
     out_dir = os.path.abspath(os.fspath(out_dir))
-    check_replaceable(out_dir, _previous_bundle, "earlier viewer export")
+    check_replaceable(out_dir, _previous_bundle, "earlier viewer export", "srbf export-web")
     names = list(source.names())
     total = tiles = 0
-    with staged_dir(out_dir) as tmp:
+    with staged_dir(out_dir, "srbf export-web") as tmp:
         os.makedirs(tmp)
         for name, data in {**TiledFiles(source).static, **source.extra, "bundle.json": source.get("bundle.json")}.items():
             with open(os.path.join(tmp, name), "wb") as f:
@@ -199,6 +199,10 @@ def _handler(files: dict):
             name = "index.html" if path in ("", "/") else path[1:] if path.startswith("/") else None
             try:
                 data = files.get(name) if name and "/" not in name and "%" not in name else None
+            except SourceChanged as e:  # the file was replaced under the server: its tiles are refused, not mixed with the old
+                log.warning("view: %s", e)
+                self.send_error(409, str(e)[:200])
+                return
             except Exception as e:  # a tile that cannot be made (a corrupt chunk): say so, keep serving
                 log.warning("view: %s: %s", name, e)
                 self.send_error(500, f"{name}: {e}"[:200])
@@ -285,6 +289,8 @@ class _Server(http.server.HTTPServer):
         log.warning("view: error answering %s: %s", client_address[0], exc)
 
     def server_close(self):
+        if not hasattr(self, "_wake_w"):  # the bind failed (a port in use): nothing of ours started
+            return super().server_close()
         self._closing = True
         self._wake_w.send(b"x")
         super().server_close()

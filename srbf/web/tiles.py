@@ -18,6 +18,7 @@ uint8, value = offset + scale · q/255 — followed, when the bundle has geometr
 from __future__ import annotations
 
 import json
+import os
 import re
 import threading
 import zlib
@@ -51,6 +52,18 @@ def pyramid(W: int, H: int, size: int, max_level: int) -> list:
     return out
 
 
+class SourceChanged(SrbfError):
+    """The file behind a :class:`TileSource` was replaced or rewritten while it served."""
+
+
+def _stamp(path):
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns
+
+
 class TileSource:
     """The tiles of a ``.srbf`` file, made on demand and kept in a small cache.
 
@@ -73,6 +86,7 @@ class TileSource:
         if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or not 16 <= int(size) <= 2048:
             raise SrbfError(f"the tile size must be an integer in 16..2048, got {size!r}", param="tiles")
         self.path, self.encoding, self.size = str(path), maps, int(size)
+        self._stamp = _stamp(self.path)  # the file served: a replaced or rewritten one is refused, not mixed in
         info = read_header(self.path)
         h = info.header
         self.k, self.H, self.W, basis, codec = check_header(info, out_of_core=True)
@@ -173,7 +187,11 @@ class TileSource:
         return zlib.compress(b"".join(parts), 6 if self.encoding == "u8" else 1)
 
     def get(self, name: str):
-        """A tile's file by name (cached), ``bundle.json``, or None for any other name."""
+        """A tile's file by name (cached), ``bundle.json``, or None for any other name.
+        Raises :class:`SourceChanged` once the file is not the one this source opened."""
+        if _stamp(self.path) != self._stamp:
+            raise SourceChanged(f"{self.path}: the file changed since the viewer opened it (size or modification time); "
+                                "restart srbf view to show the new one")
         if name == "bundle.json":
             return json.dumps(self.meta).encode()
         if name in self.extra:
