@@ -6,6 +6,8 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.srbf-installed
 PYTEST_ARGS ?=
+# pytest workers for make test (pytest-xdist): the CI machine's two cores
+TEST_WORKERS ?= 2
 
 .PHONY: setup debian demo demo-verify lint test test-slow test-all test-gpu bench clean
 
@@ -33,7 +35,7 @@ lint: setup
 
 # the default suite (what every change waits for; CI runs it): <= 6 minutes on 2 cores after setup
 test: lint
-	$(PY) -m pytest -q -m "not slow and not gpu" $(PYTEST_ARGS)
+	$(PY) -m pytest -q -m "not slow and not gpu" -n $(TEST_WORKERS) $(PYTEST_ARGS)
 
 # the long tests: Dask clusters, 512-spp Mitsuba ground truth, every baseline codec
 test-slow: setup

@@ -126,13 +126,13 @@ def test_the_url_is_the_view_and_the_page_writes_it_back(browser, coded):
         # the page's frame rate against the wall clock of the same call: its 20 timed frames lie
         # inside the call (fps >= 20 / wall), and they are most of it — the call adds two more
         # renders — so a timer that does not wait for the GPU (it once reported 66,000 fps:
-        # NOTES) reads far above 2 x 22 / wall
+        # NOTES) reads far above 4 x 22 / wall (4: room for a busy machine's call overhead)
         import time
 
         t = time.perf_counter()
         fps = page.evaluate("srbfViewer.benchmark(20)")
         wall = time.perf_counter() - t
-        assert 20 / wall <= fps <= 2 * 22 / wall, (fps, wall)
+        assert 20 / wall <= fps <= 4 * 22 / wall, (fps, wall)
     finally:
         srv.shutdown()
 

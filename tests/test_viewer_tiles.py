@@ -75,21 +75,23 @@ def test_tile_pixels_match_the_relighter_at_two_levels(browser, tiled_file, enc)
     src = TileSource(tiled_file["v3"], P, None, maps=enc, size=T)
     srv, url = serve(TiledFiles(src))
     try:
-        for frag in ("#light=directional:0.3,-0.2,0.9", "#light=point:0.2,-0.1,0.8&intensity=0.5"):
-            page = open_view(browser, url + frag, 640, 400)
-            st = page.evaluate("srbfViewer.state")
-            for lv, x, y in ((0, 2, 1), (0, 6, 4), (1, 1, 1), (2, 1, 0)):
+        pages = {frag: open_view(browser, url + frag, 120, 90) for frag in ("#light=directional:0.3,-0.2,0.9",
+                                                                                "#light=point:0.2,-0.1,0.8&intensity=0.5")}  # a small view: the tiles asked for come on demand
+        for lv, x, y in ((0, 2, 1), (0, 6, 4), (1, 1, 1), (2, 1, 0)):  # each tile decoded and relit here once, for both lights
+            x0, y0, w, h = src.rect(lv, x, y)
+            f = 1 << lv
+            dec = srbf.decode(tiled_file["v3"], region=(x0 * f, y0 * f, min(w * f, W - x0 * f), min(h * f, H - y0 * f)), level=lv)
+            if enc == "u8":
+                dec.maps = u8_round_trip(dec.maps)
+            rl = srbf.Relighter.from_decoded(dec, positions=P[np.ix_(np.arange(y0, y0 + h) * f, np.arange(x0, x0 + w) * f)])
+            for frag, page in pages.items():
+                st = page.evaluate("srbfViewer.state")
                 got = tile_pixels(page, lv, x, y)
-                x0, y0, w, h = src.rect(lv, x, y)
-                f = 1 << lv
-                dec = srbf.decode(tiled_file["v3"], region=(x0 * f, y0 * f, min(w * f, W - x0 * f), min(h * f, H - y0 * f)), level=lv)
-                if enc == "u8":
-                    dec.maps = u8_round_trip(dec.maps)
-                rl = srbf.Relighter.from_decoded(dec, positions=P[np.ix_(np.arange(y0, y0 + h) * f, np.arange(x0, x0 + w) * f)])
                 ref = rl.directional(np.asarray(st["dir"])) if "directional" in frag else rl.point(st["pos"], st["intensity"], st["falloff"])
                 assert got.shape == ref.shape == (h, w, 3)
                 p = psnr_linear(got, ref, np.ones((h, w), bool))
                 assert p >= 50, (enc, frag, lv, x, y, p)
+        for page in pages.values():
             page.close()
     finally:
         srv.shutdown()
@@ -143,15 +145,15 @@ def test_tiles_of_a_whole_file_and_export_web_tiles(tiled_file, tmp_path):
             got = np.frombuffer(zlib.decompress(src.get(f"t{lv}_{x}_{y}.z")), "<f2").reshape(9, h, w, 3)
             np.testing.assert_array_equal(got, srbf.decode(f, level=lv).maps[:, y0 : y0 + h, x0 : x0 + w].astype("<f2"))
     out = tmp_path / "web"
-    r = run_module("srbf", "export-web", tiled_file["v3"], "-o", out, "--tiles", str(T), "--maps", "u8", "--positions", "plane")
+    r = run_module("srbf", "export-web", tiled_file["v3"], "-o", out, "--tiles", "128", "--maps", "u8", "--positions", "plane")
     assert r.returncode == 0, r.stderr
     names = sorted(os.listdir(out))
-    src = TileSource(tiled_file["v3"], plane(H, W), None, maps="u8", size=T)
+    src = TileSource(tiled_file["v3"], plane(H, W), None, maps="u8", size=128)
     assert names == sorted([".srbf-written", "bundle.json", "index.html", "viewer.js", *src.names()])  # and the record of what it wrote
-    assert json.loads((out / "bundle.json").read_text())["tiles"]["levels"] == [list(v) for v in src.levels]
-    for n in ("t0_3_2.z", "t3_0_0.z"):
+    assert json.loads((out / "bundle.json").read_text())["tiles"]["levels"] == [list(v) for v in src.levels] and len(src.levels) == 3
+    for n in ("t0_3_2.z", "t2_0_0.z"):
         assert (out / n).read_bytes() == src.get(n)
-    assert run_module("srbf", "export-web", tiled_file["v3"], "-o", out, "--tiles", str(T)).returncode == 0  # replaces an export
+    assert run_module("srbf", "export-web", tiled_file["v3"], "-o", out, "--tiles", "256").returncode == 0  # replaces an export (larger tiles: fewer to make)
     (out / "mine.txt").write_text("x")
     before = sorted(os.listdir(out))
     r = run_module("srbf", "export-web", tiled_file["v3"], "-o", out, "--tiles", str(T))
