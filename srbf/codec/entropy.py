@@ -20,7 +20,6 @@ from __future__ import annotations
 import math
 import struct
 
-import constriction
 import numpy as np
 
 from .._errors import FormatError
@@ -54,6 +53,8 @@ class _EncodeSink:
     decoding = False
 
     def __init__(self, n):
+        import constriction  # the dev-only reference coder: imported where it is used, not with the package
+
         self.m = constriction.stream.model
         self.enc = [constriction.stream.queue.RangeEncoder() for _ in range(n)]
 
@@ -70,6 +71,8 @@ class _DecodeSink:
     decoding = True
 
     def __init__(self, words):
+        import constriction
+
         self.m = constriction.stream.model
         self.dec = [constriction.stream.queue.RangeDecoder(w) for w in words]
 
