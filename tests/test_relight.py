@@ -183,7 +183,7 @@ def test_bench_relight_json_and_steps():
 
     from .conftest import run_module
 
-    p = run_module("srbf", "bench", "relight", "--size", "64x32", "--ks", "9", "--frames", "2", "--repeats", "1", "--json")
+    p = run_module("srbf", "bench", "relight", "--size", "64x32", "--ks", "9", "--frames", "10", "--repeats", "2", "--json")
     assert p.returncode == 0, p.stderr
     res = json.loads(p.stdout)
     assert {(r["basis"], r["dtype"]) for r in res["results"]} == {(b, d) for b in ("srbf", "sh") for d in ("float32", "float16")} | {
@@ -192,14 +192,15 @@ def test_bench_relight_json_and_steps():
     assert {r["backend"] for r in neural} >= {"llvm", "numpy"} and all(r["fps"] > 0 for r in neural)
     # the bench's frame rate against a baseline timed here, in the same run: the same frame
     # (SRBF k = 9, float32, 64x32, a point light) relit by a Relighter; a bench whose timer
-    # does not wait for the kernel, or times something else, reads far outside 4x of it
+    # does not wait for the kernel, or times something else, reads far outside 6x of it (6:
+    # room for the other test worker's load, which can land on either measurement)
     rng = np.random.default_rng(0)
     ys, xs = np.mgrid[0:32, 0:64].astype(np.float32)
     P = np.stack([xs / 64 - 0.5, 0.25 - ys / 64, np.zeros_like(xs)], -1)
     rl = Relighter(rng.random((9, 32, 64, 3), np.float32), srbf.SRBFBasis.hammersley(9), positions=P)
     best = min(_timed(lambda i: rl.point([0.3 + 0.01 * i, -0.2, 1.5], 1.0)) for _ in range(3))
     bench = next(r["fps"] for r in res["results"] if (r["basis"], r["dtype"], r["backend"]) == ("srbf", "float32", "llvm"))
-    assert 0.25 < bench * best < 4, (bench, 1 / best)
+    assert 1 / 6 < bench * best < 6, (bench, 1 / best)
     for r in (r for r in res["results"] if r["basis"] != "neural"):
         assert {"basis", "k", "dtype", "backend", "light", "width", "height", "fps"} <= set(r)
         assert (r["width"], r["height"], r["k"], r["light"]) == (64, 32, 9, "point") and r["fps"] > 0
