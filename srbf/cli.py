@@ -159,14 +159,26 @@ def _cmd_eval(a):
         r = evaluate_file(a.file, ds, progress=bar.update)
     finally:
         bar.close()
+    val = _validation_figure(read_header(a.file).header.get("selection"))
+    if val is not None:
+        r["validation"] = val
     if a.json:
         print_json(r)
     else:
-        print(f"PSNR {r['psnr_db']:.2f} dB (clamped), {r['psnr_hdr_db']:.2f} dB (HDR, peak {r['hdr_peak']:.3g}); "
-              f"{r['bpp']:.4f} bpp ({r['file_bytes']} bytes); {r['basis']} k={r['k']} {r['codec']}")
+        # one story per file: each figure says which lights it is measured at, and what it is for
+        print(f"{a.file}: {r['bpp']:.4f} bpp ({r['file_bytes']} bytes); {r['basis']} k={r['k']} {r['codec']}")
+        fitted = f", {ds.n_lights - r['held_out']['n']} of them fitted" if "held_out" in r else ", all of them fitted"
+        print(f"  all {ds.n_lights} reference lights{fitted}: PSNR {r['psnr_db']:.2f} dB (clamped), {r['psnr_hdr_db']:.2f} dB "
+              f"(HDR, peak {r['hdr_peak']:.3g}) — how well the file keeps its own images")
         if "held_out" in r:
             h = r["held_out"]
-            print(f"  held out (every {ordinal(h['every'])} light, {h['n']}): PSNR {h['psnr_db']:.2f} dB, SSIM {h['ssim']:.4f}")
+            print(f"  held out, every {ordinal(h['every'])} light ({h['n']}, never seen by the fit): PSNR {h['psnr_db']:.2f} dB, "
+                  f"SSIM {h['ssim']:.4f} — how it relights lights it was not given: the figure to compare representations by")
+        if val is not None and "degenerate" in val:
+            print(f"  validation (--basis auto): none — {val['degenerate']}")
+        elif val is not None:
+            print(f"  validation (--basis auto, {_validation(val)} before the final fit): {val['basis']} k={val['k']} "
+                  + ("exact" if val.get("exact") else f"{val['psnr_db']:.2f} dB") + " — what auto chose by, on fewer references than the file's")
         for g in r.get("groundtruth", []):
             if g.get("skipped"):
                 print(f"  groundtruth {g['light']} ({g['type']}): skipped, {g['skipped']}")
@@ -421,6 +433,20 @@ def _cmd_export_relight(a):
         note += "; OpenLIME evaluates HSH lights below 8.6 degrees of elevation as at 8.6, this file goes to the horizon"
     print(f"{a.output}: {info['type']} {info['nplanes'] // 3} planes of {info['width']}x{info['height']}{note}", file=sys.stderr)
     return 0
+
+
+def _validation_figure(sel):
+    """The chosen candidate's validation score from a ``--basis auto`` file's record, or None."""
+    if not isinstance(sel, dict) or not isinstance(sel.get("chosen"), dict):
+        return None
+    ch = sel["chosen"]
+    out = {"basis": ch.get("basis"), "k": ch.get("k"), "validation": sel.get("validation")}
+    if isinstance(sel.get("degenerate"), str):
+        return out | {"degenerate": sel["degenerate"]}
+    row = next((s for s in sel.get("scores", []) if isinstance(s, dict) and s.get("basis") == ch.get("basis") and s.get("k") == ch.get("k")), {})
+    if not (isinstance(row.get("psnr_db"), (int, float)) or row.get("exact") is True):
+        return None
+    return out | {"psnr_db": row.get("psnr_db"), "exact": row.get("exact") is True}
 
 
 def _validation(sel) -> str:

@@ -162,3 +162,28 @@ def test_bench_relit_interpolated_codec_keeps_its_references_resident(small_data
     by_rate = sorted(pts, key=lambda q: q["file_bytes"])
     assert [q["param"] for q in by_rate] == sorted(q["param"] for q in pts)  # a higher quality setting, a larger file
     assert by_rate[-1]["psnr_db"] > by_rate[0]["psnr_db"] + 2 and by_rate[-1]["ssim"] > by_rate[0]["ssim"]
+
+
+def test_eval_tells_one_story_per_file(small_dataset, tmp_path, monkeypatch):
+    """``srbf eval`` of an auto file fitted without every 6th light: the all-light, held-out
+    and validation figures each on a labelled line, the validation one the header's record
+    of the chosen candidate (and in --json)."""
+    from srbf.codec import select
+    from srbf.codec.container import read_header
+
+    monkeypatch.setattr(select, "CANDIDATES", (("ptm", 6), ("srbf", 9)))
+    f = tmp_path / "a.srbf"
+    assert run_module("srbf", "encode", small_dataset, "-o", f, "--basis", "auto", "--hold-out", "6", "--bpp", "2").returncode == 0
+    sel = read_header(f).header["selection"]
+    chosen = next(s for s in sel["scores"] if (s["basis"], s["k"]) == (sel["chosen"]["basis"], sel["chosen"]["k"]))
+    ds = srbf.read_dataset(small_dataset)
+    ev = json.loads(run_module("srbf", "eval", f, small_dataset, "--json").stdout)
+    assert ev["validation"]["psnr_db"] == chosen["psnr_db"] and ev["validation"]["validation"] == sel["validation"]
+    lines = run_module("srbf", "eval", f, small_dataset).stdout.splitlines()
+    n_held = len(ds.held_out_split(6)[1])
+    assert lines[1].startswith(f"  all {ds.n_lights} reference lights, {ds.n_lights - n_held} of them fitted: PSNR {ev['psnr_db']:.2f} dB")
+    assert lines[2].startswith(f"  held out, every 6th light ({n_held}, never seen by the fit): PSNR {ev['held_out']['psnr_db']:.2f} dB")
+    assert lines[3].startswith("  validation (--basis auto, ") and f"{chosen['psnr_db']:.2f} dB" in lines[3]
+    plain = tmp_path / "p.srbf"  # a file of no auto choice has no validation figure
+    assert run_module("srbf", "encode", small_dataset, "-o", plain, "--k", "9", "--raw").returncode == 0
+    assert "validation" not in json.loads(run_module("srbf", "eval", plain, small_dataset, "--json").stdout)
