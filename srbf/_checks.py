@@ -156,6 +156,21 @@ def _inside(path: str, root: str) -> bool:
     return path == root or path.startswith(root.rstrip(os.sep) + os.sep)
 
 
+def is_integer(v) -> bool:
+    """An integer (Python or numpy), not a bool, not a float that happens to be whole."""
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
+def file_stamp(path):
+    """``(real path, device, inode, size, mtime_ns)`` of a file, None if it cannot be stat'ed:
+    what tells that a file was replaced or rewritten since it was last looked at."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return os.path.realpath(path), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns
+
+
 def check_not_special(output, name: str = "-o") -> None:
     """Refuse an output path that is a FIFO, a device or a socket (or a link to one): every
     output is written whole beside it and renamed onto the path, which would replace the

@@ -68,23 +68,17 @@ def _record(out: str, command: str):
     try:
         with open(os.path.join(out, RECORD)) as f:
             rec = json.load(f)
-        files = rec["files"] if isinstance(rec, dict) and rec.get("command") == command else None
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, ValueError):
         return None
+    files = rec.get("files") if isinstance(rec, dict) and rec.get("command") == command else None
     return files if isinstance(files, dict) else None
 
 
-def _foreign(out: str, command: str):
-    """The first file of ``out`` that an earlier run of ``command`` did not write (or that
-    changed since), or None when the directory is exactly that run's output."""
-    files = _record(out, command)
+def _foreign(out: str, files: dict):
+    """The first file of ``out`` that is not in the record ``files`` as recorded (added or
+    changed since), or None when the directory is exactly the recorded output."""
     now = _tree(out)
-    if not isinstance(files, dict):
-        return sorted(now)[0] if now else RECORD
-    for rel in sorted(now):
-        if files.get(rel) != now[rel]:
-            return rel
-    return None
+    return next((rel for rel in sorted(now) if files.get(rel) != now[rel]), None)
 
 
 def check_replaceable(out, is_previous, what: str, command: str | None = None) -> None:
@@ -101,12 +95,13 @@ def check_replaceable(out, is_previous, what: str, command: str | None = None) -
         os.rmdir(out)
         return
     if command is not None:
-        rel = _foreign(out, command)
-        if rel is not None and _record(out, command) is not None:
+        files = _record(out, command)
+        if files is None:  # no record of an earlier run (outputs of srbf before 0.2.0 had none)
+            raise SrbfError(f"{out}: directory is not empty and holds no {what} (no {RECORD} record of one); choose another -o")
+        rel = _foreign(out, files)
+        if rel is not None:
             raise SrbfError(f"{out}: holds {rel}, which no earlier {command} wrote there (or it changed since); "
                             f"nothing was replaced: move it, or choose another -o")
-        if rel is not None:  # no record of an earlier run at all (outputs of srbf before 0.2.0 had none)
-            raise SrbfError(f"{out}: directory is not empty and holds no {what} (no {RECORD} record of one); choose another -o")
     if not is_previous(out):
         raise SrbfError(f"{out}: directory is not empty and holds no {what}; choose another -o")
 

@@ -22,7 +22,7 @@ from .codec.header import check_header
 from .codec.large import decode_out_of_core, half_the_machine
 from .codec.outofcore import decode_bytes
 from .codec.scratch import remove_stale_scratch
-from .codec.select import CANDIDATES, describe
+from .codec.select import CANDIDATES, describe, score_text
 from .evaluation import evaluate_file, write_dataset_images, write_reconstructions
 from .io.colour import srgb_to_linear, write_png_srgb
 from .io.dataset import DatasetWriter, read_dataset
@@ -102,9 +102,8 @@ def _encode_auto(a, ds):
     finally:
         bar.close()
     sel = read_header(a.output).header["selection"]
-    tried = ", ".join(f"{s['basis']} k={s['k']} " + ("exact" if s.get("exact") else f"{s['psnr_db']:.2f}")
-                      for s in sel["scores"] if isinstance(s.get("psnr_db"), (int, float)) or s.get("exact"))
-    how = f"({sel['degenerate']})" if sel.get("degenerate") else f"chosen by hold-out in {sel['seconds']:.0f} s ({tried} dB)"
+    tried = ", ".join(f"{s['basis']} k={s['k']} {t}" for s in sel["scores"] if (t := score_text(s)))
+    how = f"({sel['degenerate']})" if sel.get("degenerate") else f"chosen by hold-out in {sel['seconds']:.0f} s ({tried})"
     print(f"{a.output}: {r.file_bytes} bytes, {r.bpp:.4f} bpp, {r.basis} k={r.k} {how}" + "".join(f"; {s}" for s in describe(sel)), file=sys.stderr)
     if a.json:
         print_json(r.to_dict() | {"selection": sel})
@@ -177,8 +176,8 @@ def _cmd_eval(a):
         if val is not None and "degenerate" in val:
             print(f"  validation (--basis auto): none — {val['degenerate']}")
         elif val is not None:
-            print(f"  validation (--basis auto, {_validation(val)} before the final fit): {val['basis']} k={val['k']} "
-                  + ("exact" if val.get("exact") else f"{val['psnr_db']:.2f} dB") + " — what auto chose by, on fewer references than the file's")
+            print(f"  validation (--basis auto, {_validation(val)} before the final fit): {val['basis']} k={val['k']} {val['score']} "
+                  "— what auto chose by, on fewer references than the file's")
         for g in r.get("groundtruth", []):
             if g.get("skipped"):
                 print(f"  groundtruth {g['light']} ({g['type']}): skipped, {g['skipped']}")
@@ -376,8 +375,7 @@ def _cmd_info(a):
         def _spreads(s):  # the spread scales the SRBF candidate's folds searched
             sc = [v for v in s.get("spread_scales") or [] if isinstance(v, (int, float))]
             return "" if not sc else f" spread x{min(sc):g}" if min(sc) == max(sc) else f" spread x{min(sc):g}-{max(sc):g}"
-        rows = [f"{s.get('basis')} k={s.get('k')}{_spreads(s)} " + ("exact" if s.get("exact") is True else f"{s['psnr_db']:.2f} dB")
-                for s in sel.get("scores", []) if isinstance(s, dict) and (isinstance(s.get("psnr_db"), (int, float)) or s.get("exact") is True)]
+        rows = [f"{s.get('basis')} k={s.get('k')}{_spreads(s)} {t}" for s in sel.get("scores", []) if isinstance(s, dict) and (t := score_text(s))]
         if isinstance(sel.get("degenerate"), str):
             print(f"  chosen by --basis auto: {ch.get('basis')} k={ch.get('k')} ({sel['degenerate']})")
         else:
@@ -444,9 +442,9 @@ def _validation_figure(sel):
     if isinstance(sel.get("degenerate"), str):
         return out | {"degenerate": sel["degenerate"]}
     row = next((s for s in sel.get("scores", []) if isinstance(s, dict) and s.get("basis") == ch.get("basis") and s.get("k") == ch.get("k")), {})
-    if not (isinstance(row.get("psnr_db"), (int, float)) or row.get("exact") is True):
+    if score_text(row) is None:
         return None
-    return out | {"psnr_db": row.get("psnr_db"), "exact": row.get("exact") is True}
+    return out | {"psnr_db": row.get("psnr_db"), "exact": row.get("exact") is True, "score": score_text(row)}
 
 
 def _validation(sel) -> str:

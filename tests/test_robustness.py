@@ -36,9 +36,7 @@ def _limit():
     resource.setrlimit(resource.RLIMIT_AS, (LIMIT, LIMIT))
 
 
-def run(module, *args, timeout=30):
-    """``python -m module args`` in this process (see the module's docstring)."""
-    return run_module(module, *args)
+run = run_module  # ``python -m module args``, in this process (see the module's docstring)
 
 
 _MANY = """

@@ -16,7 +16,7 @@ import warnings
 
 import numpy as np
 
-from .._checks import memory_budget, ordinal
+from .._checks import file_stamp, is_integer, memory_budget, ordinal
 from .._errors import FormatError, SrbfError
 from ..io.dataset import Dataset
 from ..metrics import bits_per_pixel
@@ -374,14 +374,6 @@ def encode(data, path, *, basis: str = "srbf", k: int | None = None, method: str
 _SIZE_CHECKED = {}  # stamps of tiled files whose header size their tiles confirmed (oldest first)
 
 
-def _stamp(path):
-    try:
-        st = os.stat(path)
-    except OSError:
-        return None
-    return os.path.realpath(path), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns
-
-
 def _check_corner(info, h, i, basis, H, W) -> None:
     """Walk the bottom-right tiles of one map too, at full resolution: a region away from the
     image's edges (or a coarse level) reads only tiles whose size does not depend on the
@@ -431,7 +423,7 @@ def decode(path, indices=None, region=None, level: int = 0) -> Decoded:
             idx = list(indices)
         except TypeError:
             raise SrbfError(f"indices must be a list of map numbers, got {indices!r}") from None
-        if not all(isinstance(i, (int, np.integer)) and not isinstance(i, (bool, np.bool_)) for i in idx):  # 1.5 is no map number
+        if not all(is_integer(i) for i in idx):  # 1.5 is no map number
             raise SrbfError(f"indices must be integers (map numbers), got {indices!r}")
         idx = [int(i) for i in idx]
     for i in idx:
@@ -457,7 +449,7 @@ def decode(path, indices=None, region=None, level: int = 0) -> Decoded:
                 out[j, :, :, c] = np.frombuffer(data[(i, c)], dtype=dt, count=n // np.dtype(dt).itemsize).reshape(H, W)
     else:
         out = wavelet.decode_maps(data, idx, h, info.path, basis=basis, directions=header_directions(h), region=region, level=level)
-        stamp = _stamp(info.path) if h["codec"].get("version") == 3 else None
+        stamp = file_stamp(info.path) if h["codec"].get("version") == 3 else None
         if partial and (level or x1 << level < W or y1 << level < H) and stamp not in _SIZE_CHECKED:
             _check_corner(info, h, idx[0], basis, H, W)
         if stamp is not None:  # this file's size is what its tiles were coded at (whole decode, or the corner walked)

@@ -131,6 +131,15 @@ def _significance(rows, per_light) -> dict | None:
             "switched": p < ALPHA}
 
 
+def score_text(row) -> str | None:
+    """A candidate's validation score as srbf encode, srbf info and srbf eval print it:
+    ``"exact"``, ``"31.13 dB"``, or None where it was not scored."""
+    if row.get("exact") is True:
+        return "exact"
+    v = row.get("psnr_db")
+    return f"{v:.2f} dB" if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+
+
 def _db(row):
     """A candidate's validation PSNR for ranking: +inf where its reconstruction was exact
     (recorded as ``"exact": true``, since strict JSON has no inf), None where not scored."""

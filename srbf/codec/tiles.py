@@ -20,6 +20,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from .._checks import is_integer
 from .._errors import FormatError, SrbfError
 from .._threads import map_threads, plane_threads
 from .coder import decode_plane, tile_payload, tile_tables
@@ -311,21 +312,16 @@ class Windows:
         return out
 
 
-def _is_int(v) -> bool:
-    """An integer (Python or numpy), not a bool, not a float that happens to be whole."""
-    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
-
-
 def region_at_level(region, H: int, W: int, L: int, level) -> tuple:
     """``(x, y, w, h)`` in full-resolution pixels (None: the whole image) and a level in
     0 … L → ``(y0, y1, x0, x1)`` of ``LL_level`` (the pixels that cover the region)."""
-    if isinstance(level, bool) or not isinstance(level, (int, np.integer)) or not 0 <= int(level) <= L:
+    if not is_integer(level) or not 0 <= int(level) <= L:
         raise SrbfError(f"level must be an integer in 0..{L} (this file's wavelet levels), got {level!r}")
     if region is None:
         x, y, w, h = 0, 0, W, H
     else:
         vals = list(region) if isinstance(region, (list, tuple, np.ndarray)) else None
-        if vals is None or len(vals) != 4 or not all(_is_int(v) for v in vals):  # "0011", (1.9, …), inf: not silently truncated
+        if vals is None or len(vals) != 4 or not all(is_integer(v) for v in vals):  # "0011", (1.9, …), inf: not silently truncated
             raise SrbfError(f"region must be (x, y, width, height), four integers, got {region!r}")
         x, y, w, h = (int(v) for v in vals)
         if not (0 <= x and 0 <= y and w >= 1 and h >= 1 and x + w <= W and y + h <= H):

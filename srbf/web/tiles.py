@@ -18,7 +18,6 @@ uint8, value = offset + scale · q/255 — followed, when the bundle has geometr
 from __future__ import annotations
 
 import json
-import os
 import re
 import threading
 import zlib
@@ -26,6 +25,7 @@ from collections import OrderedDict
 
 import numpy as np
 
+from .._checks import file_stamp
 from .._errors import SrbfError
 from ..codec import decode
 from ..codec.container import read_header
@@ -56,14 +56,6 @@ class SourceChanged(SrbfError):
     """The file behind a :class:`TileSource` was replaced or rewritten while it served."""
 
 
-def _stamp(path):
-    try:
-        st = os.stat(path)
-    except OSError:
-        return None
-    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns
-
-
 class TileSource:
     """The tiles of a ``.srbf`` file, made on demand and kept in a small cache.
 
@@ -86,7 +78,7 @@ class TileSource:
         if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or not 16 <= int(size) <= 2048:
             raise SrbfError(f"the tile size must be an integer in 16..2048, got {size!r}", param="tiles")
         self.path, self.encoding, self.size = str(path), maps, int(size)
-        self._stamp = _stamp(self.path)  # the file served: a replaced or rewritten one is refused, not mixed in
+        self._stamp = file_stamp(self.path)  # the file served: a replaced or rewritten one is refused, not mixed in
         info = read_header(self.path)
         h = info.header
         self.k, self.H, self.W, basis, codec = check_header(info, out_of_core=True)
@@ -189,7 +181,7 @@ class TileSource:
     def get(self, name: str):
         """A tile's file by name (cached), ``bundle.json``, or None for any other name.
         Raises :class:`SourceChanged` once the file is not the one this source opened."""
-        if _stamp(self.path) != self._stamp:
+        if file_stamp(self.path) != self._stamp:
             raise SourceChanged(f"{self.path}: the file changed since the viewer opened it (size or modification time); "
                                 "restart srbf view to show the new one")
         if name == "bundle.json":
